@@ -1,0 +1,27 @@
+# Two commands do all the set-up (a virtual environment in .venv, agvfmu installed editable):
+#   make paper   builds the FMUs and co-simulates the paper's experiments (results/)
+#   make test    runs the whole test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: paper test build clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+paper: $(STAMP)
+	$(BIN)/agvfmu paper --out results
+
+test: $(STAMP)
+	$(BIN)/python -m pytest
+
+build: $(STAMP)
+	$(BIN)/agvfmu build --out build
+
+clean:
+	rm -rf results build/*.fmu

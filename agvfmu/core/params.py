@@ -1,0 +1,92 @@
+"""Validated configuration data: gains and vehicle geometry.
+
+Configuration is data: every field is checked when the object is made, and a bad value
+raises :class:`ValueError` naming the field, so nothing downstream ever sees it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+__all__ = ["Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "check_finite"]
+
+
+def check_finite(owner: str, name: str, value: float) -> float:
+    """Return ``value`` as a float, or raise ValueError naming ``owner.name``."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{owner}.{name} must be finite, got {value!r}")
+    return number
+
+
+def _check_positive(owner: str, name: str, value: float) -> None:
+    if check_finite(owner, name, value) <= 0.0:
+        raise ValueError(f"{owner}.{name} must be > 0, got {value!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Gains:
+    """Gains of the backstepping law (DESIGN section 5); all strictly positive.
+
+    Attributes
+    ----------
+    k1 : float
+        Weight of the virtual error ``xbar_e = x_e - k1 sin(arctan omega) y_e``.
+    k2 : float
+        Convergence rate of ``xbar_e``, 1/s.
+    k3 : float
+        Weight of the heading term of the Lyapunov function.
+    k4 : float
+        Heading-error feedback, rad/s.
+    """
+
+    k1: float
+    k2: float
+    k3: float
+    k4: float
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check_positive("Gains", f.name, getattr(self, f.name))
+            object.__setattr__(self, f.name, float(getattr(self, f.name)))
+
+
+@dataclass(frozen=True, slots=True)
+class Vehicle:
+    """Differential-drive geometry and the tracker's wheel-speed limit.
+
+    Attributes
+    ----------
+    wheel_radius : float
+        Wheel radius r, m (> 0).
+    track_width : float
+        Distance b between the two wheels, m (> 0).
+    wheel_speed_max : float
+        Largest wheel speed the tracker commands, rad/s; 0 means no limit. When a command
+        exceeds it, both wheels are scaled by one factor so the curvature is kept.
+    """
+
+    wheel_radius: float = 0.05
+    track_width: float = 0.3
+    wheel_speed_max: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_positive("Vehicle", "wheel_radius", self.wheel_radius)
+        _check_positive("Vehicle", "track_width", self.track_width)
+        if check_finite("Vehicle", "wheel_speed_max", self.wheel_speed_max) < 0.0:
+            raise ValueError(
+                f"Vehicle.wheel_speed_max must be >= 0 (0 = no limit), got {self.wheel_speed_max!r}"
+            )
+        for f in fields(self):
+            object.__setattr__(self, f.name, float(getattr(self, f.name)))
+
+
+PAPER_LINEAR_GAINS = Gains(k1=3.0, k2=3.0, k3=10.0, k4=4.0)
+"""Gains of the paper's "linear" experiment (section 5.1)."""
+
+PAPER_CIRCLE_GAINS = Gains(k1=1.4, k2=1.4, k3=25.0, k4=5.0)
+"""Gains of the paper's circle experiment (section 5.2)."""

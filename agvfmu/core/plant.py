@@ -1,0 +1,240 @@
+"""An AGV plant: a unicycle driven by two wheel speeds, with optional vehicle-response effects.
+
+The ideal plant (all options off) applies each wheel-speed command as a zero-order hold and
+advances the pose along the exact arc, so a step of any size is exact. The options model what
+a real vehicle shows (DESIGN section 8: about 0.25 s dead time, about 1 m/s^2, 0.1-0.3 s lags):
+
+* ``wheel_speed_max``: each motor saturates on its own at +-limit (rad/s);
+* ``dead_time``: a command acts ``dead_time`` seconds after it is given; until the first one
+  acts, the wheels keep their initial speeds;
+* ``wheel_lag``: first-order lag of each wheel towards its command (time constant, s);
+* ``wheel_accel_max``: limit on each wheel's angular acceleration (rad/s^2);
+* noise: seeded Gaussian noise on the measured pose (the true pose is kept apart).
+
+With a lag or an acceleration limit the plant integrates on an internal grid of at most
+``internal_step`` seconds (exact for the lag alone and for the limit alone; second order when
+both act together). Dead-time switching instants are always hit exactly.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any
+
+from .kinematics import arc_displacement, body_velocity, wheel_speeds
+from .params import Vehicle, check_finite
+
+__all__ = ["PlantOptions", "DiffDrivePlant"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantOptions:
+    """Vehicle-response options of :class:`DiffDrivePlant`; the defaults give the ideal plant.
+
+    Attributes
+    ----------
+    wheel_speed_max : float
+        Motor limit on each wheel, rad/s (0 = none).
+    wheel_accel_max : float
+        Limit on each wheel's angular acceleration, rad/s^2 (0 = none). A vehicle
+        acceleration a (m/s^2) is a / wheel_radius here.
+    wheel_lag : float
+        Time constant of the first-order wheel-speed lag, s (0 = none).
+    dead_time : float
+        Delay between a wheel command and its action, s (0 = none).
+    v0, omega0 : float
+        Initial body speed (m/s) and yaw rate (rad/s), i.e. the initial wheel speeds.
+    noise_position_std, noise_heading_std : float
+        Standard deviation of the measurement noise on x, y (m) and theta (rad).
+    noise_seed : int
+        Seed of the noise generator.
+    internal_step : float
+        Largest internal integration step with wheel dynamics on, s.
+    """
+
+    wheel_speed_max: float = 0.0
+    wheel_accel_max: float = 0.0
+    wheel_lag: float = 0.0
+    dead_time: float = 0.0
+    v0: float = 0.0
+    omega0: float = 0.0
+    noise_position_std: float = 0.0
+    noise_heading_std: float = 0.0
+    noise_seed: int = 0
+    internal_step: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = check_finite("PlantOptions", f.name, getattr(self, f.name))
+            if f.name not in ("v0", "omega0") and value < 0.0:
+                raise ValueError(f"PlantOptions.{f.name} must be >= 0, got {value!r}")
+        if self.internal_step <= 0.0:
+            raise ValueError(f"PlantOptions.internal_step must be > 0, got {self.internal_step!r}")
+        if int(self.noise_seed) != self.noise_seed:
+            raise ValueError(f"PlantOptions.noise_seed must be an integer, got {self.noise_seed!r}")
+
+    @property
+    def has_wheel_dynamics(self) -> bool:
+        return self.wheel_lag > 0.0 or self.wheel_accel_max > 0.0
+
+
+def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
+    """Wheel speed after dt and its mean over dt, moving from w towards target."""
+    if lag > 0.0:
+        decay = math.exp(-dt / lag)
+        new = target + (w - target) * decay
+        mean = target + (w - target) * lag / dt * (1.0 - decay)
+        if accel > 0.0 and abs(new - w) > accel * dt:
+            new = w + math.copysign(accel * dt, new - w)
+            mean = 0.5 * (w + new)
+        return new, mean
+    if accel > 0.0:
+        gap = target - w
+        reach = abs(gap) / accel
+        if reach >= dt:
+            new = w + math.copysign(accel * dt, gap)
+            return new, 0.5 * (w + new)
+        return target, (0.5 * (w + target) * reach + target * (dt - reach)) / dt
+    return target, target
+
+
+class DiffDrivePlant:
+    """Differential-drive AGV plant (true pose, wheel speeds, measured pose).
+
+    Parameters
+    ----------
+    x0, y0, theta0 : float
+        Initial pose, m, m, rad.
+    vehicle : Vehicle
+        Wheel radius and track width (its ``wheel_speed_max`` is the tracker's, not used here).
+    options : PlantOptions
+        Vehicle-response options.
+
+    Notes
+    -----
+    Time is given by the caller on every :meth:`step` (the communication point), never
+    accumulated here. The heading is integrated and grows without bound.
+    """
+
+    def __init__(
+        self, x0: float, y0: float, theta0: float, vehicle: Vehicle, options: PlantOptions | None = None
+    ) -> None:
+        self.vehicle = vehicle
+        self.options = options if options is not None else PlantOptions()
+        self.x = check_finite("DiffDrivePlant", "x0", x0)
+        self.y = check_finite("DiffDrivePlant", "y0", y0)
+        self.theta = check_finite("DiffDrivePlant", "theta0", theta0)
+        left, right = wheel_speeds(self.options.v0, self.options.omega0, vehicle)
+        self.wheels = (left, right)
+        self._target = (left, right)
+        self._pending: deque[tuple[float, float, float]] = deque()
+        self._rng = random.Random(int(self.options.noise_seed))
+        self._noise = (0.0, 0.0, 0.0)
+        self._sample_noise()
+
+    # -- measurement --------------------------------------------------------------------
+
+    def _sample_noise(self) -> None:
+        o = self.options
+        if o.noise_position_std > 0.0 or o.noise_heading_std > 0.0:
+            g = self._rng.gauss
+            self._noise = (
+                g(0.0, o.noise_position_std),
+                g(0.0, o.noise_position_std),
+                g(0.0, o.noise_heading_std),
+            )
+
+    @property
+    def measured_pose(self) -> tuple[float, float, float]:
+        """Pose as a sensor reports it (true pose plus this instant's noise), m, m, rad."""
+        nx, ny, nth = self._noise
+        return self.x + nx, self.y + ny, self.theta + nth
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """Body speed (m/s) and yaw rate (rad/s) of the wheels' current speeds."""
+        return body_velocity(self.wheels[0], self.wheels[1], self.vehicle)
+
+    # -- dynamics -----------------------------------------------------------------------
+
+    def step(self, t: float, h: float, omega_left: float, omega_right: float) -> None:
+        """Advance from time t to t + h with the wheel commands (rad/s) given at t.
+
+        Raises
+        ------
+        ValueError
+            For a step h <= 0 or a non-finite value; the plant is left unchanged.
+        """
+        check_finite("DiffDrivePlant.step", "t", t)
+        if not check_finite("DiffDrivePlant.step", "h", h) > 0.0:
+            raise ValueError(f"DiffDrivePlant.step: h must be > 0, got {h!r}")
+        left = check_finite("DiffDrivePlant.step", "omega_left", omega_left)
+        right = check_finite("DiffDrivePlant.step", "omega_right", omega_right)
+        o = self.options
+        limit = o.wheel_speed_max
+        if limit > 0.0:
+            left = min(max(left, -limit), limit)
+            right = min(max(right, -limit), limit)
+        self._pending.append((t + o.dead_time, left, right))
+        end = t + h
+        tol = 1e-9 * h
+        s = t
+        while True:
+            while self._pending and self._pending[0][0] <= s + tol:
+                _, tl, tr = self._pending.popleft()
+                self._target = (tl, tr)
+            if s >= end - tol:
+                break
+            segment_end = min(end, self._pending[0][0]) if self._pending else end
+            self._advance(segment_end - s)
+            s = segment_end
+        self._sample_noise()
+
+    def _advance(self, dt: float) -> None:
+        o = self.options
+        if not o.has_wheel_dynamics:
+            self.wheels = self._target
+            self._move(self.wheels[0], self.wheels[1], dt)
+            return
+        n = max(1, math.ceil(dt / o.internal_step - 1e-9))
+        sub = dt / n
+        (wl, wr), (tl, tr) = self.wheels, self._target
+        for _ in range(n):
+            wl, ml = _wheel_response(wl, tl, sub, o.wheel_lag, o.wheel_accel_max)
+            wr, mr = _wheel_response(wr, tr, sub, o.wheel_lag, o.wheel_accel_max)
+            self._move(ml, mr, sub)
+        self.wheels = (wl, wr)
+
+    def _move(self, left: float, right: float, dt: float) -> None:
+        v, omega = body_velocity(left, right, self.vehicle)
+        dx, dy = arc_displacement(self.theta, v * dt, omega * dt)
+        self.x += dx
+        self.y += dy
+        self.theta += omega * dt
+
+    # -- state (for FMU state get/set and serialization) --------------------------------
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything that evolves, as plain JSON-able data."""
+        version, internal, gauss_next = self._rng.getstate()
+        return {
+            "pose": [self.x, self.y, self.theta],
+            "wheels": list(self.wheels),
+            "target": list(self._target),
+            "pending": [list(p) for p in self._pending],
+            "noise": list(self._noise),
+            "rng": [version, list(internal), gauss_next],
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`get_state` returned."""
+        self.x, self.y, self.theta = (float(v) for v in state["pose"])
+        self.wheels = (float(state["wheels"][0]), float(state["wheels"][1]))
+        self._target = (float(state["target"][0]), float(state["target"][1]))
+        self._pending = deque((float(a), float(b), float(c)) for a, b, c in state["pending"])
+        self._noise = tuple(float(v) for v in state["noise"])  # type: ignore[assignment]
+        version, internal, gauss_next = state["rng"]
+        self._rng.setstate((version, tuple(internal), gauss_next))

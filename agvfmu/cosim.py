@@ -1,0 +1,264 @@
+"""Co-simulation master over fmpy's FMU2Slave: AGVReference -> AGVTracker -> AGVPlant.
+
+Per communication point t_k = t0 + k h (time is counted, never accumulated):
+
+1. read the reference at t_k and the measured pose at t_k (outputs of AGVReference and
+   AGVPlant, which have no direct feedthrough);
+2. set them as AGVTracker's inputs and read its outputs at t_k (direct feedthrough: they are
+   the command for t_k, so there is no extra step of delay and no zero-valued first step);
+3. set the wheel speeds as AGVPlant's inputs and step all three over [t_k, t_k + h].
+
+Parameters are applied by name from the model descriptions (an unknown name is an error);
+every FMI call that fails raises :class:`~agvfmu.errors.CoSimulationError` carrying the FMU's
+own log messages; instances are terminated and freed on every path.
+"""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import tempfile
+from collections.abc import Mapping
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from .errors import CoSimulationError, UnknownVariableError
+from .paths import default_build_dir
+from .scenarios import Scenario
+from .simulation import SimulationResult, step_count
+
+__all__ = ["FMUInstance", "cosimulate", "FMU_NAMES"]
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
+
+FMU_NAMES = ("AGVReference", "AGVTracker", "AGVPlant")
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+_FATAL = 4
+
+REFERENCE_OUTPUTS = ("x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref")
+POSE_OUTPUTS = ("x", "y", "theta")
+TRACKER_OUTPUTS = (
+    "x_e", "y_e", "theta_e", "v_cmd", "omega_cmd", "omega_left", "omega_right",
+)  # fmt: skip
+
+
+class FMUInstance:
+    """One co-simulation FMU instance, loaded through fmpy, with names resolved once.
+
+    Use as a context manager: the instance is terminated (if initialized) and freed, and its
+    extracted folder removed, however the block ends.
+    """
+
+    def __init__(self, path: Path, instance_name: str | None = None) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise CoSimulationError(f"FMU {self.path} not found (run 'agvfmu build' first)")
+        self.model_description = read_model_description(str(self.path))
+        if self.model_description.coSimulation is None:
+            raise CoSimulationError(f"{self.path} is not a co-simulation FMU")
+        self.name = instance_name or self.model_description.modelName
+        self.variables = {v.name: v for v in self.model_description.modelVariables}
+        self.messages: list[str] = []
+        self._unzip = extract(str(self.path), unzipdir=tempfile.mkdtemp(prefix="agvfmu_fmu_"))
+        self._initialized = False
+        self._instantiated = False
+        self._fatal = False
+        self._callbacks = self._make_callbacks()
+        try:
+            self.fmu = FMU2Slave(
+                guid=self.model_description.guid,
+                unzipDirectory=self._unzip,
+                modelIdentifier=self.model_description.coSimulation.modelIdentifier,
+                instanceName=self.name,
+            )
+        except Exception as error:  # fmpy raises a bare Exception when the library fails to load
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise CoSimulationError(f"{self.path}: cannot load the FMU's binary: {error}") from None
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        def logger(_env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+            text = f"{instance.decode(errors='replace')} [{label}] {message.decode(errors='replace')}"
+            self.messages.append(text)
+            log.log(logging.WARNING if status >= 1 else logging.DEBUG, "%s", text)
+
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        return callbacks
+
+    # -- the one choke point for FMI calls made outside the stepping loop ---------------
+
+    def call(self, function: str, *args: Any) -> Any:
+        try:
+            return getattr(self.fmu, function)(*args)
+        except FMICallException as error:
+            raise self.failed(function, error) from None
+
+    def failed(self, what: str, error: FMICallException) -> CoSimulationError:
+        """The error to raise for a failed FMI call; remembers an fmi2Fatal."""
+        self._fatal = self._fatal or error.status == _FATAL
+        return self.error(f"{what} failed ({_STATUS[error.status]})")
+
+    def error(self, what: str) -> CoSimulationError:
+        return CoSimulationError(f"{self.name}: {what}", self.messages)
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    def __enter__(self) -> FMUInstance:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def setup(self, parameters: Mapping[str, Any], start_time: float = 0.0) -> None:
+        """Instantiate, set the parameters by name and run the initialization."""
+        unknown = sorted(set(parameters) - set(self.variables))
+        if unknown:
+            raise UnknownVariableError(f"{self.name} has no variable {', '.join(map(repr, unknown))}")
+        try:
+            self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception as error:  # fmpy raises a bare Exception when instantiation fails
+            raise self.error(f"instantiation failed: {error}") from None
+        self._instantiated = True
+        self.call("setupExperiment", None, start_time)
+        self.call("enterInitializationMode")
+        for name, value in parameters.items():
+            self.set_value(name, value)
+        self.call("exitInitializationMode")
+        self._initialized = True
+
+    def set_value(self, name: str, value: Any) -> None:
+        variable = self.variables[name]
+        if variable.causality not in ("parameter", "input"):
+            raise UnknownVariableError(f"{self.name}.{name} is not a parameter or an input")
+        setter = {
+            "Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString",
+        }[variable.type]  # fmt: skip
+        if variable.type == "Integer" and value != int(value):
+            raise ValueError(f"{self.name}.{name} is an Integer, got {value!r}")
+        converted = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[variable.type](value)
+        self.call(setter, [variable.valueReference], [converted])
+
+    def refs(self, names: tuple[str, ...]) -> list[int]:
+        """Value references of variables, looked up by name."""
+        try:
+            return [self.variables[n].valueReference for n in names]
+        except KeyError as missing:
+            raise UnknownVariableError(f"{self.name} has no variable {missing}") from None
+
+    def close(self) -> None:
+        """Terminate and free the instance; after fmi2Fatal, make no further call at all.
+
+        FMI 2.0 allows no call to an FMU after it returned fmi2Fatal (pythonfmu's slaves
+        return it when their Python code raises, and freeing them then corrupts the heap),
+        so such an instance and its library are left as they are.
+        """
+        try:
+            if self._fatal:
+                log.warning("%s: not freed after fmi2Fatal, as FMI 2.0 requires", self.name)
+                return
+            if self._initialized:
+                try:
+                    self.fmu.terminate()
+                except FMICallException:
+                    log.warning("%s: fmi2Terminate failed", self.name)
+            if self._instantiated:
+                self.fmu.freeInstance()
+            else:
+                self.fmu.freeLibrary()
+        finally:
+            self._initialized = self._instantiated = False
+            shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
+    folder = Path(fmu_dir) if fmu_dir is not None else default_build_dir()
+    paths = {name: folder / f"{name}.fmu" for name in FMU_NAMES}
+    paths.update({k: Path(v) for k, v in (fmus or {}).items()})
+    return paths
+
+
+def cosimulate(
+    scenario: Scenario,
+    fmu_dir: Path | None = None,
+    step: float | None = None,
+    stop_time: float | None = None,
+    fmus: Mapping[str, Path] | None = None,
+) -> SimulationResult:
+    """Co-simulate a scenario through the three FMUs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its parameters are applied to the FMUs by name.
+    fmu_dir : Path, optional
+        Folder with AGVReference.fmu, AGVTracker.fmu and AGVPlant.fmu (default ``build/``).
+    step, stop_time : float, optional
+        Communication step and stop time, s (default: the scenario's).
+    fmus : mapping, optional
+        Paths of individual FMUs by model identifier, overriding ``fmu_dir``.
+    """
+    h = scenario.step if step is None else step
+    n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
+    parameters = scenario.fmu_parameters()
+    paths = _fmu_paths(fmu_dir, fmus)
+    t0 = 0.0
+    with ExitStack() as stack:
+        ref, tracker, plant = (stack.enter_context(FMUInstance(paths[n_])) for n_ in FMU_NAMES)
+        for instance in (ref, tracker, plant):
+            instance.setup(parameters[instance.model_description.modelName], t0)
+        rows, saturated = _run(ref, tracker, plant, t0, h, n)
+    return SimulationResult.from_rows(scenario.name, rows, saturated)
+
+
+def _run(
+    ref: FMUInstance, tracker: FMUInstance, plant: FMUInstance, t0: float, h: float, n: int
+) -> tuple[list[tuple[float, ...]], list[bool]]:
+    ref_out = ref.refs(REFERENCE_OUTPUTS)
+    pose_out = plant.refs(POSE_OUTPUTS)
+    tracker_in = tracker.refs(REFERENCE_OUTPUTS + POSE_OUTPUTS)
+    tracker_out = tracker.refs(TRACKER_OUTPUTS)
+    saturated_ref = tracker.refs(("saturated",))
+    wheels_in = plant.refs(("omega_left", "omega_right"))
+    get_ref, get_pose = ref.fmu.getReal, plant.fmu.getReal
+    set_tracker, get_tracker = tracker.fmu.setReal, tracker.fmu.getReal
+    get_saturated, set_wheels = tracker.fmu.getBoolean, plant.fmu.setReal
+    steppers = (ref.fmu.doStep, tracker.fmu.doStep, plant.fmu.doStep)
+    rows: list[tuple[float, ...]] = []
+    saturated: list[bool] = []
+    current = ref
+    try:
+        for k in range(n + 1):
+            t = t0 + k * h
+            r = get_ref(ref_out)
+            current = plant
+            pose = get_pose(pose_out)
+            current = tracker
+            set_tracker(tracker_in, r + pose)
+            x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
+            saturated.append(bool(get_saturated(saturated_ref)[0]))
+            rows.append((t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right))
+            if k == n:
+                break
+            current = plant
+            set_wheels(wheels_in, [left, right])
+            for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):
+                current = instance
+                do_step(t, h)
+    except FMICallException as error:
+        raise current.failed(f"FMI call at t = {t0 + k * h!r} s", error) from None
+    return rows, saturated

@@ -1,0 +1,164 @@
+"""AGVTracker: the backstepping trajectory-tracking law as an FMI 2.0 co-simulation slave.
+
+A thin adapter: inputs and parameters in, :func:`agvfmu.core.track` evaluated, outputs out.
+The outputs depend directly on the inputs (direct feedthrough): after the inputs of a
+communication point are set, the outputs read at that same point are the command for it.
+"""
+
+from pythonfmu import DefaultExperiment
+
+from agvfmu.core import Gains, ReferenceSample, Vehicle, track
+from agvfmu.fmi_slave import AgvSlave, VariableSpec
+
+REFERENCE_INPUTS = (
+    ("x_ref", "Position", "Reference position x in the world frame"),
+    ("y_ref", "Position", "Reference position y in the world frame"),
+    ("theta_ref", "Angle", "Reference heading, counter-clockwise from +x (any multiple of 2 pi)"),
+    ("v_ref", "Velocity", "Reference forward speed v_r"),
+    ("omega_ref", "AngularVelocity", "Reference yaw rate omega_r (counter-clockwise positive)"),
+    ("dv_ref", "Acceleration", "Time derivative of v_r (0 if unknown)"),
+    ("domega_ref", "AngularAcceleration", "Time derivative of omega_r (0 if unknown)"),
+)
+POSE_INPUTS = (
+    ("x", "Position", "Measured position x in the world frame"),
+    ("y", "Position", "Measured position y in the world frame"),
+    ("theta", "Angle", "Measured heading, counter-clockwise from +x (any multiple of 2 pi)"),
+)
+INPUTS = tuple(name for name, _, _ in REFERENCE_INPUTS + POSE_INPUTS)
+GAINS = ("k1", "k2", "k3", "k4")
+GEOMETRY = ("wheel_radius", "track_width", "wheel_speed_max")
+POSITION_INPUTS = ("x_ref", "y_ref", "x", "y", "theta")
+OMEGA_INPUTS = POSITION_INPUTS + ("theta_ref", "v_ref", "omega_ref")
+
+# output -> (declared type, description, inputs it depends on, parameters its value depends on)
+OUTPUTS = {
+    "omega_left": (
+        "AngularVelocity",
+        "Left wheel speed command (after the wheel-speed limit)",
+        INPUTS,
+        GAINS + GEOMETRY,
+    ),
+    "omega_right": (
+        "AngularVelocity",
+        "Right wheel speed command (after the wheel-speed limit)",
+        INPUTS,
+        GAINS + GEOMETRY,
+    ),
+    "v_cmd": ("Velocity", "Forward speed the law asks for (before the limit)", INPUTS, GAINS),
+    "omega_cmd": (
+        "AngularVelocity",
+        "Yaw rate the law asks for (before the limit)",
+        OMEGA_INPUTS,
+        ("k3", "k4"),
+    ),
+    "x_e": ("Position", "Tracking error ahead of the robot (robot frame)", POSITION_INPUTS, ()),
+    "y_e": ("Position", "Tracking error to the left of the robot (robot frame)", POSITION_INPUTS, ()),
+    "theta_e": ("Angle", "Heading error wrap(theta_ref - theta) in (-pi, pi]", ("theta_ref", "theta"), ()),
+}
+
+
+class AGVTracker(AgvSlave):
+    """Backstepping trajectory tracker for a differential-drive AGV (agvfmu)."""
+
+    description = (
+        "Backstepping, Lyapunov-based time-varying feedback law for differential-drive AGVs: "
+        "reference pose and velocities and measured pose in, wheel speeds out."
+    )
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.01)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._output = None
+        self._config = None
+        for name, declared_type, description in REFERENCE_INPUTS + POSE_INPUTS:
+            self.declare(VariableSpec(name, "Real", "input", description, declared_type, 0.0))
+        gains = (
+            ("k1", "DimensionlessGain", 1.4, "Gain k1 of the virtual error xbar_e (> 0)"),
+            ("k2", "RateGain", 1.4, "Gain k2: convergence rate of xbar_e (> 0)"),
+            ("k3", "InverseAreaGain", 25.0, "Gain k3: weight of y_e in the yaw-rate law (> 0)"),
+            ("k4", "RateGain", 5.0, "Gain k4: heading-error feedback (> 0)"),
+        )
+        for name, declared_type, start, description in gains:
+            self.declare(VariableSpec(name, "Real", "parameter", description, declared_type, start, min=1e-9))
+        self.declare(
+            VariableSpec("wheel_radius", "Real", "parameter", "Wheel radius r (> 0)", "Length", 0.1, min=1e-9)
+        )
+        self.declare(
+            VariableSpec(
+                "track_width",
+                "Real",
+                "parameter",
+                "Track width b, distance between the wheels (> 0)",
+                "Length",
+                0.5,
+                min=1e-9,
+            )
+        )
+        self.declare(
+            VariableSpec(
+                "wheel_speed_max",
+                "Real",
+                "parameter",
+                "Wheel-speed limit; both wheels scaled by one factor (0 = none)",
+                "AngularVelocity",
+                0.0,
+                min=0.0,
+            )
+        )
+        for name, (declared_type, description, inputs, parameters) in OUTPUTS.items():
+            self.declare(
+                VariableSpec(
+                    name,
+                    "Real",
+                    "output",
+                    description,
+                    declared_type,
+                    depends_on=inputs,
+                    initial_depends_on=inputs + parameters,
+                ),
+                getter=self._output_getter(name),
+            )
+        self.declare(
+            VariableSpec(
+                "saturated",
+                "Boolean",
+                "output",
+                "True when the wheel-speed limit scaled this command",
+                depends_on=INPUTS,
+                initial_depends_on=INPUTS + GAINS + GEOMETRY,
+            ),
+            getter=self._output_getter("saturated"),
+        )
+
+    def _output_getter(self, name):
+        return lambda: getattr(self._evaluate(), name)
+
+    def on_value_set(self, name):
+        self._output = None
+        if name in GAINS or name in GEOMETRY:
+            self._config = None
+
+    def _configuration(self):
+        if self._config is None:
+            gains = Gains(*(self.value(k) for k in GAINS))
+            vehicle = Vehicle(*(self.value(k) for k in GEOMETRY))
+            self._config = (gains, vehicle)
+        return self._config
+
+    def _evaluate(self):
+        if self._output is None:
+            gains, vehicle = self._configuration()
+            x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = (self.value(n) for n in INPUTS)
+            reference = ReferenceSample(x_r, y_r, th_r, v_r, w_r, dv_r, dw_r)
+            self._output = track(reference, x, y, th, gains, vehicle)
+        return self._output
+
+    def exit_initialization_mode(self):
+        try:
+            self._configuration()
+        except ValueError as error:
+            self.log_error(f"AGVTracker: invalid parameter: {error}")
+            raise
+
+    def do_step(self, current_time, step_size):
+        return True

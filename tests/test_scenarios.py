@@ -1,0 +1,60 @@
+"""Scenario files: units, defaults, and clear refusals."""
+
+import math
+
+import pytest
+
+from agvfmu.errors import ScenarioError
+from agvfmu.scenarios import list_scenarios, load_scenario, scenario_from_dict
+
+
+def test_the_required_scenarios_exist_with_the_papers_values():
+    assert {"paper-linear", "paper-circle", "straight-line", "warehouse-route"} <= set(list_scenarios())
+    circle = load_scenario("paper-circle")
+    assert circle.reference["theta_ref0"] == math.pi / 2
+    assert circle.plant["theta0"] == pytest.approx(2 * math.pi / 3, abs=1e-15)
+    assert (circle.gains().k1, circle.gains().k2, circle.gains().k3, circle.gains().k4) == (1.4, 1.4, 25, 5)
+    linear = load_scenario("paper-linear")
+    assert linear.reference["theta_ref0"] == pytest.approx(math.pi / 3, abs=1e-15)
+    assert (linear.reference["v_ref0"], linear.reference["omega_ref0"]) == (0.2, 0.2)
+    assert (linear.plant["x0"], linear.plant["y0"], linear.plant["theta0"]) == (1.3, 1.0, math.pi / 2)
+    assert load_scenario("straight-line").reference["omega_ref0"] == 0.0
+    assert load_scenario("warehouse-route").reference["route"]
+
+
+def test_vehicle_geometry_reaches_both_tracker_and_plant():
+    s = scenario_from_dict({"name": "t", "vehicle": {"wheel_radius": 0.07}})
+    assert s.tracker["wheel_radius"] == s.plant["wheel_radius"] == 0.07
+    s = scenario_from_dict({"name": "t", "vehicle": {"wheel_radius": 0.07}, "plant": {"wheel_radius": 0.08}})
+    assert (s.tracker["wheel_radius"], s.plant["wheel_radius"]) == (0.07, 0.08)
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"name": "t", "tracker": {"k5": 1.0}}, "no parameter 'k5'"),
+        ({"name": "t", "tracker": {"k1": -1.0}}, r"Gains\.k1"),
+        ({"name": "t", "plant": {"dead_time": -1.0}}, r"dead_time"),
+        ({"name": "t", "reference": {"route": "line x"}}, "numbers expected"),
+        ({"name": "t", "reference": {"theta_ref0": 1.0, "theta_ref0_deg": 57}}, "twice"),
+        ({"name": "t", "gains": {}}, "unknown key or section 'gains'"),
+        ({"tracker": {}}, "no name"),
+    ],
+)
+def test_bad_scenarios_are_refused_with_the_reason(data, message):
+    with pytest.raises(ScenarioError, match=message):
+        scenario_from_dict(data)
+
+
+def test_unknown_scenario_names_the_known_ones():
+    with pytest.raises(ScenarioError, match="paper-circle"):
+        load_scenario("no-such-scenario")
+
+
+def test_replace_changes_only_known_parameters():
+    s = load_scenario("paper-circle").replace(tracker={"k3": 10.0})
+    assert s.gains().k3 == 10.0
+    with pytest.raises(ScenarioError):
+        s.replace(tracker={"k9": 1.0})
+    with pytest.raises(ScenarioError, match=r"Gains\.k2"):
+        s.replace(tracker={"k2": 0.0})

@@ -1,0 +1,75 @@
+"""The closed loop in-process: the paper's experiments converge, so does a straight line."""
+
+import math
+
+import numpy as np
+import pytest
+
+from agvfmu.scenarios import load_scenario
+from agvfmu.simulation import COLUMNS, read_csv, settling_time, simulate, step_count
+
+
+@pytest.mark.parametrize("name", ["paper-linear", "paper-circle", "straight-line"])
+@pytest.mark.parametrize("step", [0.01, 0.001])
+def test_experiments_converge_to_below_a_micrometre(name, step):
+    result = simulate(load_scenario(name), step=step)
+    assert result["time"][-1] == pytest.approx(20.0, abs=1e-12)
+    assert len(result["time"]) == round(20.0 / step) + 1
+    for column in ("x_e", "y_e", "theta_e"):
+        assert abs(result[column][-1]) < 1e-6, column
+    # and the errors start large: these runs do converge from somewhere
+    assert max(abs(result["x_e"][0]), abs(result["y_e"][0])) > 0.2
+
+
+def test_paper_circle_matches_what_the_design_notes_measured():
+    """DESIGN section 5: the circle case peaks near 4 m/s and 4 rad/s with its gains."""
+    m = simulate(load_scenario("paper-circle")).metrics()
+    assert 3.5 < m.peak_v < 4.5 and 3.5 < m.peak_omega < 4.5
+    assert m.settling < 6.0
+
+
+def test_warehouse_route_is_tracked_through_its_joins():
+    result = simulate(load_scenario("warehouse-route"))
+    t = result["time"]
+    after = t > 6.0
+    position_error = np.hypot(result["x_e"][after], result["y_e"][after])
+    assert position_error.max() < 0.01
+    assert np.abs(result["theta_e"][after]).max() < 0.05
+    # the reference does stop at the end of the route
+    assert result["v_ref"][-1] == 0.0
+
+
+def test_a_heading_error_across_pi_is_closed_the_short_way():
+    scenario = load_scenario("paper-circle").replace(
+        reference={
+            "theta_ref0": math.radians(179.0),
+            "v_ref0": 0.0,
+            "omega_ref0": 0.0,
+            "x_ref0": 0.0,
+            "y_ref0": 0.0,
+        },
+        plant={"theta0": math.radians(-179.0), "x0": 0.0, "y0": 0.0},
+    )
+    result = simulate(scenario, stop_time=5.0)
+    turned = result["theta"][-1] - result["theta"][0]
+    assert turned == pytest.approx(math.radians(-2.0), abs=1e-6)
+
+
+def test_settling_time_is_the_last_exit_from_the_band():
+    t = np.arange(6.0)
+    assert settling_time(t, np.array([1, 0.01, 1, 0.01, 0.0, 0.0]), 0.02) == 3.0
+    assert settling_time(t, np.zeros(6), 0.02) == 0.0
+    assert settling_time(t, np.ones(6), 0.02) == math.inf
+
+
+@pytest.mark.parametrize("stop, step", [(20.0, 0.03), (0.0, 0.01), (20.0, -0.01), (20.0, float("nan"))])
+def test_a_time_grid_that_does_not_fit_is_refused(stop, step):
+    with pytest.raises(ValueError):
+        step_count(stop, step)
+
+
+def test_csv_round_trip_keeps_every_digit(tmp_path):
+    result = simulate(load_scenario("paper-linear"), stop_time=1.0)
+    path = result.to_csv(tmp_path / "run.csv")
+    assert path.read_text().splitlines()[0] == ",".join(COLUMNS)
+    np.testing.assert_array_equal(read_csv(path), result.data)
