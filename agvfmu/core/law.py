@@ -31,6 +31,8 @@ __all__ = [
 
 Fn = Callable[[Any], Any]
 
+_SIN, _COS, _SQRT = math.sin, math.cos, math.sqrt
+
 
 class TrackingError(NamedTuple):
     """Pose error in the robot frame (paper eq. 2): x_e, y_e in m, theta_e in rad, (-pi, pi]."""
@@ -176,10 +178,15 @@ def backstepping_command(error: TrackingError, reference: ReferenceSample, gains
         k1..k4 > 0.
     """
     x_e, y_e, theta_e = error
-    sin, cos, sqrt = _elementary(x_e, y_e, theta_e, reference.v, reference.omega)
+    v_r, omega_r = reference.v, reference.omega
+    # the dispatch costs more than the law itself on floats: take plain floats the short way
+    if type(x_e) is type(y_e) is type(theta_e) is type(v_r) is type(omega_r) is float:
+        sin, cos, sqrt = _SIN, _COS, _SQRT
+    else:
+        sin, cos, sqrt = _elementary(x_e, y_e, theta_e, v_r, omega_r)
     v, omega, _ = law_equations(
         x_e, y_e, theta_e,
-        reference.v, reference.omega, reference.dv, reference.domega,
+        v_r, omega_r, reference.dv, reference.domega,
         gains.k1, gains.k2, gains.k3, gains.k4,
         sin, cos, sqrt,
     )  # fmt: skip
