@@ -192,9 +192,74 @@ def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[st
     return paths
 
 
+class ClosedLoop:
+    """The three FMU instances of a scenario, initialized and joined, on the grid t0 + k h.
+
+    A context manager. :meth:`run` advances between grid indices and returns the rows;
+    :meth:`get_state` / :meth:`set_state` save and restore the whole loop through FMI's
+    fmi2GetFMUstate / fmi2SetFMUstate (and :meth:`serialize_state` / :meth:`deserialize_state`
+    through bytes), which is what a what-if or a tool's step rejection does.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        fmu_dir: Path | str | None = None,
+        step: float | None = None,
+        fmus: Mapping[str, Path] | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        self.scenario = scenario
+        self.h = scenario.step if step is None else step
+        self.t0 = t0
+        self.k = 0
+        self._paths = _fmu_paths(fmu_dir, fmus)
+        self._stack = ExitStack()
+
+    def __enter__(self) -> ClosedLoop:
+        try:
+            parameters = self.scenario.fmu_parameters()
+            self.instances = tuple(
+                self._stack.enter_context(FMUInstance(self._paths[name])) for name in FMU_NAMES
+            )
+            for instance in self.instances:
+                instance.setup(parameters[instance.model_description.modelName], self.t0)
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def run(self, k_stop: int) -> tuple[list[tuple[float, ...]], list[bool]]:
+        """Rows for grid points k .. k_stop (both included), stepping up to t_{k_stop}."""
+        rows, saturated = _run(*self.instances, self.t0, self.h, self.k, k_stop)
+        self.k = k_stop
+        return rows, saturated
+
+    def get_state(self) -> tuple[Any, ...]:
+        return tuple(i.call("getFMUstate") for i in self.instances) + (self.k,)
+
+    def set_state(self, state: tuple[Any, ...]) -> None:
+        for instance, fmu_state in zip(self.instances, state[:-1], strict=True):
+            instance.call("setFMUstate", fmu_state)
+        self.k = state[-1]
+
+    def serialize_state(self, state: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(
+            i.call("serializeFMUstate", s) for i, s in zip(self.instances, state[:-1], strict=True)
+        ) + (state[-1],)
+
+    def deserialize_state(self, data: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(
+            i.call("deSerializeFMUstate", d) for i, d in zip(self.instances, data[:-1], strict=True)
+        ) + (data[-1],)
+
+
 def cosimulate(
     scenario: Scenario,
-    fmu_dir: Path | None = None,
+    fmu_dir: Path | str | None = None,
     step: float | None = None,
     stop_time: float | None = None,
     fmus: Mapping[str, Path] | None = None,
@@ -214,19 +279,19 @@ def cosimulate(
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
-    parameters = scenario.fmu_parameters()
-    paths = _fmu_paths(fmu_dir, fmus)
-    t0 = 0.0
-    with ExitStack() as stack:
-        ref, tracker, plant = (stack.enter_context(FMUInstance(paths[n_])) for n_ in FMU_NAMES)
-        for instance in (ref, tracker, plant):
-            instance.setup(parameters[instance.model_description.modelName], t0)
-        rows, saturated = _run(ref, tracker, plant, t0, h, n)
+    with ClosedLoop(scenario, fmu_dir, h, fmus) as loop:
+        rows, saturated = loop.run(n)
     return SimulationResult.from_rows(scenario.name, rows, saturated)
 
 
 def _run(
-    ref: FMUInstance, tracker: FMUInstance, plant: FMUInstance, t0: float, h: float, n: int
+    ref: FMUInstance,
+    tracker: FMUInstance,
+    plant: FMUInstance,
+    t0: float,
+    h: float,
+    k_start: int,
+    k_stop: int,
 ) -> tuple[list[tuple[float, ...]], list[bool]]:
     ref_out = ref.refs(REFERENCE_OUTPUTS)
     pose_out = plant.refs(POSE_OUTPUTS)
@@ -241,9 +306,11 @@ def _run(
     rows: list[tuple[float, ...]] = []
     saturated: list[bool] = []
     current = ref
+    k = k_start
     try:
-        for k in range(n + 1):
+        for k in range(k_start, k_stop + 1):
             t = t0 + k * h
+            current = ref
             r = get_ref(ref_out)
             current = plant
             pose = get_pose(pose_out)
@@ -252,7 +319,7 @@ def _run(
             x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
             saturated.append(bool(get_saturated(saturated_ref)[0]))
             rows.append((t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right))
-            if k == n:
+            if k == k_stop:
                 break
             current = plant
             set_wheels(wheels_in, [left, right])

@@ -113,20 +113,44 @@ class VariableSpec:
         return None
 
 
-class AgvSlave(Fmi2Slave):
-    """Base of the agvfmu slaves: declaration of variables, logging and parameter checks.
+_DEFAULTS = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}
 
-    Constructors of subclasses only set defaults and declare variables (they run at build
-    time and again on every instantiation and reset).
+
+class AgvSlave(Fmi2Slave):
+    """Base of the agvfmu slaves: the FMI state machine, once; the models stay in the core.
+
+    Subclasses declare their variables in ``__init__`` (which only sets defaults and declares:
+    it runs at build time and again on every instantiation and reset) and implement
+    :meth:`configure`, :meth:`advance` and, if they keep state beyond their variables,
+    :meth:`internal_state` / :meth:`restore_internal_state`.
+
+    No Python exception ever leaves an FMI entry point: pythonfmu turns one into fmi2Fatal,
+    after which FMI allows no further call (not even fmi2FreeInstance). Instead:
+
+    * an invalid parameter is logged at exitInitializationMode with status error, and every
+      later step is refused the same way;
+    * a step size <= 0, or a communication point other than the FMU's time, is logged with
+      status error and the step refused;
+    * a problem of the inputs (non-finite values) is logged with status discard and
+      ``do_step`` returns False (fmi2Discard).
+
+    The FMU's status guard (the FMU's binary, see :mod:`agvfmu.fmu_build`) returns fmi2Error
+    for a call during which an error was logged.
     """
 
     author = "agvfmu"
     license = "MIT"
+    discard_advances_time = False
+    """Whether a step refused for bad inputs still moves the FMU's time on (stateless FMUs)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.agv_variables: list[VariableSpec] = []
         self._values: dict[str, Any] = {}
+        self._time = 0.0
+        self._invalid: str | None = None
+        self._initialized = False
+        self._parameters: set[str] = set()
 
     # -- declaration ----------------------------------------------------------------------
 
@@ -139,26 +163,45 @@ class AgvSlave(Fmi2Slave):
         """Register ``spec`` with pythonfmu; inputs and parameters are stored by name."""
         if spec.type == "Real" and spec.declared_type not in DECLARED_TYPES:
             raise ValueError(f"{spec.name}: a Real needs a declared type with a unit")
+        name = spec.name
+        if spec.causality == "parameter":
+            self._parameters.add(name)
         if spec.causality != "output":
-            self._values[spec.name] = spec.start
-            name = spec.name
+            self._values[name] = spec.start
             if getter is None:
                 getter = lambda: self._values[name]  # noqa: E731
             if setter is None:
                 setter = lambda value: self._set_value(name, value)  # noqa: E731
+        elif getter is None:
+            raise ValueError(f"{name}: an output needs a getter")
         self.agv_variables.append(spec)
         variable = _PYTHONFMU_TYPES[spec.type](
-            spec.name,
+            name,
             causality=Fmi2Causality[spec.causality],
             variability=Fmi2Variability[spec.variability],
             initial=Fmi2Initial[spec.initial] if spec.initial else None,
             description=spec.description,
-            getter=getter,
+            getter=self._guarded_getter(name, getter, _DEFAULTS[spec.type]),
             setter=setter,
         )
         self.register_variable(variable, nested=False)
 
+    def _guarded_getter(self, name: str, getter: Callable[[], Any], default: Any) -> Callable[[], Any]:
+        def guarded() -> Any:
+            try:
+                return getter()
+            except Exception as error:  # the FMI boundary: report, never raise (see class doc)
+                self.log_error(f"{self.modelName}: {name} cannot be computed: {error}")
+                return default
+
+        return guarded
+
     def _set_value(self, name: str, value: Any) -> None:
+        if self._initialized and name in self._parameters:
+            self.log_error(
+                f"{self.modelName}: parameter {name} is fixed: set it before exitInitializationMode"
+            )
+            return
         self._values[name] = value
         self.on_value_set(name)
 
@@ -168,20 +211,92 @@ class AgvSlave(Fmi2Slave):
     def value(self, name: str) -> Any:
         return self._values[name]
 
+    # -- what subclasses implement ----------------------------------------------------------
+
+    def configure(self) -> None:
+        """Build the model from the parameters; raise ValueError naming a bad one."""
+
+    def advance(self, current_time: float, step_size: float) -> str | None:
+        """Do one step; return None, or why the inputs do not allow it (a discard)."""
+        return None
+
+    def internal_state(self) -> Any:
+        """What evolves beyond the variables, as JSON-able data."""
+        return None
+
+    def restore_internal_state(self, state: Any) -> None:
+        """Restore what :meth:`internal_state` returned (variables are already restored)."""
+
+    # -- FMI entry points -------------------------------------------------------------------
+
+    def setup_experiment(self, start_time: float, stop_time: Any = None, tolerance: Any = None) -> None:
+        self._time = float(start_time)
+
+    def exit_initialization_mode(self) -> None:
+        self._initialized = True
+        try:
+            self.configure()
+            self._invalid = None
+        except Exception as error:  # the FMI boundary: report, never raise (see class doc)
+            self._invalid = str(error)
+            self.log_error(f"{self.modelName}: invalid parameter: {error}")
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._invalid is not None:
+            self.log_error(f"{self.modelName}: no step with an invalid parameter: {self._invalid}")
+            return False
+        if not (math.isfinite(step_size) and step_size > 0.0):
+            self.log_error(f"{self.modelName}: step size {step_size!r} s refused: it must be > 0")
+            return False
+        tolerance = 1e-10 * max(1.0, abs(self._time))
+        if not (math.isfinite(current_time) and abs(current_time - self._time) <= tolerance):
+            self.log_error(
+                f"{self.modelName}: communication point t = {current_time!r} s refused: "
+                f"the FMU is at t = {self._time!r} s"
+            )
+            return False
+        try:
+            problem = self.advance(current_time, step_size)
+        except Exception as error:  # the FMI boundary: report, never raise (see class doc)
+            self.log_error(f"{self.modelName}: step at t = {current_time!r} s failed: {error}")
+            return False
+        if problem is None or self.discard_advances_time:
+            self._time = current_time + step_size
+        if problem is not None:
+            self.log(f"{self.modelName}: step at t = {current_time!r} s: {problem}", Fmi2Status.discard)
+            return False
+        return True
+
+    # -- FMU state: complete, not only the registered variables -----------------------------
+
+    def _get_fmu_state(self) -> dict[str, Any]:
+        return {
+            "time": self._time,
+            "invalid": self._invalid,
+            "initialized": self._initialized,
+            "values": dict(self._values),
+            "internal": self.internal_state(),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        try:
+            self._time = float(state["time"])
+            self._invalid = state["invalid"]
+            self._initialized = bool(state["initialized"])
+            self._values = dict(state["values"])
+            self.restore_internal_state(state["internal"])
+        except Exception as error:  # the FMI boundary: report, never raise (see class doc)
+            self.log_error(f"{self.modelName}: the FMU state could not be restored: {error}")
+
     # -- reporting ------------------------------------------------------------------------
 
     def log_error(self, message: str) -> None:
         self.log(message, Fmi2Status.error)
 
-    def log_warning(self, message: str) -> None:
-        self.log(message, Fmi2Status.warning)
-
-    def finite_values(self, names: tuple[str, ...] | list[str]) -> list[float]:
-        """Values of Real variables by name; ValueError naming the first non-finite one."""
-        values = []
+    def first_non_finite(self, names: tuple[str, ...]) -> str | None:
+        """'name = value' of the first of these Real variables that is not finite, else None."""
         for name in names:
-            value = float(self._values[name])
+            value = self._values[name]
             if not math.isfinite(value):
-                raise ValueError(f"{name} = {value!r} is not finite")
-            values.append(value)
-        return values
+                return f"{name} = {value!r}"
+        return None

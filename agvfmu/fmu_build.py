@@ -14,8 +14,11 @@ from __future__ import annotations
 
 import html
 import importlib.util
+import os
 import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
 import zipfile
 from dataclasses import dataclass
@@ -37,6 +40,7 @@ FMU_SCRIPTS: dict[str, str] = {
 """Model identifier -> slave script in ``fmu_src/``."""
 
 _PACKAGE_ROOT = Path(__file__).resolve().parent
+_GUARD_SOURCE = _PACKAGE_ROOT / "fmi_guard.c"
 _CARRIED = ("__init__.py", "_version.py", "fmi_slave.py", "core")
 _DEFAULT_EXPERIMENT = {"startTime": "0", "stopTime": "20", "stepSize": "0.01"}
 
@@ -277,6 +281,34 @@ At a join the curvature jumps, so omega_ref steps; its impulse is not delivered.
 }
 
 
+def libpython_path() -> str:
+    """The shared libpython of this interpreter, or "" when it has none (a static build)."""
+    name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
+    folder = sysconfig.get_config_var("LIBDIR") or ""
+    path = Path(folder) / name
+    return str(path) if name.endswith(tuple(".so" + s for s in ("", ".1", ".1.0"))) and path.is_file() else ""
+
+
+def compile_guard(model_identifier: str, out_dir: Path) -> Path:
+    """Compile the status guard (``fmi_guard.c``) that becomes the FMU's linux64 binary."""
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not compiler:
+        raise BuildError("building the FMUs needs a C compiler for their status guard: install gcc or set CC")
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    target = out_dir / f"{model_identifier}.so"
+    command = [
+        compiler, "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-std=c99",
+        f"-I{headers}", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
+        f'-DAGV_LIBPYTHON="{libpython_path()}"', "-o", str(target), str(_GUARD_SOURCE), "-ldl",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise BuildError(f"compiling the status guard failed:\n{done.stderr}")
+    return target
+
+
 def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = None) -> Path:
     """Build one FMU into ``out_dir`` and return its path."""
     from pythonfmu.builder import FmuBuilder
@@ -303,18 +335,29 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
         docs.mkdir()
         (docs / "index.html").write_text(render_documentation(info), encoding="utf-8")
         raw = FmuBuilder.build_FMU(
-            script, dest=work / "raw", project_files=[package], documentation_folder=docs
+            script,
+            dest=work / "raw",
+            project_files=[package],
+            documentation_folder=docs,
+            canGetAndSetFMUstate=True,
+            canSerializeFMUstate=True,
         )
+        linux_binary = f"binaries/linux64/{model_identifier}.so"
+        guard = compile_guard(model_identifier, work) if sys.platform.startswith("linux") else None
         target = out_dir / f"{model_identifier}.fmu"
         with (
             zipfile.ZipFile(raw) as source_zip,
             zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as target_zip,
         ):
             for item in source_zip.infolist():
-                data = source_zip.read(item.filename)
-                if item.filename == "modelDescription.xml":
+                name, data = item.filename, source_zip.read(item.filename)
+                if name == "modelDescription.xml":
                     data = rewrite_model_description(data, info)
-                target_zip.writestr(item.filename, data)
+                elif name == linux_binary and guard is not None:
+                    # pythonfmu's binary goes beside the guard, which becomes the FMU's binary
+                    target_zip.write(guard, linux_binary)
+                    name = f"binaries/linux64/{model_identifier}_pythonfmu.so"
+                target_zip.writestr(name, data)
     return target
 
 

@@ -111,18 +111,21 @@ class AGVPlant(AgvSlave):
             self._plant = DiffDrivePlant(*(self.value(k) for k in POSE), vehicle, options)
         return self._plant
 
-    def exit_initialization_mode(self):
-        try:
-            self._model()
-        except ValueError as error:
-            self.log_error(f"AGVPlant: invalid parameter: {error}")
-            raise
+    def configure(self):
+        self._plant = None
+        self._model()
 
-    def do_step(self, current_time, step_size):
-        left, right = self.value("omega_left"), self.value("omega_right")
-        try:
-            self._model().step(current_time, step_size, left, right)
-        except ValueError as error:
-            self.log_error(f"AGVPlant: step at t = {current_time!r} refused: {error}")
-            return False
-        return True
+    def advance(self, current_time, step_size):
+        bad = self.first_non_finite(("omega_left", "omega_right"))
+        if bad is not None:
+            return f"input {bad} is not finite: the step was not taken"
+        self._model().step(current_time, step_size, self.value("omega_left"), self.value("omega_right"))
+        return None
+
+    def internal_state(self):
+        return None if self._invalid is not None else self._model().get_state()
+
+    def restore_internal_state(self, state):
+        self._plant = None
+        if state is not None:
+            self._model().set_state(state)

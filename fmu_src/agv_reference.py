@@ -42,7 +42,6 @@ class AGVReference(AgvSlave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self._reference = None
-        self._time = 0.0
         self._sample = None
         for name, declared_type, start, description in (
             ("x_ref0", "Position", 0.0, "Start position x of the reference"),
@@ -109,17 +108,17 @@ class AGVReference(AgvSlave):
         return self._sample
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._time = start_time
+        super().setup_experiment(start_time, stop_time, tolerance)
         self._sample = None
 
-    def exit_initialization_mode(self):
-        try:
-            self._model()
-        except ValueError as error:
-            self.log_error(f"AGVReference: invalid parameter: {error}")
-            raise
+    def configure(self):
+        self._reference = None
+        self._model()
 
-    def do_step(self, current_time, step_size):
-        self._time = current_time + step_size
+    def advance(self, current_time, step_size):
+        self._sample = None  # the time moves on to current_time + step_size
+        return None
+
+    def restore_internal_state(self, state):
+        self._reference = None
         self._sample = None
-        return True

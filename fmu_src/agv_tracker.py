@@ -7,7 +7,7 @@ communication point are set, the outputs read at that same point are the command
 
 from pythonfmu import DefaultExperiment
 
-from agvfmu.core import Gains, ReferenceSample, Vehicle, track
+from agvfmu.core import Gains, ReferenceSample, TrackerOutput, Vehicle, track
 from agvfmu.fmi_slave import AgvSlave, VariableSpec
 
 REFERENCE_INPUTS = (
@@ -57,8 +57,17 @@ OUTPUTS = {
 }
 
 
+STOPPED = TrackerOutput(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
 class AGVTracker(AgvSlave):
-    """Backstepping trajectory tracker for a differential-drive AGV (agvfmu)."""
+    """Backstepping trajectory tracker for a differential-drive AGV (agvfmu).
+
+    A non-finite input gives zero wheel speeds (and zero commands and errors) for as long as
+    it lasts; the step is reported with fmi2Discard and a log line naming the input.
+    """
+
+    discard_advances_time = True  # stateless: the zero command was applied for the step
 
     description = (
         "Backstepping, Lyapunov-based time-varying feedback law for differential-drive AGVs: "
@@ -70,6 +79,7 @@ class AGVTracker(AgvSlave):
         super().__init__(**kwargs)
         self._output = None
         self._config = None
+        self._bad_input = None
         for name, declared_type, description in REFERENCE_INPUTS + POSE_INPUTS:
             self.declare(VariableSpec(name, "Real", "input", description, declared_type, 0.0))
         gains = (
@@ -148,17 +158,26 @@ class AGVTracker(AgvSlave):
     def _evaluate(self):
         if self._output is None:
             gains, vehicle = self._configuration()
-            x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = (self.value(n) for n in INPUTS)
-            reference = ReferenceSample(x_r, y_r, th_r, v_r, w_r, dv_r, dw_r)
-            self._output = track(reference, x, y, th, gains, vehicle)
+            self._bad_input = self.first_non_finite(INPUTS)
+            if self._bad_input is not None:
+                self._output = STOPPED
+            else:
+                x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = (self.value(n) for n in INPUTS)
+                reference = ReferenceSample(x_r, y_r, th_r, v_r, w_r, dv_r, dw_r)
+                self._output = track(reference, x, y, th, gains, vehicle)
         return self._output
 
-    def exit_initialization_mode(self):
-        try:
-            self._configuration()
-        except ValueError as error:
-            self.log_error(f"AGVTracker: invalid parameter: {error}")
-            raise
+    def configure(self):
+        self._config = None
+        self._output = None
+        self._configuration()
 
-    def do_step(self, current_time, step_size):
-        return True
+    def advance(self, current_time, step_size):
+        self._evaluate()
+        if self._bad_input is not None:
+            return f"input {self._bad_input} is not finite: zero wheel speeds were commanded"
+        return None
+
+    def restore_internal_state(self, state):
+        self._output = None
+        self._config = None
