@@ -38,26 +38,30 @@ def _seconds(value: float) -> str:
 def build(
     out: Path = typer.Option(None, "--out", help="Folder for the .fmu files [default: build/]."),
 ) -> None:
-    """Build AGVTracker.fmu, AGVPlant.fmu and AGVReference.fmu."""
-    from .fmu_build import build_fmus
-
-    folder = out or default_build_dir()
+    """Build AGVTracker.fmu, AGVPlant.fmu, AGVReference.fmu and the SSP package of the loop."""
     try:
-        for name, path in build_fmus(folder).items():
-            console.print(f"built {name}: {path}")
+        _build_all(out or default_build_dir())
     except AgvfmuError as error:
         raise _fail(str(error)) from None
 
 
+def _build_all(folder: Path) -> None:
+    from .fmu_build import build_fmus
+    from .ssp import SYSTEM_NAME, pack_ssp
+
+    for name, path in build_fmus(folder).items():
+        console.print(f"built {name}: {path}")
+    console.print(f"built {SYSTEM_NAME}: {pack_ssp(folder, folder / f'{SYSTEM_NAME}.ssp')}")
+
+
 def _ensure_fmus(fmu_dir: Path | None) -> Path:
     from .cosim import FMU_NAMES
-    from .fmu_build import build_fmus
 
     folder = fmu_dir or default_build_dir()
     missing = [n for n in FMU_NAMES if not (folder / f"{n}.fmu").is_file()]
     if missing and fmu_dir is None:
         console.print(f"building the FMUs into {folder} (missing: {', '.join(missing)})")
-        build_fmus(folder)
+        _build_all(folder)
     elif missing:
         raise AgvfmuError(f"{folder} lacks {', '.join(m + '.fmu' for m in missing)}")
     return folder
@@ -71,16 +75,27 @@ def _run_scenario(
     stop: float | None,
     in_process: bool,
     plot: bool,
+    ssp: Path | None = None,
 ):  # type: ignore[no-untyped-def]
     from .scenarios import load_scenario
     from .simulation import simulate
 
-    scenario = load_scenario(name)
-    if in_process:
+    if ssp is not None:
+        import tempfile
+
+        from .cosim import cosimulate
+        from .ssp import read_ssp_scenario
+
+        with tempfile.TemporaryDirectory(prefix="agvfmu_ssp_") as unzipped:
+            scenario, fmus = read_ssp_scenario(ssp, name, Path(unzipped))
+            result = cosimulate(scenario, step=step, stop_time=stop, fmus=fmus)
+    elif in_process:
+        scenario = load_scenario(name)
         result = simulate(scenario, step=step, stop_time=stop)
     else:
         from .cosim import cosimulate
 
+        scenario = load_scenario(name)
         result = cosimulate(scenario, _ensure_fmus(fmu_dir), step=step, stop_time=stop)
     csv_path = result.to_csv(out / f"{scenario.name}.csv")
     console.print(f"wrote {csv_path}")
@@ -103,11 +118,14 @@ def simulate(
         None, "--fmu-dir", help="Folder of the three FMUs [default: build/, built if missing]."
     ),
     in_process: bool = typer.Option(False, "--in-process", help="Run the loop in-process, without the FMUs."),
+    ssp: Path | None = typer.Option(
+        None, "--ssp", help="Run the FMUs and the parameter set SCENARIO of this SSP package."
+    ),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Write the PNG figure."),
 ) -> None:
     """Co-simulate one scenario through the FMUs; write its CSV and figure."""
     try:
-        spec, result = _run_scenario(scenario, out, fmu_dir, step, stop, in_process, plot)
+        spec, result = _run_scenario(scenario, out, fmu_dir, step, stop, in_process, plot, ssp)
     except (AgvfmuError, ValueError) as error:
         raise _fail(str(error)) from None
     _print_table([(spec, result.metrics())])
@@ -163,12 +181,9 @@ def paper(
     ),
 ) -> None:
     """The main job: build the FMUs, co-simulate the paper's experiments, print the table."""
-    from .fmu_build import build_fmus
-
     folder = fmu_dir or default_build_dir()
     try:
-        for name, path in build_fmus(folder).items():
-            console.print(f"built {name}: {path}")
+        _build_all(folder)
         names = PAPER_SCENARIOS + (EXTRA_SCENARIOS if extras else ())
         rows = []
         for name in names:
@@ -196,3 +211,4 @@ def main() -> None:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+from . import cli_mavlink  # noqa: E402,F401  (registers gateway and simrover)

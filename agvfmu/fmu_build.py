@@ -173,22 +173,41 @@ def _model_structure(specs: tuple[VariableSpec, ...], index: dict[str, int]) -> 
 
 
 _HOST_NOTES = """
-<h2>Running outside Python (Modelica and Simulink-style tools, C hosts)</h2>
-<p>This FMU is built with pythonfmu: its binary embeds a CPython interpreter and runs the slave
-class found in <code>resources/</code>. The FMU carries the parts of agvfmu it needs
-(<code>agvfmu.core</code>, <code>agvfmu.fmi_slave</code>) and pythonfmu's Python part, and it
-needs only the Python standard library (no numpy, no agvfmu installed).</p>
-<p>A host that is not itself Python must provide the interpreter:</p>
+<h2>Statuses and faults</h2>
 <ul>
-<li><code>LD_PRELOAD=/path/to/libpython3.X.so.1.0</code> (Linux; the binary resolves the
-Python C API from the process), the shared library of a CPython 3.10 or newer;</li>
-<li><code>PYTHONHOME=/path/to/python/prefix</code> of that same Python, so the standard
-library is found;</li>
+<li>An invalid parameter (a gain &lt;= 0, a wheel radius or track width &lt;= 0, a negative
+limit, a bad route) makes <code>fmi2ExitInitializationMode</code> return fmi2Error, with a
+log message naming the parameter; no step is taken with it.</li>
+<li>A step size &lt;= 0, or a communication point other than the FMU's time: fmi2Error and a
+log message.</li>
+<li>A NaN or infinite input: fmi2Discard from <code>fmi2DoStep</code> and a log message naming
+the input. AGVTracker then outputs zero wheel speeds for that step and recovers on the next;
+AGVPlant does not move (the step can be retried).</li>
+<li>Fixed parameters cannot be changed after initialization (fmi2Error).</li>
+<li><code>canGetAndSetFMUstate</code> and <code>canSerializeFMUstate</code>: the state is
+complete (wheel speeds, dead-time queue, noise generator, time).</li>
+</ul>
+<h2>Running outside Python (Modelica and Simulink-style tools, C hosts)</h2>
+<p>This FMU is built with pythonfmu: it runs the slave class found in <code>resources/</code> in
+an embedded CPython. It carries the parts of agvfmu it needs (<code>agvfmu.core</code>,
+<code>agvfmu.fmi_slave</code>) and pythonfmu's Python part, and it needs only the Python
+standard library (no numpy, no agvfmu installed).</p>
+<p>The FMU's linux64 binary is agvfmu's status guard, which forwards every call to pythonfmu's
+binary beside it (<code>binaries/linux64/MODEL_pythonfmu.so</code>) and maps logged errors to
+fmi2Error. A host that is not itself Python must provide the interpreter:</p>
+<ul>
+<li><code>PYTHONHOME=/path/to/python/prefix</code> of a CPython 3.10 or newer, so the standard
+library is found (required);</li>
+<li>libpython in the process: the guard loads it itself, from <code>AGVFMU_LIBPYTHON</code> if
+set, else from the path it was built against ({libpython}); or preload it with
+<code>LD_PRELOAD=/path/to/libpython3.X.so.1.0</code>;</li>
 <li><code>PYTHONPATH</code> is not needed: <code>resources/</code> is put on
 <code>sys.path</code> by the FMU itself.</li>
 </ul>
-<p>Built and tested with CPython {python} on linux64 (pythonfmu also ships win64).
-An installed agvfmu of another version, on the host's <code>sys.path</code>, is imported in
+<p>Built and tested with CPython {python} on linux64, in fmpy and in a C host (dlopen,
+fmi2Instantiate with callbacks, fmi2DoStep loop, fmi2Terminate, fmi2FreeInstance).
+The win64 binary is pythonfmu's own, without the guard: there a Python failure is fmi2Fatal.
+An installed agvfmu of another version on the host's <code>sys.path</code> is imported in
 preference to the carried copy: keep them the same or leave agvfmu uninstalled there.</p>
 """
 
@@ -221,7 +240,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px}}<
 </table>
 <h2>Equations</h2>
 <pre>{html.escape(_EQUATIONS[info.model_name])}</pre>
-{_HOST_NOTES.format(python=python)}
+{_HOST_NOTES.format(python=python, libpython=html.escape(libpython_path() or "none"))}
 <p>agvfmu {__version__}</p>
 </body></html>
 """
