@@ -38,10 +38,11 @@ def test_simulate_writes_the_csv_and_the_figure(fmu_dir, tmp_path):
     assert "paper-circle" in done.stdout
 
 
-def test_build_writes_three_fmus(tmp_path):
+def test_build_writes_three_fmus_and_the_ssp_package(tmp_path):
     done = _run("build", "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
+        "AGVClosedLoop.ssp",
         "AGVPlant.fmu",
         "AGVReference.fmu",
         "AGVTracker.fmu",
