@@ -212,3 +212,4 @@ def main() -> None:
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
 from . import cli_mavlink  # noqa: E402,F401  (registers gateway and simrover)
+from . import cli_perf as _cli_perf  # noqa: E402,F401  (registers bench and tune)
