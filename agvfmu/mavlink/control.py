@@ -1,0 +1,114 @@
+"""The law as the gateway evaluates it: in-process (agvfmu.core) or through AGVTracker.fmu.
+
+Both take a reference sample and a pose in the tracker's frame and return the core's
+:class:`~agvfmu.core.TrackerOutput`; neither re-implements anything. :func:`body_setpoint`
+turns that output into the (v, omega) the vehicle is asked for.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from ..core import ReferenceSample, TrackerOutput, Vehicle, body_velocity, track
+from ..cosim import FMUInstance
+from ..scenarios import Scenario
+from .frames import Pose
+
+__all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint"]
+
+TRACKER_INPUTS = (
+    "x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref", "x", "y", "theta",
+)  # fmt: skip
+TRACKER_OUTPUTS = ("omega_left", "omega_right", "v_cmd", "omega_cmd", "x_e", "y_e", "theta_e")
+
+
+class Law(Protocol):
+    """One tracker evaluation: reference and pose in, the core's tracker output out."""
+
+    def __call__(self, reference: ReferenceSample, pose: Pose) -> TrackerOutput: ...
+
+    def close(self) -> None: ...
+
+
+class InProcessLaw:
+    """:func:`agvfmu.core.track` with the scenario's gains and tracker geometry."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.gains = scenario.gains()
+        self.vehicle = scenario.tracker_vehicle()
+
+    def __call__(self, reference: ReferenceSample, pose: Pose) -> TrackerOutput:
+        return track(reference, pose.x, pose.y, pose.theta, self.gains, self.vehicle)
+
+    def close(self) -> None:
+        pass
+
+
+class FMULaw:
+    """AGVTracker.fmu through fmpy: its 10 inputs set by name, its outputs read by name.
+
+    The instance is set up with the scenario's tracker parameters. Each evaluation sets the
+    inputs and reads the outputs at the same communication point (the tracker has direct
+    feedthrough and no state, so it is never stepped).
+    """
+
+    def __init__(self, path: Path, scenario: Scenario) -> None:
+        self.vehicle = scenario.tracker_vehicle()
+        self.instance = FMUInstance(Path(path))
+        try:
+            self.instance.setup(dict(scenario.tracker))
+            self._inputs = self.instance.refs(TRACKER_INPUTS)
+            self._outputs = self.instance.refs(TRACKER_OUTPUTS)
+            self._saturated = self.instance.refs(("saturated",))
+        except BaseException:
+            self.instance.close()
+            raise
+        fmu = self.instance.fmu
+        self._set, self._get, self._get_bool = fmu.setReal, fmu.getReal, fmu.getBoolean
+
+    def __call__(self, reference: ReferenceSample, pose: Pose) -> TrackerOutput:
+        self._set(self._inputs, [*reference, pose.x, pose.y, pose.theta])
+        left, right, v_cmd, omega_cmd, x_e, y_e, theta_e = self._get(self._outputs)
+        saturated = bool(self._get_bool(self._saturated)[0])
+        return TrackerOutput(left, right, v_cmd, omega_cmd, x_e, y_e, theta_e, saturated)
+
+    def close(self) -> None:
+        self.instance.close()
+
+
+@dataclass(frozen=True)
+class Limits:
+    """The vehicle's limits on what it is asked for: speed m/s and yaw rate rad/s (0 = none)."""
+
+    speed_max: float = 0.0
+    yaw_rate_max: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed_max", "yaw_rate_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"Limits.{name} must be >= 0 (0 = no limit), got {value!r}")
+
+
+def body_setpoint(output: TrackerOutput, vehicle: Vehicle, limits: Limits) -> tuple[float, float, bool]:
+    """Forward speed v (m/s) and yaw rate omega (rad/s, CCW) to ask of the vehicle.
+
+    The body velocity of the tracker's applied wheel speeds (so its wheel-speed limit acts),
+    then scaled by one factor so that neither of the vehicle's limits is exceeded: the
+    commanded curvature is kept, as the core's wheel-speed limit keeps it.
+
+    Returns
+    -------
+    (v, omega, limited)
+        ``limited`` is true when the vehicle's limits scaled the command.
+    """
+    v, omega = body_velocity(output.omega_left, output.omega_right, vehicle)
+    scale = 1.0
+    if limits.speed_max > 0.0 and abs(v) > limits.speed_max:
+        scale = limits.speed_max / abs(v)
+    if limits.yaw_rate_max > 0.0 and abs(omega) * scale > limits.yaw_rate_max:
+        scale = limits.yaw_rate_max / abs(omega)
+    return v * scale, omega * scale, scale < 1.0

@@ -1,0 +1,412 @@
+"""A MAVLink endpoint that behaves like ArduPilot Rover in GUIDED mode (DESIGN section 8).
+
+For tests, demos and users without a vehicle. The vehicle is the core's
+:class:`~agvfmu.core.DiffDrivePlant` (skid steering is differential drive): a velocity and
+yaw-rate setpoint becomes wheel speeds through :func:`~agvfmu.core.wheel_speeds`, and the
+plant's dead time, wheel lag and acceleration limit give the response §8 measured. Poses go
+out in NED through :mod:`.frames`, the same module the gateway converts them back with.
+
+What it does as ArduPilot does: HEARTBEAT at 1 Hz (ground rover, ArduPilot, custom modes);
+arming refused with a STATUSTEXT until "ready" (a configurable delay; no pose before that,
+as there is no EKF origin); SET_MODE and MAV_CMD_DO_SET_MODE; MAV_CMD_SET_MESSAGE_INTERVAL
+acknowledged, DENIED above a maximum rate, streams at 1 Hz by default; LOCAL_POSITION_NED
+and ATTITUDE sent in the same tick with the same ``time_boot_ms``; PARAM_REQUEST_READ of
+WP_SPEED answered and the speed capped at it; SET_POSITION_TARGET_LOCAL_NED acted on only
+with the acceleration-ignore bits, in GUIDED and armed, never acknowledged; the 3 s setpoint
+timeout with its STATUSTEXT and braking.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from ..core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds
+from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
+from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
+from .link import Link, mavlink
+
+__all__ = ["SimRoverOptions", "SimRover", "SetpointRecord", "MotionRecord"]
+
+log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
+
+_STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE)
+_NOT_READY = "PreArm: EKF3 waiting for GPS config data"
+_IGNORED_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_LOCAL_FRD)
+
+
+@dataclass(frozen=True)
+class SimRoverOptions:
+    """How the simulated rover behaves; the defaults are DESIGN section 8's magnitudes.
+
+    Attributes
+    ----------
+    ready_delay : float
+        s from start until arming is allowed and poses are sent (ArduPilot: 30-40 s).
+    max_message_rate : float
+        Hz; a SET_MESSAGE_INTERVAL asking for more is DENIED (ArduPilot: 50 Hz is denied,
+        40 Hz accepted).
+    wp_speed : float
+        WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ.
+    setpoint_timeout : float
+        s without a setpoint after which the rover brakes and says so.
+    dead_time, wheel_lag : float
+        s, the plant's dead time and first-order wheel lag.
+    accel_max : float
+        m/s^2, the vehicle's acceleration limit (each wheel's, as wheel_accel_max).
+    physics_rate : float
+        Hz of the simulation loop (streams are sent on its ticks).
+    north, east, yaw : float
+        Start pose in NED: m, m, rad (yaw clockwise from north).
+    wheel_radius, track_width : float
+        m.
+    system_id, component_id : int
+        The rover's MAVLink ids.
+    """
+
+    ready_delay: float = 5.0
+    max_message_rate: float = 40.0
+    wp_speed: float = 2.0
+    setpoint_timeout: float = 3.0
+    dead_time: float = 0.25
+    wheel_lag: float = 0.1
+    accel_max: float = 1.0
+    physics_rate: float = 100.0
+    north: float = 0.0
+    east: float = 0.0
+    yaw: float = 0.0
+    wheel_radius: float = 0.1
+    track_width: float = 0.5
+    system_id: int = 1
+    component_id: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("ready_delay", "wp_speed", "setpoint_timeout", "dead_time", "wheel_lag", "accel_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"SimRoverOptions.{name} must be >= 0, got {value!r}")
+        for name in ("max_message_rate", "physics_rate"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"SimRoverOptions.{name} must be > 0, got {value!r}")
+
+
+class SetpointRecord(NamedTuple):
+    """A SET_POSITION_TARGET_LOCAL_NED as the rover received it (monotonic time, s)."""
+
+    time: float
+    vx: float
+    yaw_rate: float
+    type_mask: int
+    acted_on: bool
+
+
+class MotionRecord(NamedTuple):
+    """The rover's true state at one physics tick: monotonic time, pose (tracker frame), speeds."""
+
+    time: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    mode: int
+    armed: bool
+
+
+@dataclass
+class _Stream:
+    interval: float  # s; 0 = off
+    last_slot: int = -1
+
+
+@dataclass
+class _Faults:
+    """Test and demo switches: stop sending poses or heartbeats."""
+
+    pose: bool = True
+    heartbeat: bool = True
+
+
+class SimRover:
+    """The simulated ArduPilot Rover on a MAVLink link.
+
+    Parameters
+    ----------
+    url : str
+        Where to listen or send (``tcpin:127.0.0.1:5760``, ``udpout:127.0.0.1:14550``, ...).
+    options : SimRoverOptions
+    signing_key : bytes, optional
+        With a key, outgoing messages are signed and (``require_signing``) unsigned or wrongly
+        signed incoming ones ignored.
+
+    Notes
+    -----
+    :meth:`run` owns the link; the other public methods may be called from other threads.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        options: SimRoverOptions | None = None,
+        signing_key: bytes | None = None,
+        require_signing: bool = True,
+    ) -> None:
+        self.options = options or SimRoverOptions()
+        o = self.options
+        self.link = Link(url, o.system_id, o.component_id, signing_key, require_signing)
+        self.vehicle = Vehicle(o.wheel_radius, o.track_width)
+        start = pose_from_ned(o.north, o.east, o.yaw)
+        plant_options = PlantOptions(
+            dead_time=o.dead_time, wheel_lag=o.wheel_lag, wheel_accel_max=o.accel_max / o.wheel_radius
+        )
+        self.plant = DiffDrivePlant(start.x, start.y, start.theta, self.vehicle, plant_options)
+        self.mode = MANUAL
+        self.armed = False
+        self.setpoints: list[SetpointRecord] = []
+        self.motion: list[MotionRecord] = []
+        self.statustexts: list[str] = []
+        self.pose_sent: list[float] = []  # monotonic times of the pose messages sent
+        self._target = (0.0, 0.0)  # v m/s, omega rad/s (CCW)
+        self._last_setpoint: float | None = None
+        self._timed_out = False
+        self._streams = {msg_id: _Stream(1.0) for msg_id in _STREAMED}
+        self._faults = _Faults()
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._boot = time.monotonic()
+
+    # -- controls for tests and demos (thread-safe) ---------------------------------------
+
+    def stop(self) -> None:
+        """Make :meth:`run` return at its next tick."""
+        self._stop.set()
+
+    def set_mode(self, mode: int) -> None:
+        """Switch mode as the vehicle itself (a pilot, a failsafe) would."""
+        with self._lock:
+            self._apply_mode(mode)
+
+    def send_poses(self, on: bool) -> None:
+        """Stop (False) or resume (True) sending LOCAL_POSITION_NED and ATTITUDE."""
+        self._faults.pose = on
+
+    def send_heartbeats(self, on: bool) -> None:
+        """Stop (False) or resume (True) sending HEARTBEAT."""
+        self._faults.heartbeat = on
+
+    @property
+    def ready(self) -> bool:
+        return time.monotonic() - self._boot >= self.options.ready_delay
+
+    @property
+    def state(self) -> tuple[int, bool]:
+        """(mode, armed)."""
+        return self.mode, self.armed
+
+    # -- the loop -------------------------------------------------------------------------
+
+    def run(self, duration: float | None = None) -> None:
+        """Simulate in real time until :meth:`stop` or for ``duration`` s; closes the link."""
+        h = 1.0 / self.options.physics_rate
+        start = time.monotonic()
+        k = 0
+        try:
+            while not self._stop.is_set():
+                t = start + k * h
+                if duration is not None and t - start >= duration:
+                    break
+                self._receive_until(t + h)
+                with self._lock:
+                    self._tick(t, h, k)
+                k += 1
+                behind = int((time.monotonic() - start) / h) - k
+                if behind > 10:  # a stall (debugger, overloaded host): skip, do not race
+                    log.warning("simrover fell %d ticks behind; skipping them", behind)
+                    k += behind
+        finally:
+            self.link.close()
+
+    def _receive_until(self, deadline: float) -> None:
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return
+            if not self.link.wait(remaining):
+                continue
+            messages = self.link.receive()
+            if not messages and self.link.drop_closed_peer():
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                return
+            with self._lock:
+                for msg in messages:
+                    self._handle(msg)
+
+    def _tick(self, t: float, h: float, k: int) -> None:
+        o = self.options
+        if self.mode == GUIDED and self.armed and self._last_setpoint is not None:
+            if not self._timed_out and t - self._last_setpoint > o.setpoint_timeout:
+                self._timed_out = True
+                self._target = (0.0, 0.0)
+                self._statustext(mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
+        v, omega = self._target if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
+        v = max(-o.wp_speed, min(o.wp_speed, v))
+        left, right = wheel_speeds(v, omega, self.vehicle)
+        self.plant.step(t - self._boot, h, left, right)
+        x, y, theta = self.plant.measured_pose
+        speed, yaw_rate = self.plant.velocity
+        self.motion.append(MotionRecord(t + h, x, y, theta, speed, yaw_rate, self.mode, self.armed))
+        now_s = t + h - self._boot
+        if self._faults.heartbeat and (k == 0 or _slot(now_s, 1.0) != _slot(now_s - h, 1.0)):
+            self._heartbeat()
+        if self._faults.pose and self.ready:
+            due = []
+            for msg_id, stream in self._streams.items():
+                if stream.interval > 0 and _slot(now_s, stream.interval) > stream.last_slot:
+                    stream.last_slot = _slot(now_s, stream.interval)
+                    due.append(msg_id)
+            if due:
+                self._send_pose(due, int(now_s * 1000.0), x, y, theta, speed, yaw_rate)
+
+    # -- outgoing ---------------------------------------------------------------------
+
+    def _heartbeat(self) -> None:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        self.link.send(
+            self.link.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status
+            )
+        )
+
+    def _send_pose(
+        self, due: list[int], time_boot_ms: int, x: float, y: float, theta: float, v: float, omega: float
+    ) -> None:
+        ned = ned_from_pose(x, y, theta)
+        mav = self.link.mav
+        self.pose_sent.append(time.monotonic())
+        if mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in due:
+            vn, ve = ned_velocity(v, theta)
+            self.link.send(mav.local_position_ned_encode(time_boot_ms, ned.north, ned.east, 0.0, vn, ve, 0.0))
+        if mavlink.MAVLINK_MSG_ID_ATTITUDE in due:
+            yawspeed = yawspeed_from_omega(omega)
+            self.link.send(mav.attitude_encode(time_boot_ms, 0.0, 0.0, ned.yaw, 0.0, 0.0, yawspeed))
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self.statustexts.append(text)
+        log.info("simrover: %s", text)
+        self.link.send(self.link.mav.statustext_encode(severity, text.encode("ascii")[:50]))
+
+    def _ack(self, command: int, result: int, msg: Any) -> None:
+        self.link.send(
+            self.link.mav.command_ack_encode(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    # -- incoming ---------------------------------------------------------------------
+
+    def _for_me(self, msg: Any) -> bool:
+        target = getattr(msg, "target_system", 0)
+        return target in (0, self.options.system_id)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED" and self._for_me(msg):
+            self._setpoint(msg)
+        elif kind == "COMMAND_LONG" and self._for_me(msg):
+            self._command(msg)
+        elif kind == "SET_MODE" and self._for_me(msg):
+            if msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and msg.custom_mode in MODE_NAMES:
+                self._apply_mode(msg.custom_mode)
+                self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED, msg)
+            else:
+                self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_FAILED, msg)
+        elif kind == "PARAM_REQUEST_READ" and self._for_me(msg):
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            if name == "WP_SPEED":
+                self.link.send(
+                    self.link.mav.param_value_encode(
+                        b"WP_SPEED", self.options.wp_speed, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+                    )
+                )
+
+    def _apply_mode(self, mode: int) -> None:
+        if mode != self.mode:
+            log.info("simrover: mode %s -> %s", mode_name(self.mode), mode_name(mode))
+        self.mode = mode
+        if mode != GUIDED:
+            self._target = (0.0, 0.0)
+            self._last_setpoint = None
+
+    def _command(self, msg: Any) -> None:
+        cmd = msg.command
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), msg.param2
+            if msg_id not in self._streams:
+                self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
+            elif interval_us < 0:
+                self._streams[msg_id].interval = 0.0
+                self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
+            elif interval_us == 0:
+                self._streams[msg_id].interval = 1.0
+                self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
+            elif 1e6 / interval_us > self.options.max_message_rate * (1.0 + 1e-9):
+                self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
+            else:
+                self._streams[msg_id].interval = interval_us * 1e-6
+                self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
+        elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            mode = int(msg.param2)
+            if int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and mode in MODE_NAMES:
+                self._apply_mode(mode)
+                self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
+            else:
+                self._ack(cmd, mavlink.MAV_RESULT_FAILED, msg)
+        elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 == 1.0:
+                if not self.ready:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, _NOT_READY)
+                    self._ack(cmd, mavlink.MAV_RESULT_FAILED, msg)
+                    return
+                self.armed = True
+                self._statustext(mavlink.MAV_SEVERITY_INFO, "Throttle armed")
+            else:
+                self.armed = False
+                self._target = (0.0, 0.0)
+                self._statustext(mavlink.MAV_SEVERITY_INFO, "Throttle disarmed")
+            self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
+        else:
+            self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED, msg)
+
+    def _setpoint(self, msg: Any) -> None:
+        now = time.monotonic()
+        mask = msg.type_mask
+        acting = self.mode == GUIDED and self.armed
+        usable = (
+            msg.coordinate_frame not in _IGNORED_FRAMES
+            and not mask & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
+            and not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        )
+        if (mask & ACCEL_IGNORE) != ACCEL_IGNORE:
+            if acting:
+                self._statustext(mavlink.MAV_SEVERITY_WARNING, "set ACC_IGNORE in mask")
+            usable = False
+        acted = acting and usable
+        self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted))
+        if acted:
+            self._target = (msg.vx, omega_from_yaw_rate(msg.yaw_rate))
+            self._last_setpoint = now
+            self._timed_out = False
+
+
+def _slot(t: float, interval: float) -> int:
+    """Index of the interval-long slot t falls in (streams and heartbeat are counted on it)."""
+    return math.floor(t / interval + 1e-9)

@@ -1,0 +1,131 @@
+"""End to end over loopback TCP: the simulated rover (dead time, lag, acceleration limit of
+DESIGN §8) in a thread, the ``agvfmu gateway`` command in a subprocess, as a user runs them.
+
+Gains: the paper's (k3 = 25, k4 = 5) destabilise a vehicle with 0.25 s dead time; these runs
+use gains given in a scenario file through ``--gains``, as the tuner delivers them.
+"""
+
+import csv
+import math
+import time
+
+import numpy as np
+import pytest
+
+from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
+from agvfmu.mavlink.ardupilot import GUIDED, VELOCITY_YAW_RATE_MASK
+from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
+from agvfmu.mavlink.simrover import SimRoverOptions
+
+FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
+ROVER = SimRoverOptions(
+    ready_delay=1.0, dead_time=0.25, wheel_lag=0.1, accel_max=1.0, north=3.0, east=-2.0, yaw=0.7
+)
+
+
+def write_gains(path):
+    g = FIELD_GAINS
+    path.write_text(f'name = "field"\n[tracker]\nk1 = {g.k1}\nk2 = {g.k2}\nk3 = {g.k3}\nk4 = {g.k4}\n')
+    return path
+
+
+def read_log(path):
+    with path.open() as stream:
+        rows = list(csv.DictReader(stream))
+    numeric = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "state"}
+    numeric["state"] = np.array([r["state"] for r in rows])
+    return numeric
+
+
+def check_commands_are_the_law(log, vehicle=Vehicle(0.1, 0.5)):
+    """Every tracking row's command is agvfmu.core.track of its reference and pose."""
+    tracking = np.flatnonzero(log["state"] == "tracking")
+    assert tracking.size > 0
+    for i in tracking:
+        ref = ReferenceSample(
+            *(
+                log[k][i]
+                for k in ("x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref")
+            )
+        )
+        out = track(ref, log["x"][i], log["y"][i], log["theta"][i], FIELD_GAINS, vehicle)
+        v, omega = body_velocity(out.omega_left, out.omega_right, vehicle)
+        np.testing.assert_allclose(
+            [out.x_e, out.y_e, out.theta_e], [log["x_e"][i], log["y_e"][i], log["theta_e"][i]], atol=1e-12
+        )
+        np.testing.assert_allclose([log["v_sp"][i], log["yaw_rate_sp"][i]], [v, -omega], atol=1e-9)
+
+
+def run_e2e(tmp_path, trajectory, duration):
+    port = free_port()
+    log_path = tmp_path / "gateway.csv"
+    with rover_thread(f"tcpin:{LOOPBACK}:{port}", ROVER) as rover:
+        args = [
+            "--connect",
+            f"tcp:{LOOPBACK}:{port}",
+            "--trajectory",
+            trajectory,
+            "--duration",
+            str(duration),
+            "--arm",
+            "--gains",
+            str(write_gains(tmp_path / "gains.toml")),
+            "--log",
+            str(log_path),
+        ]
+        with gateway_process(args) as gateway:
+            out, err = gateway.communicate(timeout=duration + 40)
+        assert gateway.returncode == 0, out + err
+        time.sleep(1.5)  # the vehicle brakes on the gateway's final stop
+    return rover, read_log(log_path), summary_of(out), err
+
+
+@pytest.mark.parametrize(
+    "trajectory, duration, settle, bound",
+    [("paper-circle", 18.0, 10.0, 0.02), ("warehouse-route", 24.0, 8.0, 0.12)],
+)
+def test_gateway_drives_the_simulated_rover_along_the_reference(
+    tmp_path, trajectory, duration, settle, bound
+):
+    rover, log, summary, err = run_e2e(tmp_path, trajectory, duration)
+    assert summary["engaged"] and summary["reason"] == f"tracked {duration:g} s"
+    assert summary["pose_rate"] == 25.0  # asked for at the control rate and accepted
+    assert summary["speed_max"] == pytest.approx(ROVER.wp_speed)  # WP_SPEED read from the vehicle
+    assert "vehicle says: Throttle armed" in err
+
+    tracking = log["state"] == "tracking"
+    t = log["time"][tracking]
+    error = np.hypot(log["x_e"], log["y_e"])[tracking]
+    # it starts with exactly the scenario's initial tracking error (placed relative to the vehicle)
+    from agvfmu.core import tracking_error
+    from agvfmu.scenarios import load_scenario
+
+    s = load_scenario(trajectory)
+    r0 = s.make_reference().sample(0.0)
+    e0 = tracking_error(s.plant["x0"], s.plant["y0"], s.plant["theta0"], r0.x, r0.y, r0.theta)
+    assert log["x_e"][tracking][0] == pytest.approx(e0.x_e, abs=0.01)
+    assert log["y_e"][tracking][0] == pytest.approx(e0.y_e, abs=0.01)
+    # the reference's clock is the monotonic clock of the poses' arrival while tracking
+    pose_time = (log["wall_time"] - log["pose_age"])[tracking]
+    np.testing.assert_allclose(t - t[0], pose_time - pose_time[0], atol=1e-6)
+    after = error[t > settle]
+    print(
+        f"{trajectory}: max position error after {settle:g} s: {after.max() * 100:.2f} cm "
+        f"(rms {np.sqrt(np.mean(after**2)) * 100:.2f} cm), max |theta_e| {np.abs(log['theta_e'][tracking][t > settle]).max():.3f} rad"
+    )
+    assert after.max() < bound
+    check_commands_are_the_law(log)
+
+    # what the rover received: velocity + yaw-rate setpoints it acted on, then the final stop
+    acted = [s for s in rover.setpoints if s.acted_on]
+    assert len(acted) >= 0.9 * tracking.sum()
+    assert all(s.type_mask == VELOCITY_YAW_RATE_MASK for s in rover.setpoints)
+    assert rover.setpoints[-1].vx == 0.0 and rover.setpoints[-1].yaw_rate == 0.0
+    assert rover.state == (GUIDED, True)
+    assert abs(rover.motion[-1].v) < 0.01 and abs(rover.motion[-1].omega) < 0.01  # it stopped
+    # the rover's true pose, in the tracker frame, is what the gateway logged (NED round trip)
+    motion_t = np.array([m.time for m in rover.motion])
+    for i in np.flatnonzero(tracking)[::50]:
+        m = rover.motion[int(np.searchsorted(motion_t, log["wall_time"][i] - log["pose_age"][i])) - 1]
+        assert math.hypot(m.x - log["x"][i], m.y - log["y"][i]) < 1e-5
+        assert abs(math.remainder(m.theta - log["theta"][i], math.tau)) < 1e-5
