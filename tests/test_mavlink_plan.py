@@ -1,0 +1,102 @@
+"""Trajectory specs, placement relative to the vehicle, the gains file, and bad input on the CLI."""
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+from agvfmu.core import ConstantCurvature, Route, tracking_error
+from agvfmu.errors import ScenarioError
+from agvfmu.mavlink.frames import Pose
+from agvfmu.mavlink.loopback import free_port
+from agvfmu.mavlink.plan import make_plan, place_reference
+
+
+def test_inline_specs_make_the_core_references():
+    line = make_plan("line v=0.4").reference()
+    assert isinstance(line, ConstantCurvature) and (line.v, line.omega) == (0.4, 0.0)
+    arc = make_plan("arc v=0.5 omega=0.25").reference()
+    assert isinstance(arc, ConstantCurvature) and (arc.v, arc.omega) == (0.5, 0.25)
+    assert make_plan("arc v=0.5 radius=-2").reference().omega == -0.25
+    route = make_plan("route v=0.5 ramp=2: line 4; arc 1 90; line 2").reference()
+    assert isinstance(route, Route) and route.cruise_speed == 0.5 and route.ramp_time == 2.0
+    assert route.length == pytest.approx(6.0 + math.pi / 2)
+    assert make_plan("ROUTE: line 3").reference().cruise_speed == 0.5
+
+
+@pytest.mark.parametrize(
+    "spec, words",
+    [
+        ("line speed=3", "'speed=3' is not an option"),
+        ("arc v=fast", "v= needs a number"),
+        ("arc omega=1 radius=2", "not both"),
+        ("route v=0.5", "needs segments"),
+        ("route: line 4; turn 3", "expected 'line LENGTH'"),
+        ("line: line 4", "only 'route'"),
+        ("no-such-scenario", "no scenario"),
+        ("", "empty"),
+    ],
+)
+def test_bad_specs_say_why(spec, words):
+    with pytest.raises(ScenarioError, match=words):
+        make_plan(spec)
+
+
+def test_placement_keeps_the_scenario_initial_tracking_error():
+    plan = make_plan("paper-circle")
+    vehicle = Pose(12.0, -3.0, -2.5)
+    placed = place_reference(plan.reference(), plan.start_pose, vehicle, 0.0)
+    r0 = plan.reference().sample(0.0)
+    s = plan.start_pose
+    expected = tracking_error(s.x, s.y, s.theta, r0.x, r0.y, r0.theta)
+    p0 = placed.sample(0.0)
+    got = tracking_error(vehicle.x, vehicle.y, vehicle.theta, p0.x, p0.y, p0.theta)
+    assert got == pytest.approx(expected, abs=1e-12)
+    # and the motion is rigid: later samples keep their distances to the start
+    for t in (3.0, 10.0):
+        a, b = plan.reference().sample(t), placed.sample(t)
+        assert math.hypot(a.x - s.x, a.y - s.y) == pytest.approx(math.hypot(b.x - vehicle.x, b.y - vehicle.y))
+
+
+def test_gains_file_is_a_scenario_file(tmp_path):
+    path = tmp_path / "tuned.toml"
+    path.write_text(
+        'name = "tuned"\n[tracker]\nk1 = 0.7\nk2 = 1.1\nk3 = 3.0\nk4 = 2.0\nwheel_speed_max = 9.0\n'
+    )
+    plan = make_plan("paper-circle", path)
+    assert (plan.gains().k1, plan.gains().k4, plan.scenario.tracker["wheel_speed_max"]) == (0.7, 2.0, 9.0)
+    assert plan.scenario.reference["v_ref0"] == 0.2  # the trajectory is still the circle
+    path.write_text('name = "bad"\n[tracker]\nk1 = -1\n')
+    with pytest.raises(ScenarioError, match="k1"):
+        make_plan("paper-circle", path)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["gateway", "--connect", "udpin:127.0.0.1:9", "--trajectory", "arc v=x"], "v= needs a number"),
+        (
+            ["gateway", "--connect", "udpin:127.0.0.1:9", "--trajectory", "line", "--rate", "0"],
+            "rate must be > 0",
+        ),
+        (["gateway", "--connect", "nosuchscheme:1:2:3", "--trajectory", "line"], "cannot open"),
+        (["simrover", "--connect", "udpin:127.0.0.1:9", "--dead-time", "-1"], "dead_time must be >= 0"),
+        (
+            [
+                "gateway",
+                "--connect",
+                f"udpin:127.0.0.1:{free_port()}",
+                "--trajectory",
+                "line",
+                "--connect-timeout",
+                "1",
+            ],
+            "no HEARTBEAT from a vehicle",
+        ),
+    ],
+)
+def test_cli_bad_input_exits_nonzero_with_one_line(args, words):
+    done = subprocess.run([sys.executable, "-m", "agvfmu", *args], capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0
+    assert words in done.stderr and "Traceback" not in done.stderr
