@@ -1,0 +1,94 @@
+"""MAVLink 2 signing over loopback UDP, with the FMU computing the commands.
+
+The rover sends to the gateway's UDP port (as ArduPilot's simulator sends to a ground station);
+a third party on the same host sends an unsigned SET_MODE and forged poses, unsigned and signed
+with a wrong key. With signing required both ends ignore and count them; signed traffic works.
+"""
+
+import csv
+import os
+import time
+
+import numpy as np
+from pymavlink import mavutil
+
+from agvfmu.mavlink.ardupilot import GUIDED, HOLD
+from agvfmu.mavlink.link import load_signing_key, mavlink
+from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
+from agvfmu.mavlink.simrover import SimRoverOptions
+
+ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
+
+
+def wait_for(predicate, timeout):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def third_party(port, key=None, system=1, component=1):
+    link = mavutil.mavlink_connection(
+        f"udpout:{LOOPBACK}:{port}", source_system=system, source_component=component
+    )
+    if key is not None:
+        link.setup_signing(key, sign_outgoing=True)
+    return link
+
+
+def test_signing_required_ignores_third_parties_and_signed_traffic_works(tmp_path, fmu_dir):
+    key_file = tmp_path / "key"
+    key_file.write_text(os.urandom(32).hex() + "\n")
+    key = load_signing_key(key_file)
+    wrong = bytes(32)
+    gains = tmp_path / "gains.toml"
+    gains.write_text('name = "field"\n[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n')
+    log_path = tmp_path / "gateway.csv"
+    port = free_port()
+    args = ["--connect", f"udpin:{LOOPBACK}:{port}", "--trajectory", "line v=0.3", "--duration", "9",
+            "--arm", "--gains", str(gains), "--log", str(log_path), "--signing-key", str(key_file),
+            "--fmu", str(fmu_dir / "AGVTracker.fmu")]  # fmt: skip
+    with gateway_process(args) as gateway:
+        time.sleep(1.0)  # the gateway binds its port
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", ROVER, signing_key=key) as rover:
+            assert wait_for(lambda: rover.setpoints and rover.setpoints[-1].acted_on, 20.0), "never engaged"
+            rover_port = rover.link.connection.port.getsockname()[1]
+            # an unsigned SET_MODE and one signed with a wrong key, to the rover
+            for sender in (third_party(rover_port, system=255, component=190),
+                           third_party(rover_port, wrong, system=255, component=190)):  # fmt: skip
+                for _ in range(5):
+                    sender.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, HOLD)
+                    sender.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, HOLD, 0, 0, 0, 0, 0)
+                    time.sleep(0.05)
+                sender.close()
+            # forged poses 50 m away, as if from the vehicle (system 1, component 1), to the gateway
+            forged = 0
+            for sender in (third_party(port), third_party(port, wrong)):
+                for k in range(50):
+                    stamp = 10_000_000 + 40 * k
+                    sender.mav.local_position_ned_send(stamp, 50.0, 50.0, 0.0, 0.0, 0.0, 0.0)
+                    sender.mav.attitude_send(stamp, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0)
+                    forged += 2
+                    time.sleep(0.01)
+                sender.close()
+            assert rover.state == (GUIDED, True)  # the SET_MODEs were ignored
+            out, err = gateway.communicate(timeout=40)
+            rover_counters = rover.link.counters
+    assert gateway.returncode == 0, out + err
+    summary = summary_of(out)
+    assert summary["reason"] == "tracked 9 s"
+    assert summary["unsigned_rejected"] >= forged // 2 and summary["bad_signature"] >= forged // 2
+    assert rover_counters.unsigned_rejected >= 10 and rover_counters.bad_signature >= 10
+    assert not any(
+        r.vx != 0 and r.acted_on is False for r in rover.setpoints if r.time < rover.setpoints[-1].time - 1
+    )
+    with log_path.open() as stream:
+        rows = [r for r in csv.DictReader(stream) if r["state"] == "tracking"]
+    x = np.array([float(r["x"]) for r in rows])
+    y = np.array([float(r["y"]) for r in rows])
+    assert np.all(np.hypot(x, y) < 5.0)  # no forged pose reached the law
+    assert np.all(np.abs([float(r["v_sp"]) for r in rows]) <= 0.6)
+    error = np.hypot([float(r["x_e"]) for r in rows], [float(r["y_e"]) for r in rows])
+    assert error[-50:].max() < 0.02
