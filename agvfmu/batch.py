@@ -224,38 +224,46 @@ class _ReferenceTable:
 
 
 def _wheel_response(
-    w: np.ndarray, target: np.ndarray, dt: np.ndarray, lag: np.ndarray, accel: np.ndarray
+    w: np.ndarray,
+    target: np.ndarray,
+    dt: np.ndarray,
+    lag: np.ndarray,
+    accel: np.ndarray,
+    some_lag: bool = True,
+    some_accel: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Wheel speed after dt and its mean over dt: the model of the scalar plant, over arrays.
 
     The same cases as ``agvfmu.core.plant._wheel_response``, chosen per run with
-    ``np.where``; runs with neither a lag nor a limit jump to their target.
+    ``np.where``; runs with neither a lag nor a limit jump to their target. ``some_lag`` and
+    ``some_accel`` false say that no run has a lag or a limit, so that case is skipped.
     """
     safe_dt = np.where(dt > 0.0, dt, 1.0)
-    safe_lag = np.where(lag > 0.0, lag, 1.0)
-    # lag (and a limit on top of it)
-    decay = np.exp(-dt / safe_lag)
-    lag_new = target + (w - target) * decay
-    lag_mean = target + (w - target) * lag / safe_dt * (1.0 - decay)
-    step = accel * dt
-    clipped = (accel > 0.0) & (np.abs(lag_new - w) > step)
-    clip_new = w + np.copysign(step, lag_new - w)
-    lag_new, lag_mean = (
-        np.where(clipped, clip_new, lag_new),
-        np.where(clipped, 0.5 * (w + clip_new), lag_mean),
-    )
-    # acceleration limit alone
-    gap = target - w
-    reach = np.abs(gap) / np.where(accel > 0.0, accel, 1.0)
-    ramping = reach >= dt
-    ramp_new = w + np.copysign(step, gap)
-    acc_new = np.where(ramping, ramp_new, target)
-    acc_mean = np.where(
-        ramping, 0.5 * (w + ramp_new), (0.5 * (w + target) * reach + target * (dt - reach)) / safe_dt
-    )
     has_lag, has_accel = lag > 0.0, accel > 0.0
-    new = np.where(has_lag, lag_new, np.where(has_accel, acc_new, target))
-    mean = np.where(has_lag, lag_mean, np.where(has_accel, acc_mean, target))
+    step = accel * dt
+    new, mean = target, target
+    if some_accel:  # acceleration limit alone
+        gap = target - w
+        reach = np.abs(gap) / np.where(has_accel, accel, 1.0)
+        ramping = reach >= dt
+        ramp_new = w + np.copysign(step, gap)
+        acc_new = np.where(ramping, ramp_new, target)
+        acc_mean = np.where(
+            ramping, 0.5 * (w + ramp_new), (0.5 * (w + target) * reach + target * (dt - reach)) / safe_dt
+        )
+        new, mean = np.where(has_accel, acc_new, new), np.where(has_accel, acc_mean, mean)
+    if some_lag:  # lag (and a limit on top of it)
+        decay = np.exp(-dt / np.where(has_lag, lag, 1.0))
+        lag_new = target + (w - target) * decay
+        lag_mean = target + (w - target) * lag / safe_dt * (1.0 - decay)
+        if some_accel:
+            clipped = has_accel & (np.abs(lag_new - w) > step)
+            clip_new = w + np.copysign(step, lag_new - w)
+            lag_new, lag_mean = (
+                np.where(clipped, clip_new, lag_new),
+                np.where(clipped, 0.5 * (w + clip_new), lag_mean),
+            )
+        new, mean = np.where(has_lag, lag_new, new), np.where(has_lag, lag_mean, mean)
     return new, mean
 
 
@@ -282,6 +290,7 @@ class BatchPlant:
         self.limit, self.lag, self.accel = o["wheel_speed_max"], o["wheel_lag"], o["wheel_accel_max"]
         self.dead_time, self.internal_step = o["dead_time"], o["internal_step"]
         self.dynamics = (self.lag > 0.0) | (self.accel > 0.0)
+        self.some_lag, self.some_accel = bool(np.any(self.lag > 0.0)), bool(np.any(self.accel > 0.0))
         self.ideal = not (np.any(self.dynamics) or np.any(self.dead_time > 0.0))
         left, right = wheel_speeds(o["v0"], o["omega0"], self.vehicle)
         self.wheels = (left, right)
@@ -353,22 +362,21 @@ class BatchPlant:
         self._sample_noise()
 
     def _advance(self, dt: np.ndarray, mask: np.ndarray | None) -> None:
-        target_left, target_right = self._target()
+        target = np.stack(self._target())
         substeps = np.where(self.dynamics, np.maximum(1.0, np.ceil(dt / self.internal_step - 1e-9)), 1.0)
         if mask is not None:
             substeps = np.where(mask, substeps, 0.0)
         sub = dt / np.maximum(substeps, 1.0)
-        left, right = self.wheels
+        every_run = int(np.min(substeps))  # substeps all runs take: no mask needed for them
+        wheels = np.stack(self.wheels)  # (2, N): left and right at once
         for i in range(int(np.max(substeps))):
-            acting = None if (mask is None and i == 0) else substeps > i
-            new_left, mean_left = _wheel_response(left, target_left, sub, self.lag, self.accel)
-            new_right, mean_right = _wheel_response(right, target_right, sub, self.lag, self.accel)
-            self._move(mean_left, mean_right, sub, acting)
-            if acting is None:
-                left, right = new_left, new_right
-            else:
-                left, right = np.where(acting, new_left, left), np.where(acting, new_right, right)
-        self.wheels = (left, right)
+            acting = None if i < every_run else substeps > i
+            new, mean = _wheel_response(
+                wheels, target, sub, self.lag, self.accel, self.some_lag, self.some_accel
+            )
+            self._move(mean[0], mean[1], sub, acting)
+            wheels = new if acting is None else np.where(acting, new, wheels)
+        self.wheels = (wheels[0], wheels[1])
 
     def _move(self, left: np.ndarray, right: np.ndarray, dt: np.ndarray, mask: np.ndarray | None) -> None:
         v, omega = body_velocity(left, right, self.vehicle)

@@ -271,6 +271,8 @@ class GainReport:
     diverged: int
     iae: float
     effort: float
+    tracking_cost: float
+    diverged_without_limit: int
 
     @property
     def within_limit(self) -> bool:
@@ -311,6 +313,14 @@ def gain_report(scenario: Scenario, gains: Sequence[float], options: TuningOptio
     )
     result = simulate_batch(runs, _step(scenario, options), _stop(scenario, options))
     costs = run_costs(result, options)
+    tracking = result.iae_x + result.iae_y + result.iae_theta + options.effort_weight * result.effort
+    # the same family with the scenario's own tracker limit (0 = none) instead of the tuning's
+    own = float(scenario.tracker["wheel_speed_max"])
+    unlimited = simulate_batch(
+        dataclasses.replace(runs, tracker=runs.tracker._replace(wheel_speed_max=np.full(runs.size, own))),
+        _step(scenario, options),
+        _stop(scenario, options),
+    )
     return GainReport(
         gains=tuple(float(g) for g in gains),  # type: ignore[arg-type]
         cost=float(costs.mean()),
@@ -324,6 +334,8 @@ def gain_report(scenario: Scenario, gains: Sequence[float], options: TuningOptio
         diverged=int(np.count_nonzero(result.diverged)),
         iae=float(np.mean(result.iae_x + result.iae_y + result.iae_theta)),
         effort=float(np.mean(result.effort)),
+        tracking_cost=float(np.mean(np.where(result.diverged, np.inf, tracking))),
+        diverged_without_limit=int(np.count_nonzero(unlimited.diverged)),
     )
 
 
@@ -472,6 +484,12 @@ def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
 {_HEADER}
 {row("scenario's (paper's)", base)}
 {row("tuned", tuned)}
+
+Without the limit terms (mean of IAE + {o.effort_weight:g} * effort): {base.tracking_cost:.4f} for the
+scenario's gains, {tuned.tracking_cost:.4f} tuned. With the scenario's own tracker limit
+(`wheel_speed_max = {result.scenario.tracker["wheel_speed_max"]}`, 0 = none) instead of
+{result.wheel_limit} rad/s, {base.diverged_without_limit} of {len(base.run_costs)} runs diverge
+with the scenario's gains and {tuned.diverged_without_limit} of {len(tuned.run_costs)} with the tuned gains.
 
 ![{name} tuning]({files["plot"]})
 
