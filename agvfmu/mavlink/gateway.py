@@ -247,6 +247,7 @@ class Gateway:
         self._start = start
         self._grid0 = start
         self._served = -1
+        self._last_tick = -math.inf
         heartbeats = 0
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -272,6 +273,10 @@ class Gateway:
                 slot = math.floor((now - self._grid0) * c.rate)
                 if self._fresh and slot > self._served:
                     self._tick(now, slot, True)
+                elif self._fresh and now - self._last_tick >= 0.75 * c.period:
+                    # the pose stream's phase has slid against the slots: put poses mid-slot again
+                    self._grid0 = self._pose_time - 0.5 * c.period
+                    self._tick(now, math.floor((now - self._grid0) * c.rate), True)
                 elif slot > self._served + 1:
                     self._tick(now, slot - 1, False)
         except BaseException as error:
@@ -451,6 +456,7 @@ class Gateway:
         c = self.config
         self._served = slot
         self._fresh = False
+        self._last_tick = now
         self._result.ticks += 1
         cause = self._stop_cause(now)
         sample: ReferenceSample | None = None
