@@ -37,21 +37,33 @@ def _seconds(value: float) -> str:
 @app.command()
 def build(
     out: Path = typer.Option(None, "--out", help="Folder for the .fmu files [default: build/]."),
+    native: bool = typer.Option(
+        False, "--native", help="Also build AGVTrackerNative (C, FMI 2.0 and 3.0) and its SSP package."
+    ),
 ) -> None:
     """Build AGVTracker.fmu, AGVPlant.fmu, AGVReference.fmu and the SSP package of the loop."""
     try:
-        _build_all(out or default_build_dir())
+        _build_all(out or default_build_dir(), native)
     except AgvfmuError as error:
         raise _fail(str(error)) from None
 
 
-def _build_all(folder: Path) -> None:
+def _build_all(folder: Path, native: bool = False) -> None:
     from .fmu_build import build_fmus
     from .ssp import SYSTEM_NAME, pack_ssp
 
     for name, path in build_fmus(folder).items():
         console.print(f"built {name}: {path}")
     console.print(f"built {SYSTEM_NAME}: {pack_ssp(folder, folder / f'{SYSTEM_NAME}.ssp')}")
+    if native:
+        from .native.build import build_native
+
+        for version, path in build_native(folder).items():
+            console.print(f"built AGVTrackerNative (FMI {version}): {path}")
+        ssp = pack_ssp(
+            folder, folder / f"{SYSTEM_NAME}Native.ssp", tracker=path.parent / "AGVTrackerNative.fmu"
+        )
+        console.print(f"built {SYSTEM_NAME}Native: {ssp}")
 
 
 def _ensure_fmus(fmu_dir: Path | None) -> Path:
@@ -76,6 +88,7 @@ def _run_scenario(
     in_process: bool,
     plot: bool,
     ssp: Path | None = None,
+    tracker: Path | None = None,
 ):  # type: ignore[no-untyped-def]
     from .scenarios import load_scenario
     from .simulation import simulate
@@ -88,6 +101,8 @@ def _run_scenario(
 
         with tempfile.TemporaryDirectory(prefix="agvfmu_ssp_") as unzipped:
             scenario, fmus = read_ssp_scenario(ssp, name, Path(unzipped))
+            if tracker is not None:
+                fmus["AGVTracker"] = tracker
             result = cosimulate(scenario, step=step, stop_time=stop, fmus=fmus)
     elif in_process:
         scenario = load_scenario(name)
@@ -96,7 +111,8 @@ def _run_scenario(
         from .cosim import cosimulate
 
         scenario = load_scenario(name)
-        result = cosimulate(scenario, _ensure_fmus(fmu_dir), step=step, stop_time=stop)
+        fmus = {"AGVTracker": tracker} if tracker is not None else None
+        result = cosimulate(scenario, _ensure_fmus(fmu_dir), step=step, stop_time=stop, fmus=fmus)
     csv_path = result.to_csv(out / f"{scenario.name}.csv")
     console.print(f"wrote {csv_path}")
     if plot:
@@ -121,11 +137,14 @@ def simulate(
     ssp: Path | None = typer.Option(
         None, "--ssp", help="Run the FMUs and the parameter set SCENARIO of this SSP package."
     ),
+    tracker: Path | None = typer.Option(
+        None, "--tracker", help="Another tracker FMU in AGVTracker's place (e.g. build/AGVTrackerNative.fmu)."
+    ),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Write the PNG figure."),
 ) -> None:
     """Co-simulate one scenario through the FMUs; write its CSV and figure."""
     try:
-        spec, result = _run_scenario(scenario, out, fmu_dir, step, stop, in_process, plot, ssp)
+        spec, result = _run_scenario(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker)
     except (AgvfmuError, ValueError) as error:
         raise _fail(str(error)) from None
     _print_table([(spec, result.metrics())])

@@ -32,6 +32,7 @@ from fmpy.fmi2 import (
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
 )
+from fmpy.fmi3 import FMU3Slave
 
 from .errors import CoSimulationError, UnknownVariableError
 from .paths import default_build_dir
@@ -46,6 +47,15 @@ log.addHandler(logging.NullHandler())
 FMU_NAMES = ("AGVReference", "AGVTracker", "AGVPlant")
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _FATAL = 4
+# variable type (FMI 2.0 and 3.0) -> fmpy setter, conversion
+_SETTERS: dict[str, tuple[str, Any]] = {
+    "Real": ("setReal", float),
+    "Float64": ("setReal", float),
+    "Integer": ("setInteger", int),
+    "Int32": ("setInt32", int),
+    "Boolean": ("setBoolean", bool),
+    "String": ("setString", str),
+}
 
 REFERENCE_OUTPUTS = ("x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref")
 POSE_OUTPUTS = ("x", "y", "theta")
@@ -54,8 +64,57 @@ TRACKER_OUTPUTS = (
 )  # fmt: skip
 
 
+class _FMI3Slave(FMU3Slave):  # type: ignore[misc]
+    """An FMI 3.0 co-simulation FMU behind the FMI 2.0 names the master uses.
+
+    getReal/setReal are Float64, the logger is the FMI 2.0 one (adapted), doStep returns
+    nothing, and setupExperiment's start time goes to fmi3EnterInitializationMode.
+    """
+
+    def instantiate(self, visible: bool = False, callbacks: Any = None, loggingOn: bool = False) -> None:
+        logger = callbacks.logger if callbacks is not None else None
+        name = self.instanceName.encode()
+
+        def log_message(_env: Any, status: int, category: bytes, message: bytes) -> None:
+            if logger is not None:
+                logger(None, name, status, category, message)
+
+        super().instantiate(visible=visible, loggingOn=loggingOn, logMessage=log_message)
+
+    def setupExperiment(
+        self, tolerance: float | None = None, startTime: float = 0.0, stopTime: Any = None
+    ) -> None:
+        self._start_time = startTime
+
+    def enterInitializationMode(self) -> None:  # noqa: N802 - fmpy's names
+        super().enterInitializationMode(startTime=getattr(self, "_start_time", 0.0))
+
+    def getReal(self, vr: list[int]) -> list[float]:  # noqa: N802
+        return list(self.getFloat64(vr))
+
+    def setReal(self, vr: list[int], value: list[float]) -> None:  # noqa: N802
+        self.setFloat64(vr, value)
+
+    def doStep(self, t: float, h: float, noSetFMUStatePriorToCurrentPoint: bool = True) -> None:  # noqa: N802
+        super().doStep(t, h, noSetFMUStatePriorToCurrentPoint)
+
+    def getFMUstate(self) -> Any:  # noqa: N802
+        return self.getFMUState()
+
+    def setFMUstate(self, state: Any) -> None:  # noqa: N802
+        self.setFMUState(state)
+
+    def serializeFMUstate(self, state: Any) -> bytes:  # noqa: N802
+        return bytes(self.serializeFMUState(state))
+
+    def deSerializeFMUstate(self, data: bytes) -> Any:  # noqa: N802
+        return self.deserializeFMUState(data)
+
+
 class FMUInstance:
     """One co-simulation FMU instance, loaded through fmpy, with names resolved once.
+
+    FMI 2.0 and FMI 3.0 FMUs both work (an FMI 3.0 one behind the same calls).
 
     Use as a context manager: the instance is terminated (if initialized) and freed, and its
     extracted folder removed, however the block ends.
@@ -76,8 +135,9 @@ class FMUInstance:
         self._instantiated = False
         self._fatal = False
         self._callbacks = self._make_callbacks()
+        kind = _FMI3Slave if self.model_description.fmiVersion.startswith("3") else FMU2Slave
         try:
-            self.fmu = FMU2Slave(
+            self.fmu = kind(
                 guid=self.model_description.guid,
                 unzipDirectory=self._unzip,
                 modelIdentifier=self.model_description.coSimulation.modelIdentifier,
@@ -145,13 +205,10 @@ class FMUInstance:
         variable = self.variables[name]
         if variable.causality not in ("parameter", "input"):
             raise UnknownVariableError(f"{self.name}.{name} is not a parameter or an input")
-        setter = {
-            "Real": "setReal", "Integer": "setInteger", "Boolean": "setBoolean", "String": "setString",
-        }[variable.type]  # fmt: skip
-        if variable.type == "Integer" and value != int(value):
-            raise ValueError(f"{self.name}.{name} is an Integer, got {value!r}")
-        converted = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[variable.type](value)
-        self.call(setter, [variable.valueReference], [converted])
+        setter, convert = _SETTERS[variable.type]
+        if convert is int and value != int(value):
+            raise ValueError(f"{self.name}.{name} is an integer, got {value!r}")
+        self.call(setter, [variable.valueReference], [convert(value)])
 
     def refs(self, names: tuple[str, ...]) -> list[int]:
         """Value references of variables, looked up by name."""
@@ -222,8 +279,8 @@ class ClosedLoop:
             self.instances = tuple(
                 self._stack.enter_context(FMUInstance(self._paths[name])) for name in FMU_NAMES
             )
-            for instance in self.instances:
-                instance.setup(parameters[instance.model_description.modelName], self.t0)
+            for role, instance in zip(FMU_NAMES, self.instances, strict=True):
+                instance.setup(parameters[role], self.t0)
         except BaseException:
             self._stack.close()
             raise

@@ -61,6 +61,12 @@ typedef struct {
     int fatal;
 } Guard;
 
+/* unloading the guard unloads pythonfmu's binary too, as if the tool had loaded it alone */
+__attribute__((destructor)) static void unload_inner(void) {
+    if (inner.handle != NULL) dlclose(inner.handle);
+    inner.handle = NULL;
+}
+
 static void load_libpython(void) {
     const char *path;
     if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) return; /* the tool has it */

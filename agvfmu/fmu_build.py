@@ -55,7 +55,7 @@ class SlaveInfo:
     variables: tuple[VariableSpec, ...]
 
 
-def _load_slave(script: Path) -> SlaveInfo:
+def load_slave(script: Path) -> SlaveInfo:
     spec = importlib.util.spec_from_file_location(f"_agvfmu_build_{script.stem}", script)
     if spec is None or spec.loader is None:
         raise BuildError(f"cannot load slave script {script}")
@@ -212,7 +212,7 @@ preference to the carried copy: keep them the same or leave agvfmu uninstalled t
 """
 
 
-def render_documentation(info: SlaveInfo) -> str:
+def render_documentation(info: SlaveInfo, host_notes: str | None = None, equations: str | None = None) -> str:
     """documentation/index.html: what the FMU is, its variables with units, its equations."""
     rows = []
     for spec in info.variables:
@@ -239,14 +239,14 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px}}<
 {chr(10).join(rows)}
 </table>
 <h2>Equations</h2>
-<pre>{html.escape(_EQUATIONS[info.model_name])}</pre>
-{_HOST_NOTES.format(python=python, libpython=html.escape(libpython_path() or "none"))}
+<pre>{html.escape(equations or EQUATIONS[info.model_name])}</pre>
+{host_notes or _HOST_NOTES.format(python=python, libpython=html.escape(libpython_path() or "none"))}
 <p>agvfmu {__version__}</p>
 </body></html>
 """
 
 
-_EQUATIONS = {
+EQUATIONS = {
     "AGVTracker": """\
 Tracking error (robot frame):
   x_e     =  cos(theta) (x_ref - x) + sin(theta) (y_ref - y)
@@ -308,24 +308,31 @@ def libpython_path() -> str:
     return str(path) if name.endswith(tuple(".so" + s for s in ("", ".1", ".1.0"))) and path.is_file() else ""
 
 
-def compile_guard(model_identifier: str, out_dir: Path) -> Path:
-    """Compile the status guard (``fmi_guard.c``) that becomes the FMU's linux64 binary."""
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
-    if not compiler:
-        raise BuildError("building the FMUs needs a C compiler for their status guard: install gcc or set CC")
+def compile_c(source: Path, target: Path, flags: list[str], what: str, shared: bool = True) -> Path:
+    """Compile one C file with the system's C compiler and fmpy's FMI headers on the path.
+
+    ``CC`` chooses the compiler (default ``cc``, then ``gcc``); a failure is a BuildError that
+    says ``what`` was being built and what the compiler said.
+    """
     import fmpy
 
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not compiler:
+        raise BuildError(f"building {what} needs a C compiler: install gcc or set CC")
     headers = Path(fmpy.__file__).parent / "c-code"
-    target = out_dir / f"{model_identifier}.so"
-    command = [
-        compiler, "-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-std=c99",
-        f"-I{headers}", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
-        f'-DAGV_LIBPYTHON="{libpython_path()}"', "-o", str(target), str(_GUARD_SOURCE), "-ldl",
-    ]  # fmt: skip
+    command = [compiler, *(["-shared", "-fPIC"] if shared else []), "-O2", "-std=c99", "-Wall",
+               f"-I{headers}", *flags, "-o", str(target), str(source), "-ldl", "-lm"]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
-        raise BuildError(f"compiling the status guard failed:\n{done.stderr}")
+        raise BuildError(f"compiling {what} failed:\n{done.stderr}")
     return target
+
+
+def compile_guard(model_identifier: str, out_dir: Path) -> Path:
+    """Compile the status guard (``fmi_guard.c``) that becomes the FMU's linux64 binary."""
+    flags = ["-Wextra", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
+             f'-DAGV_LIBPYTHON="{libpython_path()}"']  # fmt: skip
+    return compile_c(_GUARD_SOURCE, out_dir / f"{model_identifier}.so", flags, "the FMUs' status guard")
 
 
 def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = None) -> Path:
@@ -336,7 +343,7 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
     script = source / FMU_SCRIPTS[model_identifier]
     if not script.is_file():
         raise BuildError(f"slave script {script} not found")
-    info = _load_slave(script)
+    info = load_slave(script)
     if info.model_name != model_identifier:
         raise BuildError(f"{script} defines {info.model_name}, expected {model_identifier}")
     out_dir.mkdir(parents=True, exist_ok=True)

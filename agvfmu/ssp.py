@@ -167,18 +167,29 @@ def write_ssp_sources(folder: Path | None = None) -> Path:
     return target
 
 
-def pack_ssp(fmu_dir: Path, out: Path, sources: Path | None = None) -> Path:
-    """Zip the package text of ``sources`` (default models/AGVClosedLoop) with the built FMUs."""
+def pack_ssp(fmu_dir: Path, out: Path, sources: Path | None = None, tracker: Path | None = None) -> Path:
+    """Zip the package text of ``sources`` (default models/AGVClosedLoop) with the built FMUs.
+
+    ``tracker`` puts another tracker FMU (the native one) in the tracker component's place.
+    """
     folder = sources or source_dir()
     if not (folder / "SystemStructure.ssd").is_file():
         raise ScenarioError(f"{folder} has no SystemStructure.ssd")
+    fmus = {model: fmu_dir / f"{model}.fmu" for model, _ in COMPONENTS.values()}
+    if tracker is not None:
+        fmus["AGVTracker"] = tracker
     out.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as package:
         for path in sorted(folder.rglob("*")):
-            if path.is_file():
+            if path.is_file() and path.name != "SystemStructure.ssd":
                 package.write(path, path.relative_to(folder).as_posix())
-        for model, _ in COMPONENTS.values():
-            package.write(fmu_dir / f"{model}.fmu", f"resources/{model}.fmu")
+        ssd = ET.fromstring((folder / "SystemStructure.ssd").read_text(encoding="utf-8"))
+        for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+            model = COMPONENTS[component.get("name", "")][0]
+            component.set("source", f"resources/{fmus[model].name}")
+        package.writestr("SystemStructure.ssd", _xml(ssd))
+        for path in fmus.values():
+            package.write(path, f"resources/{path.name}")
     return out
 
 

@@ -12,3 +12,24 @@ def fmu_dir(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("fmus")
     build_fmus(folder)
     return folder
+
+
+@pytest.fixture(scope="session")
+def native_dir(tmp_path_factory) -> Path:
+    from agvfmu.native.build import build_native
+
+    folder = tmp_path_factory.mktemp("native")
+    build_native(folder)
+    return folder
+
+
+@pytest.fixture(params=["pythonfmu", "native-fmi2", "native-fmi3"])
+def tracker_path(request, fmu_dir, native_dir) -> Path:
+    """Each tracker FMU: the pythonfmu one and the native C ones (FMI 2.0 and 3.0)."""
+    from agvfmu.native.build import FMU_FILES
+
+    return {
+        "pythonfmu": fmu_dir / "AGVTracker.fmu",
+        "native-fmi2": native_dir / FMU_FILES["2.0"],
+        "native-fmi3": native_dir / FMU_FILES["3.0"],
+    }[request.param]

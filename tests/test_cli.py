@@ -90,3 +90,26 @@ def test_bad_input_exits_non_zero_with_a_readable_message(tmp_path, fmu_dir):
     done = _run("simulate", str(bad), "--in-process", "--out", str(tmp_path), cwd=tmp_path)
     assert done.returncode == 1 and "Gains.k3 must be > 0" in done.stderr
     assert not list(Path(tmp_path).glob("bad.csv"))
+
+
+def test_build_native_adds_the_c_tracker_and_its_ssp_package(tmp_path):
+    done = _run("build", "--native", "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    names = {p.name for p in (tmp_path / "out").iterdir()}
+    assert {"AGVTrackerNative.fmu", "AGVTrackerNative-fmi3.fmu", "AGVClosedLoopNative.ssp"} <= names
+    done = _run(
+        "simulate",
+        "paper-linear",
+        "--stop",
+        "2",
+        "--no-plot",
+        "--fmu-dir",
+        str(tmp_path / "out"),
+        "--tracker",
+        str(tmp_path / "out" / "AGVTrackerNative-fmi3.fmu"),
+        "--out",
+        str(tmp_path),
+        cwd=tmp_path,
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "paper-linear.csv").is_file()

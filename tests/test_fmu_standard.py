@@ -30,8 +30,8 @@ def _rich_scenario():
 
 
 @pytest.mark.parametrize("serialize", [False, True])
-def test_loop_state_round_trip_is_bit_exact(fmu_dir, serialize):
-    with ClosedLoop(_rich_scenario(), fmu_dir) as loop:
+def test_loop_state_round_trip_is_bit_exact(fmu_dir, tracker_path, serialize):
+    with ClosedLoop(_rich_scenario(), fmu_dir, fmus={"AGVTracker": tracker_path}) as loop:
         loop.run(300)
         state = loop.get_state()
         if serialize:
@@ -171,9 +171,9 @@ TRACKER_OUTPUTS = ("omega_left", "omega_right", "v_cmd", "omega_cmd")
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 @pytest.mark.parametrize("index", [0, 4, 9])
-def test_non_finite_tracker_input_stops_the_wheels_and_discards_then_recovers(fmu_dir, bad, index):
+def test_non_finite_tracker_input_stops_the_wheels_and_discards_then_recovers(tracker_path, bad, index):
     values = [1.0, 0.0, math.pi / 2, 0.2, 0.2, 0.0, 0.0, 0.5, 0.3, 2 * math.pi / 3]
-    with FMUInstance(fmu_dir / "AGVTracker.fmu") as tracker:
+    with FMUInstance(tracker_path) as tracker:
         tracker.setup({})
         vr_in, vr_out = tracker.refs(TRACKER_INPUTS), tracker.refs(TRACKER_OUTPUTS)
         broken = list(values)
@@ -192,12 +192,9 @@ def test_non_finite_tracker_input_stops_the_wheels_and_discards_then_recovers(fm
             load_scenario("paper-circle").gains(),
             Vehicle(0.1, 0.5),
         )
-        assert tracker.fmu.getReal(vr_out) == [
-            expected.omega_left,
-            expected.omega_right,
-            expected.v_cmd,
-            expected.omega_cmd,
-        ]
+        assert tracker.fmu.getReal(vr_out) == pytest.approx(
+            [expected.omega_left, expected.omega_right, expected.v_cmd, expected.omega_cmd], rel=1e-12
+        )
 
 
 def test_non_finite_wheel_input_is_a_discard_and_the_plant_does_not_move(fmu_dir):
@@ -238,17 +235,17 @@ def test_invalid_parameter_is_an_error_at_exit_initialization_naming_it(fmu_dir,
         assert step.value.status == ERROR
 
 
-def test_fixed_parameters_cannot_change_after_initialization(fmu_dir):
-    with FMUInstance(fmu_dir / "AGVTracker.fmu") as tracker:
+def test_fixed_parameters_cannot_change_after_initialization(tracker_path):
+    with FMUInstance(tracker_path) as tracker:
         tracker.setup({})
         with pytest.raises(Exception, match=r"setReal failed \(error\)"):
             tracker.set_value("k1", 9.0)
         assert any("parameter k1 is fixed" in m for m in tracker.messages)
 
 
-def test_saturated_is_true_exactly_when_the_limit_acted(fmu_dir):
+def test_saturated_is_true_exactly_when_the_limit_acted(fmu_dir, tracker_path):
     scenario = load_scenario("paper-circle").replace(tracker={"wheel_speed_max": 15.0})
-    with ClosedLoop(scenario, fmu_dir) as loop:
+    with ClosedLoop(scenario, fmu_dir, fmus={"AGVTracker": tracker_path}) as loop:
         rows, saturated = loop.run(400)
     free = scenario.replace(tracker={"wheel_speed_max": 0.0})
     gains, vehicle = free.gains(), free.tracker_vehicle()
@@ -259,9 +256,9 @@ def test_saturated_is_true_exactly_when_the_limit_acted(fmu_dir):
         assert flag == (peak > 15.0)
         left, right = row[14], row[15]
         if flag:
-            assert max(abs(left), abs(right)) == pytest.approx(15.0)
+            assert max(abs(left), abs(right)) == pytest.approx(15.0, rel=1e-12)
             assert left * unlimited.omega_right == pytest.approx(right * unlimited.omega_left)
         else:
-            assert (left, right) == (unlimited.omega_left, unlimited.omega_right)
+            assert (left, right) == pytest.approx((unlimited.omega_left, unlimited.omega_right), rel=1e-12)
     assert 0 < sum(saturated) < len(saturated)
     np.testing.assert_allclose(np.array(rows), simulate(scenario, stop_time=4.0).data, atol=1e-9)

@@ -8,6 +8,7 @@ a form that stays exact and well conditioned as the turn goes to zero.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 from .params import Vehicle
@@ -16,6 +17,7 @@ __all__ = [
     "wheel_speeds",
     "body_velocity",
     "saturate_wheel_speeds",
+    "saturation_equations",
     "sinc",
     "arc_displacement",
 ]
@@ -35,6 +37,29 @@ def body_velocity(omega_left: Any, omega_right: Any, vehicle: Vehicle) -> tuple[
     return 0.5 * r * (omega_right + omega_left), r * (omega_right - omega_left) / vehicle.track_width
 
 
+def saturation_equations(
+    omega_left: Any,
+    omega_right: Any,
+    limit: Any,
+    absolute: Callable[[Any], Any],
+    maximum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> tuple[Any, Any, Any]:
+    """The wheel-speed limit, written once over the operations it is handed.
+
+    ``select(condition, a, b)`` is a if condition else b (element-wise for arrays, a Piecewise
+    symbolically); the native tracker's C is generated from this function.
+    """
+    peak = maximum(absolute(omega_left), absolute(omega_right))
+    saturated = (limit > 0.0) & (peak > limit)
+    scale = select(saturated, limit / select(saturated, peak, 1.0), 1.0)
+    return omega_left * scale, omega_right * scale, saturated
+
+
+def _select(condition: Any, a: Any, b: Any) -> Any:
+    return a if condition else b
+
+
 def saturate_wheel_speeds(omega_left: Any, omega_right: Any, limit: Any) -> tuple[Any, Any, Any]:
     """Scale both wheel speeds by one factor so neither exceeds ``limit`` (rad/s).
 
@@ -49,15 +74,8 @@ def saturate_wheel_speeds(omega_left: Any, omega_right: Any, limit: Any) -> tupl
     if hasattr(omega_left, "__array__") or hasattr(limit, "__array__"):
         import numpy as np
 
-        peak = np.maximum(np.abs(omega_left), np.abs(omega_right))
-        saturated = (limit > 0.0) & (peak > limit)
-        scale = np.where(saturated, limit / np.where(saturated, peak, 1.0), 1.0)
-        return omega_left * scale, omega_right * scale, saturated
-    peak = max(abs(omega_left), abs(omega_right))
-    if limit > 0.0 and peak > limit:
-        scale = limit / peak
-        return omega_left * scale, omega_right * scale, True
-    return omega_left, omega_right, False
+        return saturation_equations(omega_left, omega_right, limit, np.abs, np.maximum, np.where)
+    return saturation_equations(omega_left, omega_right, limit, abs, max, _select)
 
 
 def sinc(x: Any) -> Any:

@@ -23,6 +23,7 @@ __all__ = [
     "TrackerOutput",
     "tracking_error",
     "law_equations",
+    "error_equations",
     "backstepping_command",
     "lyapunov",
     "lyapunov_rate",
@@ -104,12 +105,18 @@ def tracking_error(x: Any, y: Any, theta: Any, x_r: Any, y_r: Any, theta_r: Any)
         Headings are wrapped before use, so ``theta + 2 pi n`` gives the same error.
     """
     sin, cos, _ = _elementary(x, y, theta, x_r, y_r, theta_r)
-    heading = wrap_angle(theta)
-    dx = x_r - x
-    dy = y_r - y
+    x_e, y_e = error_equations(x_r - x, y_r - y, wrap_angle(theta), sin, cos)
+    return TrackingError(x_e, y_e, wrap_angle(theta_r - theta))
+
+
+def error_equations(dx: Any, dy: Any, heading: Any, sin: Fn, cos: Fn) -> tuple[Any, Any]:
+    """The world-to-robot rotation of the position error (paper eq. 2), written once.
+
+    ``dx, dy`` = reference minus robot position (m), ``heading`` = the robot's wrapped heading.
+    """
     c = cos(heading)
     s = sin(heading)
-    return TrackingError(c * dx + s * dy, c * dy - s * dx, wrap_angle(theta_r - theta))
+    return c * dx + s * dy, c * dy - s * dx
 
 
 def law_equations(
