@@ -206,3 +206,20 @@ def test_step_cost_benchmark_measures_both_trackers(fmu_dir, native_dir):
     figures = tracker_step_costs(fmu_dir / "AGVTracker.fmu", native_dir / FMU_FILES["2.0"], quick=True)
     for key in ("native_chost_step_us", "pythonfmu_chost_step_us", "native_fmpy_step_us"):
         assert figures[key] > 0.0 and math.isfinite(figures[key])
+
+
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_the_gateways_fmu_mode_takes_the_native_tracker(native_dir, version):
+    from agvfmu.mavlink.control import FMULaw, InProcessLaw
+    from agvfmu.mavlink.frames import Pose
+
+    scenario = load_scenario("paper-circle").replace(tracker={"wheel_speed_max": 20.0})
+    inline, native = InProcessLaw(scenario), FMULaw(native_dir / FMU_FILES[version], scenario)
+    try:
+        for row in _random_cases(300, seed=5):
+            reference, pose = ReferenceSample(*row[:7]), Pose(*row[7:])
+            got, expected = native(reference, pose), inline(reference, pose)
+            assert got.saturated == expected.saturated
+            np.testing.assert_allclose(got[:7], expected[:7], rtol=1e-12, atol=1e-12)
+    finally:
+        native.close()
