@@ -485,11 +485,11 @@ def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
 {row("scenario's (paper's)", base)}
 {row("tuned", tuned)}
 
-Without the limit terms (mean of IAE + {o.effort_weight:g} * effort): {base.tracking_cost:.4f} for the
-scenario's gains, {tuned.tracking_cost:.4f} tuned. With the scenario's own tracker limit
-(`wheel_speed_max = {result.scenario.tracker["wheel_speed_max"]}`, 0 = none) instead of
-{result.wheel_limit} rad/s, {base.diverged_without_limit} of {len(base.run_costs)} runs diverge
-with the scenario's gains and {tuned.diverged_without_limit} of {len(tuned.run_costs)} with the tuned gains.
+Without the limit terms (mean of IAE + {o.effort_weight:g} * effort) the costs are {base.tracking_cost:.4f}
+(scenario's gains) and {tuned.tracking_cost:.4f} (tuned). With the scenario's own tracker limit
+(`wheel_speed_max = {result.scenario.tracker["wheel_speed_max"]}`, 0 = none) in place of
+{result.wheel_limit} rad/s, {base.diverged_without_limit} of {len(base.run_costs)} runs diverge with the
+scenario's gains and {tuned.diverged_without_limit} of {len(tuned.run_costs)} with the tuned gains.
 
 ![{name} tuning]({files["plot"]})
 

@@ -2,11 +2,11 @@
 
 import json
 import math
-
-from typer.testing import CliRunner
+import os
+import subprocess
+import sys
 
 from agvfmu.bench import build_floor_fmus, law_batch_meval_s
-from agvfmu.cli import app
 
 KEYS = (
     "law_scalar_us",
@@ -22,14 +22,21 @@ KEYS = (
 
 def test_bench_json_has_every_key_as_a_measured_number(tmp_path):
     path = tmp_path / "bench.json"
-    done = CliRunner().invoke(app, ["bench", "--quick", "--json", str(path)])
-    assert done.exit_code == 0, done.output
+    # the real command in its own process, as a user runs it (the FMUs it loads stay out of ours)
+    done = subprocess.run(
+        [sys.executable, "-m", "agvfmu", "bench", "--quick", "--json", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
     figures = json.loads(path.read_text())
     for key in KEYS:
         value = figures[key]
         assert isinstance(value, float) and math.isfinite(value) and value > 0.0, key
     for key in KEYS[2:]:
-        assert key in done.output
+        assert key in done.stdout
     assert figures["cosim_ratio"] == figures["cosim_step_us"] / figures["cosim_floor_step_us"]
     assert figures["machine"]["cpu_count"] >= 1 and figures["machine"]["python"]
     assert figures["sizes"]["quick"] is True
