@@ -28,7 +28,7 @@ ACCEL_IGNORE = (
     | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
 )
-"""ArduPilot drops a setpoint without all three ("set ACC_IGNORE in mask")."""
+"""ArduPilot drops a setpoint with none of them set ("set ACC_IGNORE in mask")."""
 
 VELOCITY_YAW_RATE_MASK = (
     mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE

@@ -229,6 +229,7 @@ class Gateway:
         self._param_sent = -math.inf
         self._arm_sent = -math.inf
         self._last_text = ""
+        self._text_chunks: dict[int, list[str]] = {}
         self._state = "connecting"
         self._result = GatewayResult(reason="")
         self._log_file: IO[str] | None = None
@@ -323,7 +324,9 @@ class Gateway:
         elif kind == "COMMAND_ACK":
             self._on_ack(msg)
         elif kind == "STATUSTEXT":
-            text = str(msg.text).rstrip("\x00")
+            text = self._statustext(msg)
+            if text is None:
+                return
             self._last_text = self.status.statustext = text
             level = logging.WARNING if msg.severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO
             log.log(level, "vehicle says: %s", text)
@@ -331,6 +334,19 @@ class Gateway:
             if self._wp_speed is None:
                 log.info("vehicle WP_SPEED = %.3g m/s", msg.param_value)
             self._wp_speed = float(msg.param_value)
+
+    def _statustext(self, msg: Any) -> str | None:
+        """The text of a STATUSTEXT, joining MAVLink 2 chunks (same id; the last is short)."""
+        text = str(msg.text).rstrip("\x00")
+        chunk_id = int(getattr(msg, "id", 0))
+        if chunk_id == 0:
+            return text
+        parts = self._text_chunks.setdefault(chunk_id, [])
+        parts.append(text)
+        if len(text) == 50 and len(parts) < 8:
+            return None
+        del self._text_chunks[chunk_id]
+        return "".join(parts)
 
     def _pair_pose(self) -> None:
         pos, att = self._pos, self._att

@@ -12,8 +12,9 @@ as there is no EKF origin); SET_MODE and MAV_CMD_DO_SET_MODE; MAV_CMD_SET_MESSAG
 acknowledged, DENIED above a maximum rate, streams at 1 Hz by default; LOCAL_POSITION_NED
 and ATTITUDE sent in the same tick with the same ``time_boot_ms``; PARAM_REQUEST_READ of
 WP_SPEED answered and the speed capped at it; SET_POSITION_TARGET_LOCAL_NED acted on only
-with the acceleration-ignore bits, in GUIDED and armed, never acknowledged; the 3 s setpoint
-timeout with its STATUSTEXT and braking.
+with an acceleration-ignore bit, in GUIDED and armed, never acknowledged; the 3 s setpoint
+timeout with its STATUSTEXT and braking. The setpoint rules follow Rover's own handler in
+``Rover/GCS_MAVLink_Rover.cpp`` and the timeout ``Rover/mode_guided.cpp``.
 """
 
 from __future__ import annotations
@@ -37,7 +38,18 @@ log.addHandler(logging.NullHandler())
 
 _STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE)
 _NOT_READY = "PreArm: EKF3 waiting for GPS config data"
-_IGNORED_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_LOCAL_FRD)
+_SETPOINT_FRAMES = (
+    mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+    mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED,
+)  # fmt: skip
+_POSITION_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)  # fmt: skip
+_VELOCITY_IGNORE = (
+    mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -171,6 +183,7 @@ class SimRover:
         self.setpoints: list[SetpointRecord] = []
         self.motion: list[MotionRecord] = []
         self.statustexts: list[str] = []
+        self._text_id = 0
         self.pose_sent: list[float] = []  # monotonic times of the pose messages sent
         self._target = (0.0, 0.0)  # v m/s, omega rad/s (CCW)
         self._last_setpoint: float | None = None
@@ -255,7 +268,6 @@ class SimRover:
                 self._target = (0.0, 0.0)
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
         v, omega = self._target if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
-        v = max(-o.wp_speed, min(o.wp_speed, v))
         left, right = wheel_speeds(v, omega, self.vehicle)
         self.plant.step(t - self._boot, h, left, right)
         x, y, theta = self.plant.measured_pose
@@ -302,7 +314,15 @@ class SimRover:
     def _statustext(self, severity: int, text: str) -> None:
         self.statustexts.append(text)
         log.info("simrover: %s", text)
-        self.link.send(self.link.mav.statustext_encode(severity, text.encode("ascii")[:50]))
+        data = text.encode("ascii", errors="replace")
+        if len(data) <= 50:
+            self.link.send(self.link.mav.statustext_encode(severity, data))
+            return
+        self._text_id = self._text_id % 65535 + 1  # long texts go in 50-byte chunks, as ArduPilot's
+        for seq, start in enumerate(range(0, len(data), 50)):
+            self.link.send(
+                self.link.mav.statustext_encode(severity, data[start : start + 50], self._text_id, seq)
+            )
 
     def _ack(self, command: int, result: int, msg: Any) -> None:
         self.link.send(
@@ -387,22 +407,36 @@ class SimRover:
             self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED, msg)
 
     def _setpoint(self, msg: Any) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED as Rover's handler treats it (GCS_MAVLink_Rover.cpp).
+
+        Outside GUIDED, or in a frame other than LOCAL_NED, LOCAL_OFFSET_NED, BODY_NED and
+        BODY_OFFSET_NED, it is silently ignored; without an acceleration-ignore bit it is
+        dropped with a STATUSTEXT. Of the target kinds, turn rate and speed (velocity + yaw
+        rate) and turn rate alone are simulated; speed is the velocity's length, signed by vx
+        and capped at WP_SPEED. Nothing is acknowledged. Disarmed, nothing moves.
+        """
         now = time.monotonic()
         mask = msg.type_mask
-        acting = self.mode == GUIDED and self.armed
-        usable = (
-            msg.coordinate_frame not in _IGNORED_FRAMES
-            and not mask & mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE
-            and not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-        )
-        if (mask & ACCEL_IGNORE) != ACCEL_IGNORE:
-            if acting:
-                self._statustext(mavlink.MAV_SEVERITY_WARNING, "set ACC_IGNORE in mask")
+        usable = self.mode == GUIDED and msg.coordinate_frame in _SETPOINT_FRAMES
+        if usable and not mask & ACCEL_IGNORE:
+            self._statustext(
+                mavlink.MAV_SEVERITY_INFO, "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask"
+            )
             usable = False
-        acted = acting and usable
+        velocity = not mask & _VELOCITY_IGNORE
+        yaw_rate = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        heading = not mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        position = not mask & _POSITION_IGNORE
+        usable = usable and yaw_rate and not heading and not position
+        acted = usable and self.armed
         self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted))
         if acted:
-            self._target = (msg.vx, omega_from_yaw_rate(msg.yaw_rate))
+            speed = (
+                math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed), msg.vx)
+                if velocity
+                else 0.0
+            )
+            self._target = (speed, omega_from_yaw_rate(msg.yaw_rate))
             self._last_setpoint = now
             self._timed_out = False
 

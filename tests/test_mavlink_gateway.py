@@ -1,0 +1,63 @@
+"""The gateway as a library, in a thread against the simulated rover over loopback UDP:
+arming through refusals, the stream-rate fallback, absolute placement and the vehicle's limits."""
+
+import csv
+import logging
+import math
+import threading
+
+import numpy as np
+
+from agvfmu.mavlink.control import InProcessLaw
+from agvfmu.mavlink.gateway import Gateway, GatewayConfig
+from agvfmu.mavlink.link import Link
+from agvfmu.mavlink.loopback import LOOPBACK, free_port, rover_thread
+from agvfmu.mavlink.plan import make_plan
+from agvfmu.mavlink.simrover import SimRoverOptions
+
+
+def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_path, caplog):
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    options = SimRoverOptions(
+        ready_delay=2.0, wp_speed=0.4, dead_time=0.1, wheel_lag=0.05, north=3.0, east=-2.0
+    )
+    plan = make_plan("line v=0.3")  # starts at the local origin, heading east
+    config = GatewayConfig(rate=50.0, duration=3.0, arm=True, absolute=True, yaw_rate_max=0.8)
+    log_path = tmp_path / "gateway.csv"
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", options, duration=30.0) as rover:
+            gateway = Gateway(link, plan, InProcessLaw(plan.scenario), config, log_path)
+            outcome = {}
+            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
+            thread.start()
+            thread.join(timeout=30.0)
+            assert not thread.is_alive()
+    result = outcome["result"]
+    assert result.reason == "tracked 3 s" and result.engaged
+    # 50 Hz was DENIED (the rover's maximum is 40 Hz), 40 Hz accepted
+    assert result.pose_rate == 40.0
+    assert any("refused LOCAL_POSITION_NED at 50 Hz" in r.getMessage() for r in caplog.records)
+    # arming was refused until the rover was ready, and the reason was shown
+    assert any(r.getMessage().startswith("vehicle says: PreArm") for r in caplog.records)
+    assert any("refused arming" in r.getMessage() for r in caplog.records)
+    assert abs(result.speed_max - 0.4) < 1e-7  # WP_SPEED read from the vehicle (a float32 parameter)
+    cap = result.speed_max
+    with log_path.open() as stream:
+        rows = [r for r in csv.DictReader(stream) if r["state"] == "tracking"]
+    first = rows[0]
+    # absolute: the reference is where the scenario says (local origin), the vehicle at (east -2, north 3)
+    assert math.hypot(float(first["x_ref"]), float(first["y_ref"])) < 0.05
+    assert (float(first["x"]), float(first["y"])) == (-2.0, 3.0)
+    v = np.array([float(r["v_sp"]) for r in rows])
+    yaw_rate = np.array([float(r["yaw_rate_sp"]) for r in rows])
+    v_law = np.array([float(r["v_cmd"]) for r in rows])
+    assert np.all(np.abs(v) <= cap + 1e-12) and np.all(np.abs(yaw_rate) <= 0.8 + 1e-12)
+    assert np.abs(v_law).max() > cap  # the law asked for more: the limits acted
+    limited = (np.abs(v) >= cap - 1e-12) | (np.abs(yaw_rate) >= 0.8 - 1e-12)
+    assert limited.any()
+    # one factor for both: the curvature the law asked for is kept
+    omega_law = np.array([float(r["omega_cmd"]) for r in rows])
+    sel = limited & (np.abs(v) > 1e-3)
+    np.testing.assert_allclose(-yaw_rate[sel] / v[sel], omega_law[sel] / v_law[sel], rtol=1e-9)
+    assert rover.setpoints[-1].vx == 0.0
