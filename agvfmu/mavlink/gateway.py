@@ -248,7 +248,7 @@ class Gateway:
         self._start = start
         self._grid0 = start
         self._served = -1
-        self._last_tick = -math.inf
+        self._served_by_arrival = False
         heartbeats = 0
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -274,8 +274,9 @@ class Gateway:
                 slot = math.floor((now - self._grid0) * c.rate)
                 if self._fresh and slot > self._served:
                     self._tick(now, slot, True)
-                elif self._fresh and now - self._last_tick >= 0.75 * c.period:
-                    # the pose stream's phase has slid against the slots: put poses mid-slot again
+                elif self._fresh and not self._served_by_arrival:
+                    # this slot went to a late pose or the watchdog, so the pose stream's phase
+                    # has slid against the slots: put poses mid-slot again instead of waiting
                     self._grid0 = self._pose_time - 0.5 * c.period
                     self._tick(now, math.floor((now - self._grid0) * c.rate), True)
                 elif slot > self._served + 1:
@@ -471,8 +472,8 @@ class Gateway:
     def _tick(self, now: float, slot: int, pose_triggered: bool) -> None:
         c = self.config
         self._served = slot
+        self._served_by_arrival = pose_triggered and self._pose_time >= self._grid0 + slot * c.period
         self._fresh = False
-        self._last_tick = now
         self._result.ticks += 1
         cause = self._stop_cause(now)
         sample: ReferenceSample | None = None
@@ -523,6 +524,7 @@ class Gateway:
         self._result.engaged = True
         self._grid0 = self._pose_time - 0.5 * self.config.period  # poses land mid-slot
         self._served = math.floor((time.monotonic() - self._grid0) * self.config.rate)
+        self._served_by_arrival = True
         log.info(
             "engaged at x=%.3f m, y=%.3f m, theta=%.3f rad (%s)",
             pose.x, pose.y, pose.theta, "absolute" if self.config.absolute else "relative",
