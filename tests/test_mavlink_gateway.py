@@ -1,12 +1,15 @@
 """The gateway as a library, in a thread against the simulated rover over loopback UDP:
-arming through refusals, the stream-rate fallback, absolute placement and the vehicle's limits."""
+arming through refusals, the stream-rate fallback, absolute placement, the vehicle's limits
+and the stop on an exception."""
 
 import csv
 import logging
 import math
 import threading
+import time
 
 import numpy as np
+import pytest
 
 from agvfmu.mavlink.control import InProcessLaw
 from agvfmu.mavlink.gateway import Gateway, GatewayConfig
@@ -61,3 +64,37 @@ def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_pat
     sel = limited & (np.abs(v) > 1e-3)
     np.testing.assert_allclose(-yaw_rate[sel] / v[sel], omega_law[sel] / v_law[sel], rtol=1e-9)
     assert rover.setpoints[-1].vx == 0.0
+
+
+class FailingLaw(InProcessLaw):
+    """The in-process law, failing on its 30th evaluation (an FMU or a bug could)."""
+
+    calls = 0
+
+    def __call__(self, reference, pose):
+        self.calls += 1
+        if self.calls == 30:
+            raise RuntimeError("law failed")
+        return super().__call__(reference, pose)
+
+
+def test_an_exception_in_the_loop_sends_a_stop_first(tmp_path):
+    options = SimRoverOptions(ready_delay=0.2, dead_time=0.1, wheel_lag=0.05)
+    plan = make_plan("line v=0.4")
+    log_path = tmp_path / "gateway.csv"
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", options, duration=30.0) as rover:
+            gateway = Gateway(
+                link, plan, FailingLaw(plan.scenario), GatewayConfig(duration=10.0, arm=True), log_path
+            )
+            with pytest.raises(RuntimeError, match="law failed"):
+                gateway.run()
+            time.sleep(1.0)
+    moving = [s for s in rover.setpoints if s.vx != 0.0]
+    assert len(moving) == 29  # the evaluations before the failure
+    after = [s for s in rover.setpoints if s.time > moving[-1].time]
+    assert after and all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after)
+    assert abs(rover.motion[-1].v) < 0.01
+    with log_path.open() as stream:
+        assert list(csv.DictReader(stream))[-1]["state"] == "stopped: error: law failed"

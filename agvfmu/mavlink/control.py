@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from fmpy.fmi1 import FMICallException
+
 from ..core import ReferenceSample, TrackerOutput, Vehicle, body_velocity, track
 from ..cosim import FMUInstance
 from ..scenarios import Scenario
@@ -70,9 +72,12 @@ class FMULaw:
         self._set, self._get, self._get_bool = fmu.setReal, fmu.getReal, fmu.getBoolean
 
     def __call__(self, reference: ReferenceSample, pose: Pose) -> TrackerOutput:
-        self._set(self._inputs, [*reference, pose.x, pose.y, pose.theta])
-        left, right, v_cmd, omega_cmd, x_e, y_e, theta_e = self._get(self._outputs)
-        saturated = bool(self._get_bool(self._saturated)[0])
+        try:
+            self._set(self._inputs, [*reference, pose.x, pose.y, pose.theta])
+            left, right, v_cmd, omega_cmd, x_e, y_e, theta_e = self._get(self._outputs)
+            saturated = bool(self._get_bool(self._saturated)[0])
+        except FMICallException as error:  # one error type, and fmi2Fatal remembered
+            raise self.instance.failed("evaluating the tracker", error) from None
         return TrackerOutput(left, right, v_cmd, omega_cmd, x_e, y_e, theta_e, saturated)
 
     def close(self) -> None:
