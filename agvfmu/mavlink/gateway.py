@@ -230,8 +230,13 @@ class Gateway:
         self._arm_sent = -math.inf
         self._last_text = ""
         self._text_chunks: dict[int, list[str]] = {}
+        self._arm_started = math.inf
         self._state = "connecting"
         self._result = GatewayResult(reason="")
+        # the control slots: t_k = grid0 + k / rate
+        self._start = self._grid0 = 0.0
+        self._served = -1
+        self._served_by_arrival = False
         self._log_file: IO[str] | None = None
         self._writer: Any = None
 
