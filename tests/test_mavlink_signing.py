@@ -12,6 +12,7 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
+from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
 from agvfmu.mavlink.link import load_signing_key, mavlink
 from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
@@ -90,3 +91,19 @@ def test_signing_required_ignores_third_parties_and_signed_traffic_works(tmp_pat
     assert np.all(np.abs([float(r["v_sp"]) for r in rows]) <= 0.6)
     error = np.hypot([float(r["x_e"]) for r in rows], [float(r["y_e"]) for r in rows])
     assert error[-50:].max() < 0.02
+    # the FMU computed the commands: they are agvfmu.core's for the logged reference and pose
+    gains, vehicle = Gains(0.5, 1.0, 4.0, 3.0), Vehicle(0.1, 0.5)
+    names = ("x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref")
+    for r in rows:
+        out = track(
+            ReferenceSample(*(float(r[k]) for k in names)),
+            float(r["x"]),
+            float(r["y"]),
+            float(r["theta"]),
+            gains,
+            vehicle,
+        )
+        v, omega = body_velocity(out.omega_left, out.omega_right, vehicle)
+        np.testing.assert_allclose(
+            [float(r["v_sp"]), float(r["yaw_rate_sp"])], [v, -omega], rtol=0, atol=1e-9
+        )
