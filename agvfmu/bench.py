@@ -52,8 +52,10 @@ TARGETS: dict[str, tuple[str, float]] = {
     "law_batch_meval_s_1e4": (">=", 10.0),
     "cosim_ratio": ("<=", 1.3),
     "batch_sim_s": ("<=", 5.0),
+    "native_chost_step_us": ("<=", 0.1),
+    "native_chost_speedup": (">=", 200.0),
 }
-"""Targets of issue #5 on the project's 2-core machine: key -> (comparison, value)."""
+"""Targets of issues #5 and #6 on the project's 2-core machine: key -> (comparison, value)."""
 
 
 def machine() -> dict[str, Any]:
@@ -263,6 +265,12 @@ def run_benchmarks(quick: bool = False, progress: Callable[[str], None] | None =
         for _ in range(repeats):  # interleaved, so both see the same machine state
             ours.append(cosim_step_us(real["AGVTracker"].parent, 1e-3, cosim_stop, repeats=1))
             floor.append(cosim_floor_step_us(floor_dir, 1e-3, cosim_stop, repeats=1))
+        say("native and pythonfmu trackers, per step, in a C host and in fmpy")
+        from .native.bench import tracker_step_costs
+        from .native.build import build_native
+
+        native = build_native(Path(tmp) / "native")["2.0"]
+        figures.update(tracker_step_costs(real["AGVTracker"], native, quick=quick))
     figures["cosim_step_us"] = statistics.median(ours)
     figures["cosim_floor_step_us"] = statistics.median(floor)
     figures["cosim_ratio"] = figures["cosim_step_us"] / figures["cosim_floor_step_us"]

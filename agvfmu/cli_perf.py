@@ -26,6 +26,11 @@ _UNITS = {
     "core_step_us": "us",
     "cosim_adapter_us": "us",
     "batch_sim_s": "s",
+    "native_chost_step_us": "us",
+    "pythonfmu_chost_step_us": "us",
+    "native_chost_speedup": "x",
+    "native_fmpy_step_us": "us",
+    "pythonfmu_fmpy_step_us": "us",
 }
 
 

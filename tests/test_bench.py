@@ -17,6 +17,9 @@ KEYS = (
     "cosim_floor_step_us",
     "cosim_ratio",
     "batch_sim_s",
+    "native_chost_step_us",
+    "pythonfmu_chost_step_us",
+    "native_fmpy_step_us",
 )
 
 
