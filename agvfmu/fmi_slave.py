@@ -151,6 +151,8 @@ class AgvSlave(Fmi2Slave):
         self._invalid: str | None = None
         self._initialized = False
         self._parameters: set[str] = set()
+        self._readers: dict[int, Callable[[], Any]] = {}
+        self._writable: dict[int, str] = {}
 
     # -- declaration ----------------------------------------------------------------------
 
@@ -175,6 +177,9 @@ class AgvSlave(Fmi2Slave):
         elif getter is None:
             raise ValueError(f"{name}: an output needs a getter")
         self.agv_variables.append(spec)
+        self._readers[len(self.vars)] = getter  # the value reference pythonfmu will give it
+        if spec.causality != "output":
+            self._writable[len(self.vars)] = name
         variable = _PYTHONFMU_TYPES[spec.type](
             name,
             causality=Fmi2Causality[spec.causality],
@@ -195,6 +200,60 @@ class AgvSlave(Fmi2Slave):
                 return default
 
         return guarded
+
+    # -- bulk access: one guarded call per FMI call, not one per variable ------------------
+
+    def _read(self, vrs: list[int], convert: Callable[[Any], Any], default: Any) -> list[Any]:
+        try:
+            readers = self._readers
+            return [convert(readers[vr]()) for vr in vrs]
+        except Exception as error:  # the FMI boundary: report, never raise (see class doc)
+            self.log_error(f"{self.modelName}: value references {list(vrs)} cannot be read: {error}")
+            return [default] * len(vrs)
+
+    def _write(self, vrs: list[int], values: list[Any]) -> None:
+        try:
+            names = [self._writable[vr] for vr in vrs]
+        except KeyError as missing:
+            self.log_error(f"{self.modelName}: value reference {missing} is not an input or parameter")
+            return
+        if self._initialized and not self._parameters.isdisjoint(names):
+            fixed = sorted(self._parameters.intersection(names))
+            self.log_error(
+                f"{self.modelName}: parameter {', '.join(fixed)} is fixed: set it before "
+                "exitInitializationMode"
+            )
+            return
+        self._values.update(zip(names, values, strict=True))
+        self.on_values_set(names)
+
+    def get_real(self, vrs: list[int]) -> list[float]:
+        return self._read(vrs, float, 0.0)
+
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        return self._read(vrs, int, 0)
+
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        return self._read(vrs, bool, False)
+
+    def get_string(self, vrs: list[int]) -> list[str]:
+        return self._read(vrs, str, "")
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        self._write(vrs, values)
+
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        self._write(vrs, values)
+
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        self._write(vrs, values)
+
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        self._write(vrs, values)
+
+    def on_values_set(self, names: list[str]) -> None:
+        for name in names:
+            self.on_value_set(name)
 
     def _set_value(self, name: str, value: Any) -> None:
         if self._initialized and name in self._parameters:

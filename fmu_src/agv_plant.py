@@ -28,6 +28,7 @@ OPTIONS = {
     "internal_step": ("Time", 1e-3, "Largest internal step when wheel dynamics are on"),
 }
 NOISE = ("noise_position_std", "noise_heading_std", "noise_seed")
+WHEEL_INPUTS = frozenset(("omega_left", "omega_right"))
 WHEELS0 = ("v0", "omega0") + GEOMETRY
 
 
@@ -100,9 +101,12 @@ class AGVPlant(AgvSlave):
             return lambda: self._model().measured_pose[index]
         return lambda: self._model().velocity[index - 3]
 
-    def on_value_set(self, name):
-        if name not in ("omega_left", "omega_right"):
+    def on_values_set(self, names):
+        if not WHEEL_INPUTS.issuperset(names):
             self._plant = None
+
+    def on_value_set(self, name):
+        self.on_values_set((name,))
 
     def _model(self):
         if self._plant is None:

@@ -27,6 +27,7 @@ POSE_INPUTS = (
 INPUTS = tuple(name for name, _, _ in REFERENCE_INPUTS + POSE_INPUTS)
 GAINS = ("k1", "k2", "k3", "k4")
 GEOMETRY = ("wheel_radius", "track_width", "wheel_speed_max")
+CONFIGURATION = frozenset(GAINS + GEOMETRY)
 POSITION_INPUTS = ("x_ref", "y_ref", "x", "y", "theta")
 OMEGA_INPUTS = POSITION_INPUTS + ("theta_ref", "v_ref", "omega_ref")
 
@@ -141,12 +142,16 @@ class AGVTracker(AgvSlave):
         )
 
     def _output_getter(self, name):
-        return lambda: getattr(self._evaluate(), name)
+        index = TrackerOutput._fields.index(name)
+        return lambda: self._evaluate()[index]
+
+    def on_values_set(self, names):
+        self._output = None
+        if not CONFIGURATION.isdisjoint(names):
+            self._config = None
 
     def on_value_set(self, name):
-        self._output = None
-        if name in GAINS or name in GEOMETRY:
-            self._config = None
+        self.on_values_set((name,))
 
     def _configuration(self):
         if self._config is None:
