@@ -22,7 +22,7 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-__all__ = ["UNITS", "DECLARED_TYPES", "VariableSpec", "AgvSlave"]
+__all__ = ["UNITS", "DECLARED_TYPES", "VariableSpec", "AgvSlave", "geometry_parameters"]
 
 # unit name -> SI base-unit exponents (FMI 2.0 BaseUnit attributes)
 UNITS: dict[str, dict[str, int]] = {
@@ -111,6 +111,20 @@ class VariableSpec:
         if self.causality == "output":
             return "calculated"
         return None
+
+
+def geometry_parameters() -> tuple[VariableSpec, VariableSpec]:
+    """wheel_radius and track_width, declared alike by the tracker and the plant."""
+    from .core.params import Vehicle
+
+    default = Vehicle()
+    return (
+        VariableSpec("wheel_radius", "Real", "parameter", "Wheel radius r (> 0)", "Length",
+                     default.wheel_radius, min=1e-9),
+        VariableSpec("track_width", "Real", "parameter",
+                     "Track width b, distance between the wheels (> 0)", "Length",
+                     default.track_width, min=1e-9),
+    )  # fmt: skip
 
 
 _DEFAULTS = {"Real": 0.0, "Integer": 0, "Boolean": False, "String": ""}

@@ -10,7 +10,7 @@ The outputs are states: they do not depend directly on the inputs.
 from pythonfmu import DefaultExperiment
 
 from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle
-from agvfmu.fmi_slave import AgvSlave, VariableSpec
+from agvfmu.fmi_slave import AgvSlave, VariableSpec, geometry_parameters
 
 POSE = ("x0", "y0", "theta0")
 GEOMETRY = ("wheel_radius", "track_width")
@@ -55,20 +55,8 @@ class AGVPlant(AgvSlave):
             ("theta0", "Angle", "Initial heading, counter-clockwise from +x"),
         ):
             self.declare(VariableSpec(name, "Real", "parameter", description, declared_type, 0.0))
-        self.declare(
-            VariableSpec("wheel_radius", "Real", "parameter", "Wheel radius r (> 0)", "Length", 0.1, min=1e-9)
-        )
-        self.declare(
-            VariableSpec(
-                "track_width",
-                "Real",
-                "parameter",
-                "Track width b, distance between the wheels (> 0)",
-                "Length",
-                0.5,
-                min=1e-9,
-            )
-        )
+        for spec in geometry_parameters():
+            self.declare(spec)
         for name, (declared_type, start, description) in OPTIONS.items():
             kind = "Real" if declared_type else "Integer"
             minimum = None if name in ("v0", "omega0") else (1e-9 if name == "internal_step" else 0)

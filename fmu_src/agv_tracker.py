@@ -8,7 +8,7 @@ communication point are set, the outputs read at that same point are the command
 from pythonfmu import DefaultExperiment
 
 from agvfmu.core import Gains, ReferenceSample, TrackerOutput, Vehicle, track
-from agvfmu.fmi_slave import AgvSlave, VariableSpec
+from agvfmu.fmi_slave import AgvSlave, VariableSpec, geometry_parameters
 
 REFERENCE_INPUTS = (
     ("x_ref", "Position", "Reference position x in the world frame"),
@@ -91,20 +91,8 @@ class AGVTracker(AgvSlave):
         )
         for name, declared_type, start, description in gains:
             self.declare(VariableSpec(name, "Real", "parameter", description, declared_type, start, min=1e-9))
-        self.declare(
-            VariableSpec("wheel_radius", "Real", "parameter", "Wheel radius r (> 0)", "Length", 0.1, min=1e-9)
-        )
-        self.declare(
-            VariableSpec(
-                "track_width",
-                "Real",
-                "parameter",
-                "Track width b, distance between the wheels (> 0)",
-                "Length",
-                0.5,
-                min=1e-9,
-            )
-        )
+        for spec in geometry_parameters():
+            self.declare(spec)
         self.declare(
             VariableSpec(
                 "wheel_speed_max",

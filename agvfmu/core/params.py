@@ -70,8 +70,8 @@ class Vehicle:
         exceeds it, both wheels are scaled by one factor so the curvature is kept.
     """
 
-    wheel_radius: float = 0.05
-    track_width: float = 0.3
+    wheel_radius: float = 0.1
+    track_width: float = 0.5
     wheel_speed_max: float = 0.0
 
     def __post_init__(self) -> None:

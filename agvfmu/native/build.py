@@ -128,7 +128,7 @@ def _model_description_3(info: SlaveInfo, guid: str) -> bytes:
         ET.SubElement(categories, "Category", name=name, description=text)
     ET.SubElement(root, "DefaultExperiment", startTime="0", stopTime="20", stepSize="0.01")
     variables = ET.SubElement(root, "ModelVariables")
-    time_vr = len(info.variables) + 0
+    time_vr = len(info.variables)  # after every declared variable, as agv_tracker_model.h says
     vr = {spec.name: i for i, spec in enumerate(info.variables)}
     ET.SubElement(
         variables, "Float64", name="time", valueReference=str(time_vr), causality="independent",
