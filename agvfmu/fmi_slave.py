@@ -368,8 +368,10 @@ class AgvSlave(Fmi2Slave):
 
     def first_non_finite(self, names: tuple[str, ...]) -> str | None:
         """'name = value' of the first of these Real variables that is not finite, else None."""
+        values = self._values
+        if math.isfinite(sum(values[name] for name in names)):  # a NaN or inf anywhere shows here
+            return None
         for name in names:
-            value = self._values[name]
-            if not math.isfinite(value):
-                return f"{name} = {value!r}"
-        return None
+            if not math.isfinite(values[name]):
+                return f"{name} = {values[name]!r}"
+        return None  # finite values whose sum overflowed

@@ -5,6 +5,8 @@ The outputs depend directly on the inputs (direct feedthrough): after the inputs
 communication point are set, the outputs read at that same point are the command for it.
 """
 
+from operator import itemgetter
+
 from pythonfmu import DefaultExperiment
 
 from agvfmu.core import Gains, ReferenceSample, TrackerOutput, Vehicle, track
@@ -28,6 +30,7 @@ INPUTS = tuple(name for name, _, _ in REFERENCE_INPUTS + POSE_INPUTS)
 GAINS = ("k1", "k2", "k3", "k4")
 GEOMETRY = ("wheel_radius", "track_width", "wheel_speed_max")
 CONFIGURATION = frozenset(GAINS + GEOMETRY)
+READ_INPUTS = itemgetter(*INPUTS)
 POSITION_INPUTS = ("x_ref", "y_ref", "x", "y", "theta")
 OMEGA_INPUTS = POSITION_INPUTS + ("theta_ref", "v_ref", "omega_ref")
 
@@ -155,7 +158,7 @@ class AGVTracker(AgvSlave):
             if self._bad_input is not None:
                 self._output = STOPPED
             else:
-                x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = (self.value(n) for n in INPUTS)
+                x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = READ_INPUTS(self._values)
                 reference = ReferenceSample(x_r, y_r, th_r, v_r, w_r, dv_r, dw_r)
                 self._output = track(reference, x, y, th, gains, vehicle)
         return self._output

@@ -22,6 +22,7 @@ import math
 import random
 from collections import deque
 from dataclasses import dataclass, fields
+from math import isfinite
 from typing import Any
 
 from .kinematics import arc_displacement, body_velocity, wheel_speeds
@@ -168,11 +169,15 @@ class DiffDrivePlant:
         ValueError
             For a step h <= 0 or a non-finite value; the plant is left unchanged.
         """
-        check_finite("DiffDrivePlant.step", "t", t)
-        if not check_finite("DiffDrivePlant.step", "h", h) > 0.0:
+        if not (type(t) is type(h) is type(omega_left) is type(omega_right) is float) or not isfinite(
+            t + h + omega_left + omega_right
+        ):  # the slow path names what is wrong (the fast one is taken on every normal step)
+            for name, value in (("t", t), ("h", h), ("omega_left", omega_left), ("omega_right", omega_right)):
+                check_finite("DiffDrivePlant.step", name, value)
+            t, h, omega_left, omega_right = float(t), float(h), float(omega_left), float(omega_right)
+        if not h > 0.0:
             raise ValueError(f"DiffDrivePlant.step: h must be > 0, got {h!r}")
-        left = check_finite("DiffDrivePlant.step", "omega_left", omega_left)
-        right = check_finite("DiffDrivePlant.step", "omega_right", omega_right)
+        left, right = omega_left, omega_right
         o = self.options
         limit = o.wheel_speed_max
         if limit > 0.0:
