@@ -129,6 +129,5 @@ def test_c_host_without_python_home_fails_cleanly(host, fmu_dir, tmp_path):
         cwd=tmp_path,
         timeout=120,
     )
-    if libpython_path():
-        assert done.returncode == 2 and "fmi2Instantiate failed" in done.stderr
-        assert "libpython" in done.stderr
+    assert done.returncode == 2 and "fmi2Instantiate failed" in done.stderr
+    assert "libpython" in done.stderr

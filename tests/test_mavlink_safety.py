@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
+from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 from agvfmu.mavlink.simrover import SimRoverOptions
 
 RATE = 25.0
@@ -21,15 +21,6 @@ STALE = 0.5
 HEARTBEAT_TIMEOUT = 2.0
 ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
 JITTER = 0.05  # s: scheduling slack on this shared 2-core host
-
-
-def wait_for(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def moving(rover):

@@ -15,19 +15,10 @@ from pymavlink import mavutil
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
 from agvfmu.mavlink.link import load_signing_key, mavlink
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
+from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 from agvfmu.mavlink.simrover import SimRoverOptions
 
 ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
-
-
-def wait_for(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def third_party(port, key=None, system=1, component=1):

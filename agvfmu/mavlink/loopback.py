@@ -11,13 +11,14 @@ import socket
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
 from .simrover import SimRover, SimRoverOptions
 
-__all__ = ["LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of"]
+__all__ = ["LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of", "wait_for"]
 
 LOOPBACK = "127.0.0.1"
 
@@ -71,3 +72,13 @@ def summary_of(stdout: str) -> dict[str, Any]:
         if line.startswith("summary: "):
             return dict(json.loads(line[len("summary: ") :]))
     raise ValueError(f"no summary line in the gateway's output:\n{stdout}")
+
+
+def wait_for(predicate: Callable[[], Any], timeout: float) -> bool:
+    """Poll ``predicate`` every 10 ms until it is true (True) or ``timeout`` s pass (False)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return False
