@@ -33,6 +33,7 @@ import numpy as np
 
 from .core import ConstantCurvature, PlantOptions, ReferenceSample, track, wheel_speeds
 from .core.kinematics import arc_displacement, body_velocity
+from .core.plant import wheel_response
 from .core.trajectory import Reference
 from .scenarios import Scenario
 from .simulation import COLUMNS, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
@@ -223,50 +224,6 @@ class _ReferenceTable:
         return ReferenceSample(*table[:, self.index])
 
 
-def _wheel_response(
-    w: np.ndarray,
-    target: np.ndarray,
-    dt: np.ndarray,
-    lag: np.ndarray,
-    accel: np.ndarray,
-    some_lag: bool = True,
-    some_accel: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Wheel speed after dt and its mean over dt: the model of the scalar plant, over arrays.
-
-    The same cases as ``agvfmu.core.plant._wheel_response``, chosen per run with
-    ``np.where``; runs with neither a lag nor a limit jump to their target. ``some_lag`` and
-    ``some_accel`` false say that no run has a lag or a limit, so that case is skipped.
-    """
-    safe_dt = np.where(dt > 0.0, dt, 1.0)
-    has_lag, has_accel = lag > 0.0, accel > 0.0
-    step = accel * dt
-    new, mean = target, target
-    if some_accel:  # acceleration limit alone
-        gap = target - w
-        reach = np.abs(gap) / np.where(has_accel, accel, 1.0)
-        ramping = reach >= dt
-        ramp_new = w + np.copysign(step, gap)
-        acc_new = np.where(ramping, ramp_new, target)
-        acc_mean = np.where(
-            ramping, 0.5 * (w + ramp_new), (0.5 * (w + target) * reach + target * (dt - reach)) / safe_dt
-        )
-        new, mean = np.where(has_accel, acc_new, new), np.where(has_accel, acc_mean, mean)
-    if some_lag:  # lag (and a limit on top of it)
-        decay = np.exp(-dt / np.where(has_lag, lag, 1.0))
-        lag_new = target + (w - target) * decay
-        lag_mean = target + (w - target) * lag / safe_dt * (1.0 - decay)
-        if some_accel:
-            clipped = has_accel & (np.abs(lag_new - w) > step)
-            clip_new = w + np.copysign(step, lag_new - w)
-            lag_new, lag_mean = (
-                np.where(clipped, clip_new, lag_new),
-                np.where(clipped, 0.5 * (w + clip_new), lag_mean),
-            )
-        new, mean = np.where(has_lag, lag_new, new), np.where(has_lag, lag_mean, mean)
-    return new, mean
-
-
 class BatchPlant:
     """N differential-drive plants on one time grid t_k = t0 + k h, vectorised over runs.
 
@@ -371,9 +328,10 @@ class BatchPlant:
         wheels = np.stack(self.wheels)  # (2, N): left and right at once
         for i in range(int(np.max(substeps))):
             acting = None if i < every_run else substeps > i
-            new, mean = _wheel_response(
-                wheels, target, sub, self.lag, self.accel, self.some_lag, self.some_accel
-            )
+            new, mean = wheel_response(
+                wheels, target, sub, self.lag, self.accel, np.exp, np.copysign, np.where,
+                self.some_lag, self.some_accel,
+            )  # fmt: skip
             self._move(mean[0], mean[1], sub, acting)
             wheels = new if acting is None else np.where(acting, new, wheels)
         self.wheels = (wheels[0], wheels[1])

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import random
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from math import isfinite
 from typing import Any
@@ -28,7 +29,7 @@ from typing import Any
 from .kinematics import arc_displacement, body_velocity, wheel_speeds
 from .params import Vehicle, check_finite
 
-__all__ = ["PlantOptions", "DiffDrivePlant"]
+__all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,24 +83,61 @@ class PlantOptions:
         return self.wheel_lag > 0.0 or self.wheel_accel_max > 0.0
 
 
-def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
-    """Wheel speed after dt and its mean over dt, moving from w towards target."""
-    if lag > 0.0:
-        decay = math.exp(-dt / lag)
-        new = target + (w - target) * decay
-        mean = target + (w - target) * lag / dt * (1.0 - decay)
-        if accel > 0.0 and abs(new - w) > accel * dt:
-            new = w + math.copysign(accel * dt, new - w)
-            mean = 0.5 * (w + new)
-        return new, mean
-    if accel > 0.0:
+def wheel_response(
+    w: Any,
+    target: Any,
+    dt: Any,
+    lag: Any,
+    accel: Any,
+    exp: Callable[[Any], Any],
+    copysign: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+    some_lag: bool = True,
+    some_accel: bool = True,
+) -> tuple[Any, Any]:
+    """A wheel's speed after dt and its mean over dt, moving from w towards target: written once.
+
+    First-order lag of time constant ``lag`` (0 = none) and angular-acceleration limit ``accel``
+    (0 = none), exact for either alone, second order when both act. Written over ``exp``,
+    ``copysign`` and ``select(condition, a, b)``, so :class:`DiffDrivePlant` evaluates it on
+    floats and the batch simulator on arrays (``np.where``). ``some_lag`` / ``some_accel``
+    false say that no element has a lag / a limit, so that case is skipped.
+    """
+    safe_dt = select(dt > 0.0, dt, 1.0)
+    has_lag, has_accel = lag > 0.0, accel > 0.0
+    step = accel * dt
+    new, mean = target, target
+    if some_accel:  # acceleration limit alone
         gap = target - w
-        reach = abs(gap) / accel
-        if reach >= dt:
-            new = w + math.copysign(accel * dt, gap)
-            return new, 0.5 * (w + new)
-        return target, (0.5 * (w + target) * reach + target * (dt - reach)) / dt
-    return target, target
+        reach = abs(gap) / select(has_accel, accel, 1.0)
+        ramping = reach >= dt
+        ramp_new = w + copysign(step, gap)
+        acc_new = select(ramping, ramp_new, target)
+        acc_mean = select(
+            ramping, 0.5 * (w + ramp_new), (0.5 * (w + target) * reach + target * (dt - reach)) / safe_dt
+        )
+        new, mean = select(has_accel, acc_new, new), select(has_accel, acc_mean, mean)
+    if some_lag:  # lag (and a limit on top of it)
+        decay = exp(-dt / select(has_lag, lag, 1.0))
+        lag_new = target + (w - target) * decay
+        lag_mean = target + (w - target) * lag / safe_dt * (1.0 - decay)
+        if some_accel:
+            clipped = has_accel & (abs(lag_new - w) > step)
+            clip_new = w + copysign(step, lag_new - w)
+            lag_new, lag_mean = (
+                select(clipped, clip_new, lag_new),
+                select(clipped, 0.5 * (w + clip_new), lag_mean),
+            )
+        new, mean = select(has_lag, lag_new, new), select(has_lag, lag_mean, mean)
+    return new, mean
+
+
+def _select(condition: Any, a: Any, b: Any) -> Any:
+    return a if condition else b
+
+
+def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
+    return wheel_response(w, target, dt, lag, accel, math.exp, math.copysign, _select, lag > 0.0, accel > 0.0)
 
 
 class DiffDrivePlant:
