@@ -1,5 +1,5 @@
 """``python -m agvfmu``: the same command line as the ``agvfmu`` script."""
 
-from .cli import main
+from .cli.main import main
 
 main()

@@ -2,6 +2,7 @@
 
 A thin adapter over :func:`agvfmu.core.make_reference`. The outputs are functions of time:
 after ``doStep(t, h)`` they are the reference at t + h.
+Its variables are declared in :data:`agvfmu.fmi.interface.REFERENCE`.
 
 Route selection, by the String parameter ``route``:
 
@@ -13,87 +14,28 @@ Route selection, by the String parameter ``route``:
   speed ``v_ref0`` with half-cosine start and stop ramps of ``ramp_time`` seconds.
 """
 
-from pythonfmu import DefaultExperiment
-
 from agvfmu.core import make_reference
-from agvfmu.fmi_slave import AgvSlave, VariableSpec
+from agvfmu.fmi.interface import REFERENCE
+from agvfmu.fmi.slave import AgvSlave
 
-PARAMETERS = ("x_ref0", "y_ref0", "theta_ref0", "v_ref0", "omega_ref0", "route", "ramp_time")
-OUTPUTS = (
-    ("x_ref", "Position", "Reference position x in the world frame"),
-    ("y_ref", "Position", "Reference position y in the world frame"),
-    ("theta_ref", "Angle", "Reference heading, counter-clockwise from +x (not wrapped)"),
-    ("v_ref", "Velocity", "Reference forward speed v_r"),
-    ("omega_ref", "AngularVelocity", "Reference yaw rate omega_r"),
-    ("dv_ref", "Acceleration", "Time derivative of v_r"),
-    ("domega_ref", "AngularAcceleration", "Time derivative of omega_r (within a segment)"),
-)
+PARAMETERS = REFERENCE.parameters
 
 
 class AGVReference(AgvSlave):
     """Reference trajectory generator: lines, arcs and warehouse routes (agvfmu)."""
 
-    description = (
-        "Reference trajectories for AGV tracking: constant curvature (line, arc, circle) or a "
-        "warehouse route of lines and arcs with start and stop ramps."
-    )
-    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.01)
+    interface = REFERENCE
 
     def __init__(self, **kwargs):
-        super().__init__(**kwargs)
         self._reference = None
         self._sample = None
-        for name, declared_type, start, description in (
-            ("x_ref0", "Position", 0.0, "Start position x of the reference"),
-            ("y_ref0", "Position", 0.0, "Start position y of the reference"),
-            ("theta_ref0", "Angle", 0.0, "Start heading of the reference"),
-            ("v_ref0", "Velocity", 0.2, "Speed v_r (the cruise speed of a route)"),
-            (
-                "omega_ref0",
-                "AngularVelocity",
-                0.0,
-                "Yaw rate omega_r of a constant-curvature reference (unused by a route)",
-            ),
-        ):
-            self.declare(VariableSpec(name, "Real", "parameter", description, declared_type, start))
-        self.declare(
-            VariableSpec(
-                "route",
-                "String",
-                "parameter",
-                "Empty: constant curvature; else 'line L; arc R DEG; ...'",
-                start="",
-            )
-        )
-        self.declare(
-            VariableSpec(
-                "ramp_time",
-                "Real",
-                "parameter",
-                "Duration of a route's start and stop ramps (>= 0)",
-                "Time",
-                1.0,
-                min=0.0,
-            )
-        )
-        for index, (name, declared_type, description) in enumerate(OUTPUTS):
-            self.declare(
-                VariableSpec(
-                    name,
-                    "Real",
-                    "output",
-                    description,
-                    declared_type,
-                    depends_on=(),
-                    initial_depends_on=PARAMETERS,
-                ),
-                getter=self._output_getter(index),
-            )
+        super().__init__(**kwargs)
 
-    def _output_getter(self, index):
+    def output_getter(self, name):
+        index = REFERENCE.outputs.index(name)  # ReferenceSample's order
         return lambda: self._current()[index]
 
-    def on_value_set(self, name):
+    def on_values_set(self, names):
         self._reference = None
         self._sample = None
 

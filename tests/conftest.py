@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from agvfmu.fmu_build import build_fmus
+from agvfmu.fmi.build import build_fmus
 
 
 @pytest.fixture(scope="session")
@@ -16,7 +16,7 @@ def fmu_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def native_dir(tmp_path_factory) -> Path:
-    from agvfmu.native.build import build_native
+    from agvfmu.fmi.native.build import build_native
 
     folder = tmp_path_factory.mktemp("native")
     build_native(folder)
@@ -26,7 +26,7 @@ def native_dir(tmp_path_factory) -> Path:
 @pytest.fixture(params=["pythonfmu", "native-fmi2", "native-fmi3"])
 def tracker_path(request, fmu_dir, native_dir) -> Path:
     """Each tracker FMU: the pythonfmu one and the native C ones (FMI 2.0 and 3.0)."""
-    from agvfmu.native.build import FMU_FILES
+    from agvfmu.fmi.native.build import FMU_FILES
 
     return {
         "pythonfmu": fmu_dir / "AGVTracker.fmu",

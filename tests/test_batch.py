@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from agvfmu.batch import BatchRuns, simulate_batch
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import simulate
+from agvfmu.sim.batch import BatchRuns, simulate_batch
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import simulate
 
 CIRCLE = load_scenario("paper-circle")
 

@@ -6,7 +6,7 @@ import os
 import subprocess
 import sys
 
-from agvfmu.bench import build_floor_fmus, law_batch_meval_s
+from agvfmu.tools.bench.core import build_floor_fmus, law_batch_meval_s
 
 KEYS = (
     "law_scalar_us",
@@ -50,8 +50,8 @@ def test_bench_json_has_every_key_as_a_measured_number(tmp_path):
 def test_floor_fmus_have_the_variables_of_ours_and_load_in_the_master(fmu_dir, tmp_path):
     from fmpy import read_model_description
 
-    from agvfmu.cosim import ClosedLoop
-    from agvfmu.scenarios import load_scenario
+    from agvfmu.sim.cosim import ClosedLoop
+    from agvfmu.sim.scenarios import load_scenario
 
     floor = build_floor_fmus(fmu_dir, tmp_path / "floor")
     counts = {}

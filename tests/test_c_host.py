@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 
-from agvfmu.cosim import POSE_OUTPUTS, REFERENCE_OUTPUTS, TRACKER_OUTPUTS
-from agvfmu.fmu_build import libpython_path
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import COLUMNS, simulate
+from agvfmu.fmi.build import libpython_path
+from agvfmu.fmi.interface import POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import COLUMNS, simulate
 
 HOST_SOURCE = Path(__file__).parent / "c_host" / "closed_loop_host.c"
 KINDS = {"reference": "AGVReference", "tracker": "AGVTracker", "plant": "AGVPlant"}
@@ -69,10 +69,13 @@ def _config(scenario, fmu_dir, folder, h, n):
         refs[kind] = {n: v.valueReference for n, v in variables.items()}
     lines.append(f"grid 0.0 {h!r} {n}")
     groups = {
-        "ref_out": ("reference", REFERENCE_OUTPUTS),
-        "pose_out": ("plant", POSE_OUTPUTS),
-        "tracker_in": ("tracker", REFERENCE_OUTPUTS + POSE_OUTPUTS),
-        "tracker_out": ("tracker", TRACKER_OUTPUTS),
+        "ref_out": ("reference", REFERENCE_SIGNALS),
+        "pose_out": ("plant", POSE_SIGNALS),
+        "tracker_in": ("tracker", TRACKER.inputs),
+        "tracker_out": (
+            "tracker",
+            ("x_e", "y_e", "theta_e", "v_cmd", "omega_cmd", "omega_left", "omega_right"),
+        ),
         "saturated": ("tracker", ("saturated",)),
         "wheels_in": ("plant", ("omega_left", "omega_right")),
     }

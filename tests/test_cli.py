@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from agvfmu.simulation import COLUMNS
+from agvfmu.sim.simulation import COLUMNS
 
 AGVFMU = [sys.executable, "-m", "agvfmu"]
 

@@ -7,9 +7,10 @@ import pytest
 from fmpy.fmi1 import FMICallException
 
 from agvfmu.core import DiffDrivePlant, ReferenceSample, Vehicle, arc_displacement, track
-from agvfmu.cosim import ClosedLoop, FMUInstance
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import simulate
+from agvfmu.fmi.instance import FMUInstance
+from agvfmu.sim.cosim import ClosedLoop
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import simulate
 
 ERROR, DISCARD = 3, 2
 

@@ -13,11 +13,12 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, track
-from agvfmu.cosim import FMU_NAMES, FMUInstance, cosimulate
 from agvfmu.errors import CoSimulationError, UnknownVariableError
+from agvfmu.fmi.instance import FMUInstance
 from agvfmu.paths import fmu_source_dir
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import COLUMNS, simulate
+from agvfmu.sim.cosim import FMU_NAMES, cosimulate
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import COLUMNS, simulate
 
 SCENARIOS = ["paper-linear", "paper-circle", "straight-line", "warehouse-route"]
 
@@ -41,7 +42,11 @@ def test_model_description_is_clean(fmu_dir, name):
         if v.causality == "parameter":
             assert (v.variability, v.initial) == ("fixed", "exact") and v.start is not None
     experiment = md.defaultExperiment
-    assert (experiment.startTime, experiment.stopTime, experiment.stepSize) == ("0", "20", "0.01")
+    assert tuple(map(float, (experiment.startTime, experiment.stopTime, experiment.stepSize))) == (
+        0.0,
+        20.0,
+        0.01,
+    )
     outputs = {u.variable.name for u in md.outputs}
     assert outputs == {v.name for v in md.modelVariables if v.causality == "output"}
     assert {u.variable.name for u in md.initialUnknowns} == outputs
@@ -243,7 +248,9 @@ def test_the_fmu_runs_where_agvfmu_is_not_installed(fmu_dir, tmp_path):
 
 
 def test_the_core_the_fmus_carry_needs_no_numpy():
-    code = "import sys, agvfmu.core, agvfmu.fmi_slave; assert 'numpy' not in sys.modules"
+    code = (
+        "import sys, agvfmu.core, agvfmu.fmi.interface, agvfmu.fmi.slave; assert 'numpy' not in sys.modules"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
 
@@ -321,7 +328,7 @@ def test_plant_and_reference_slaves_in_process():
 _REPEATED_FATAL = r"""
 import gc, sys
 from pathlib import Path
-from agvfmu.cosim import FMUInstance
+from agvfmu.fmi.instance import FMUInstance
 from agvfmu.errors import CoSimulationError
 for _ in range(30):
     try:

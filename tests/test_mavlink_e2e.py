@@ -14,8 +14,8 @@ import pytest
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED, VELOCITY_YAW_RATE_MASK
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 
 FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
 ROVER = SimRoverOptions(
@@ -98,7 +98,7 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
     error = np.hypot(log["x_e"], log["y_e"])[tracking]
     # it starts with exactly the scenario's initial tracking error (placed relative to the vehicle)
     from agvfmu.core import tracking_error
-    from agvfmu.scenarios import load_scenario
+    from agvfmu.sim.scenarios import load_scenario
 
     s = load_scenario(trajectory)
     r0 = s.make_reference().sample(0.0)

@@ -4,8 +4,8 @@ import numpy as np
 
 from agvfmu.mavlink.control import FMULaw, InProcessLaw, Limits, body_setpoint
 from agvfmu.mavlink.frames import Pose, ned_from_pose, pose_from_ned
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import simulate
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import simulate
 
 
 def recorded_poses():

@@ -14,9 +14,9 @@ import pytest
 from agvfmu.mavlink.control import InProcessLaw
 from agvfmu.mavlink.gateway import Gateway, GatewayConfig
 from agvfmu.mavlink.link import Link
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, rover_thread
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
 
 
 def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_path, caplog):

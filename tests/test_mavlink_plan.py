@@ -9,8 +9,8 @@ import pytest
 from agvfmu.core import ConstantCurvature, Route, tracking_error
 from agvfmu.errors import ScenarioError
 from agvfmu.mavlink.frames import Pose
-from agvfmu.mavlink.loopback import free_port
 from agvfmu.mavlink.plan import make_plan, place_reference
+from tests.helpers.loopback import free_port
 
 
 def test_inline_specs_make_the_core_references():

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 
 RATE = 25.0
 STALE = 0.5

@@ -15,8 +15,8 @@ from pymavlink import mavutil
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
 from agvfmu.mavlink.link import load_signing_key, mavlink
-from agvfmu.mavlink.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 
 ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
 

@@ -7,8 +7,8 @@ import pytest
 
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL, VELOCITY_YAW_RATE_MASK
 from agvfmu.mavlink.link import Link, mavlink
-from agvfmu.mavlink.loopback import LOOPBACK, rover_thread
 from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import LOOPBACK, rover_thread
 
 
 class Client:

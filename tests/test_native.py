@@ -10,14 +10,15 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, track
-from agvfmu.cosim import FMUInstance, cosimulate
 from agvfmu.errors import CoSimulationError
-from agvfmu.native import codegen
-from agvfmu.native.bench import compile_tracker_host, run_tracker_host, tracker_step_costs
-from agvfmu.native.build import FMU_FILES
-from agvfmu.scenarios import list_scenarios, load_scenario
-from agvfmu.simulation import simulate
-from agvfmu.ssp import pack_ssp, read_ssp_scenario
+from agvfmu.fmi.instance import FMUInstance
+from agvfmu.fmi.native import codegen
+from agvfmu.fmi.native.build import FMU_FILES
+from agvfmu.sim.cosim import cosimulate
+from agvfmu.sim.scenarios import list_scenarios, load_scenario
+from agvfmu.sim.simulation import simulate
+from agvfmu.sim.ssp import pack_ssp, read_ssp_scenario
+from agvfmu.tools.bench.native import compile_tracker_host, run_tracker_host, tracker_step_costs
 
 INPUTS = codegen.INPUTS
 REAL_OUTPUTS = codegen.OUTPUTS[:-1]
@@ -25,7 +26,7 @@ REAL_OUTPUTS = codegen.OUTPUTS[:-1]
 
 def test_generated_c_is_what_the_law_generates_now():
     for path, text in codegen.generated_sources().items():
-        assert path.read_text() == text, f"{path.name} is stale: run python -m agvfmu.native.codegen"
+        assert path.read_text() == text, f"{path.name} is stale: run python -m agvfmu.fmi.native.codegen"
 
 
 def test_the_generated_law_follows_the_python_definition():

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from agvfmu.errors import ScenarioError
-from agvfmu.scenarios import list_scenarios, load_scenario, scenario_from_dict
+from agvfmu.sim.scenarios import list_scenarios, load_scenario, scenario_from_dict
 
 
 def test_the_required_scenarios_exist_with_the_papers_values():

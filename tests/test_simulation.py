@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import COLUMNS, read_csv, settling_time, simulate, step_count
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import COLUMNS, read_csv, settling_time, simulate, step_count
 
 
 @pytest.mark.parametrize("name", ["paper-linear", "paper-circle", "straight-line"])

@@ -8,11 +8,11 @@ import pytest
 from fmpy.ssp.simulation import simulate_ssp
 from fmpy.ssp.ssd import read_ssd, read_ssv
 
-from agvfmu.cosim import cosimulate
 from agvfmu.errors import ScenarioError
-from agvfmu.scenarios import list_scenarios, load_scenario
-from agvfmu.simulation import simulate
-from agvfmu.ssp import CONNECTIONS, pack_ssp, read_ssp_scenario, source_dir, ssp_sources
+from agvfmu.sim.cosim import cosimulate
+from agvfmu.sim.scenarios import list_scenarios, load_scenario
+from agvfmu.sim.simulation import simulate
+from agvfmu.sim.ssp import CONNECTIONS, pack_ssp, read_ssp_scenario, source_dir, ssp_sources
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def test_the_package_text_in_models_is_what_the_scenarios_generate():
     on_disk = {
         p.relative_to(source_dir()).as_posix(): p.read_text() for p in source_dir().rglob("*") if p.is_file()
     }
-    assert on_disk == generated, "models/AGVClosedLoop is stale: run agvfmu.ssp.write_ssp_sources()"
+    assert on_disk == generated, "models/AGVClosedLoop is stale: run agvfmu.sim.ssp.write_ssp_sources()"
     assert {f"resources/{n}.ssv" for n in list_scenarios()} <= set(generated)
 
 

@@ -1,4 +1,4 @@
-"""The core's type hints are checked (mypy --strict, configured in pyproject.toml)."""
+"""Static checks: mypy --strict over the core and the FMI layer (pyproject.toml), ruff."""
 
 import subprocess
 import sys
@@ -23,3 +23,13 @@ def test_code_passes_ruff():
             [sys.executable, "-m", "ruff", *args], capture_output=True, text=True, cwd=root, timeout=600
         )
         assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_mypy_covers_the_core_and_the_fmi_layer_strictly():
+    import tomllib
+
+    config = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["tool"][
+        "mypy"
+    ]
+    assert config["strict"] is True
+    assert {"agvfmu/core", "agvfmu/fmi"} <= set(config["files"])

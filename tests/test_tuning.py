@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from agvfmu.batch import BatchRuns, simulate_batch
-from agvfmu.cli import app
-from agvfmu.scenarios import load_scenario
-from agvfmu.simulation import simulate
-from agvfmu.tuning import TuningOptions, evaluate_gains, run_costs, scenario_toml, tune, write_outputs
+from agvfmu.cli.main import app
+from agvfmu.sim.batch import BatchRuns, simulate_batch
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import simulate
+from agvfmu.tools.tuning import TuningOptions, evaluate_gains, run_costs, scenario_toml, tune, write_outputs
 
 CIRCLE = load_scenario("paper-circle")
 PAPER = (1.4, 1.4, 25.0, 5.0)

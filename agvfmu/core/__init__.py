@@ -18,7 +18,7 @@ from .law import (
     track,
     tracking_error,
 )
-from .params import PAPER_CIRCLE_GAINS, PAPER_LINEAR_GAINS, Gains, Vehicle
+from .params import DEFAULT_GAINS, PAPER_CIRCLE_GAINS, PAPER_LINEAR_GAINS, Gains, Vehicle
 from .plant import DiffDrivePlant, PlantOptions
 from .trajectory import (
     Arc,
@@ -49,6 +49,7 @@ __all__ = [
     "track",
     "tracking_error",
     "PAPER_CIRCLE_GAINS",
+    "DEFAULT_GAINS",
     "PAPER_LINEAR_GAINS",
     "Gains",
     "Vehicle",

@@ -18,6 +18,7 @@ __all__ = [
     "body_velocity",
     "saturate_wheel_speeds",
     "saturation_equations",
+    "select_scalar",
     "sinc",
     "arc_displacement",
 ]
@@ -56,7 +57,8 @@ def saturation_equations(
     return omega_left * scale, omega_right * scale, saturated
 
 
-def _select(condition: Any, a: Any, b: Any) -> Any:
+def select_scalar(condition: Any, a: Any, b: Any) -> Any:
+    """``a if condition else b``: the scalar ``select`` the equation functions are handed."""
     return a if condition else b
 
 
@@ -75,7 +77,7 @@ def saturate_wheel_speeds(omega_left: Any, omega_right: Any, limit: Any) -> tupl
         import numpy as np
 
         return saturation_equations(omega_left, omega_right, limit, np.abs, np.maximum, np.where)
-    return saturation_equations(omega_left, omega_right, limit, abs, max, _select)
+    return saturation_equations(omega_left, omega_right, limit, abs, max, select_scalar)
 
 
 def sinc(x: Any) -> Any:

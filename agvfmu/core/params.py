@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "check_finite"]
+__all__ = ["Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "DEFAULT_GAINS", "check_finite"]
 
 
 def check_finite(owner: str, name: str, value: float) -> float:
@@ -90,3 +90,6 @@ PAPER_LINEAR_GAINS = Gains(k1=3.0, k2=3.0, k3=10.0, k4=4.0)
 
 PAPER_CIRCLE_GAINS = Gains(k1=1.4, k2=1.4, k3=25.0, k4=5.0)
 """Gains of the paper's circle experiment (section 5.2)."""
+
+DEFAULT_GAINS = PAPER_CIRCLE_GAINS
+"""The gains every tool starts from when none are given: the paper's circle gains."""

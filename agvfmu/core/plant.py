@@ -26,7 +26,7 @@ from dataclasses import dataclass, fields
 from math import isfinite
 from typing import Any
 
-from .kinematics import arc_displacement, body_velocity, wheel_speeds
+from .kinematics import arc_displacement, body_velocity, select_scalar, wheel_speeds
 from .params import Vehicle, check_finite
 
 __all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response"]
@@ -132,12 +132,10 @@ def wheel_response(
     return new, mean
 
 
-def _select(condition: Any, a: Any, b: Any) -> Any:
-    return a if condition else b
-
-
 def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
-    return wheel_response(w, target, dt, lag, accel, math.exp, math.copysign, _select, lag > 0.0, accel > 0.0)
+    return wheel_response(
+        w, target, dt, lag, accel, math.exp, math.copysign, select_scalar, lag > 0.0, accel > 0.0
+    )
 
 
 class DiffDrivePlant:

@@ -12,19 +12,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from fmpy.fmi1 import FMICallException
-
 from ..core import ReferenceSample, TrackerOutput, Vehicle, body_velocity, track
-from ..cosim import FMUInstance
-from ..scenarios import Scenario
+from ..fmi.instance import FMICallException, FMUInstance
+from ..fmi.interface import TRACKER
+from ..sim.scenarios import Scenario
 from .frames import Pose
 
 __all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint"]
 
-TRACKER_INPUTS = (
-    "x_ref", "y_ref", "theta_ref", "v_ref", "omega_ref", "dv_ref", "domega_ref", "x", "y", "theta",
-)  # fmt: skip
-TRACKER_OUTPUTS = ("omega_left", "omega_right", "v_cmd", "omega_cmd", "x_e", "y_e", "theta_e")
+_REAL_OUTPUTS = TRACKER.names("output", "Real")  # TrackerOutput's fields but saturated
+_BOOLEAN_OUTPUTS = TRACKER.names("output", "Boolean")
 
 
 class Law(Protocol):
@@ -62,9 +59,9 @@ class FMULaw:
         self.instance = FMUInstance(Path(path))
         try:
             self.instance.setup(dict(scenario.tracker))
-            self._inputs = self.instance.refs(TRACKER_INPUTS)
-            self._outputs = self.instance.refs(TRACKER_OUTPUTS)
-            self._saturated = self.instance.refs(("saturated",))
+            self._inputs = self.instance.refs(TRACKER.inputs)
+            self._outputs = self.instance.refs(_REAL_OUTPUTS)
+            self._saturated = self.instance.refs(_BOOLEAN_OUTPUTS)
         except BaseException:
             self.instance.close()
             raise

@@ -29,7 +29,7 @@ from typing import IO, Any
 from ..core import ReferenceSample, TrackerOutput
 from ..core.trajectory import Reference
 from ..errors import AgvfmuError
-from ..simulation import COLUMNS
+from ..sim.simulation import COLUMNS
 from .ardupilot import GUIDED, VELOCITY_YAW_RATE_MASK, mode_name
 from .control import Law, Limits, body_setpoint
 from .frames import Pose, pose_from_ned, yaw_rate_from_omega

@@ -25,7 +25,7 @@ from typing import Any
 from ..core import Gains
 from ..core.trajectory import Reference
 from ..errors import ScenarioError
-from ..scenarios import Scenario, load_scenario, scenario_from_dict
+from ..sim.scenarios import Scenario, load_scenario, scenario_from_dict
 from .frames import Pose
 
 if sys.version_info >= (3, 11):

@@ -2,7 +2,7 @@
  * A C co-simulation host, as a Modelica or Simulink-style tool loads FMUs: dlopen of each
  * FMU's binary, fmi2Instantiate with callbacks, initialization, an fmi2DoStep loop,
  * fmi2Terminate and fmi2FreeInstance. It runs the closed loop AGVReference -> AGVTracker ->
- * AGVPlant with the same exchange order as agvfmu.cosim and writes the rows as CSV.
+ * AGVPlant with the same exchange order as agvfmu.sim.cosim and writes the rows as CSV.
  *
  * Usage: closed_loop_host CONFIG OUT.csv
  * CONFIG (written by the test, value references looked up by name from the descriptions):

@@ -1,0 +1,5 @@
+"""``python -m agvfmu.cli``: the same as the ``agvfmu`` script."""
+
+from .main import main
+
+main()

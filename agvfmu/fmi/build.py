@@ -1,0 +1,266 @@
+"""Build the three FMUs from ``fmu_src/`` with pythonfmu, and make their descriptions clean.
+
+pythonfmu writes a modelDescription.xml without units, declared types, bounds, dependencies or
+InitialUnknowns. The build rewrites it from the FMU's interface declaration
+(:mod:`agvfmu.fmi.interface`), after checking that the slave registered exactly those
+variables in that order, and renders each FMU's ``documentation/index.html`` from the same
+declaration (:mod:`agvfmu.fmi.docs`).
+
+Each FMU carries :mod:`agvfmu.core`, :mod:`agvfmu.fmi.interface`, :mod:`agvfmu.fmi.slave` and
+pythonfmu's Python part in its resources, so it runs where agvfmu is not installed. It needs
+Python (with the standard library only: no numpy) and pythonfmu's binary, which is inside the
+FMU.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from .._version import __version__
+from ..errors import BuildError
+from ..paths import fmu_source_dir
+from .docs import number_text, render_documentation, start_text
+from .interface import DECLARED_TYPES, INTERFACES, UNITS, FmuInterface, VariableSpec
+
+__all__ = [
+    "FMU_SCRIPTS",
+    "build_fmus",
+    "build_fmu",
+    "rewrite_model_description",
+    "compile_c",
+    "libpython_path",
+]
+
+FMU_SCRIPTS: dict[str, str] = {
+    "AGVTracker": "agv_tracker.py",
+    "AGVPlant": "agv_plant.py",
+    "AGVReference": "agv_reference.py",
+}
+"""Model identifier -> slave script in ``fmu_src/``."""
+
+_PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+_GUARD_SOURCE = Path(__file__).resolve().parent / "guard.c"
+_CARRIED = ("__init__.py", "_version.py", "core", "fmi/__init__.py", "fmi/interface.py", "fmi/slave.py")
+
+
+def load_slave(script: Path) -> tuple[FmuInterface, str]:
+    """The interface a slave script declares and its module docstring; checks the registration."""
+    spec = importlib.util.spec_from_file_location(f"_agvfmu_build_{script.stem}", script)
+    if spec is None or spec.loader is None:
+        raise BuildError(f"cannot load slave script {script}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    classes = [
+        obj for obj in vars(module).values()
+        if isinstance(obj, type) and obj.__module__ == module.__name__ and hasattr(obj, "do_step")
+    ]  # fmt: skip
+    if len(classes) != 1:
+        raise BuildError(f"{script} must define exactly one slave class, found {len(classes)}")
+    slave = classes[0](instance_name="build", resources=str(script.parent))
+    interface: FmuInterface = getattr(classes[0], "interface")  # noqa: B009 - a slave's class attribute
+    registered = tuple(v.name for v in slave.vars.values())
+    if slave.modelName != interface.model_identifier or registered != tuple(
+        v.name for v in interface.variables
+    ):
+        raise BuildError(f"{script}: the slave does not register {interface.model_identifier}'s interface")
+    return interface, module.__doc__ or ""
+
+
+def rewrite_model_description(xml_text: bytes, interface: FmuInterface) -> bytes:
+    """The model description pythonfmu wrote, completed from the FMU's interface."""
+    root = ET.fromstring(xml_text)
+    root.set("variableNamingConvention", "flat")
+    root.set("description", interface.description)
+    root.set("version", __version__)
+    root.set("generationTool", f"agvfmu {__version__} (pythonfmu)")
+    cosim = root.find("CoSimulation")
+    log_categories = root.find("LogCategories")
+    variables = root.find("ModelVariables")
+    if cosim is None or variables is None:
+        raise BuildError("pythonfmu's model description lacks CoSimulation or ModelVariables")
+    specs = {spec.name: spec for spec in interface.variables}
+    index: dict[str, int] = {}
+    for position, element in enumerate(variables.findall("ScalarVariable"), start=1):
+        name = element.get("name", "")
+        if name not in specs:
+            raise BuildError(f"variable {name!r} was registered without a declaration")
+        index[name] = position
+        _rewrite_variable(element, specs[name])
+    if len(index) != len(specs):
+        raise BuildError("declared variables and registered variables differ")
+
+    used_types = sorted({s.declared_type for s in interface.variables if s.declared_type})
+    used_units = sorted({DECLARED_TYPES[t][1] for t in used_types})
+    units = ET.Element("UnitDefinitions")
+    for unit in used_units:
+        unit_element = ET.SubElement(units, "Unit", name=unit)
+        ET.SubElement(unit_element, "BaseUnit", {k: str(v) for k, v in UNITS[unit].items()})
+    types = ET.Element("TypeDefinitions")
+    for type_name in used_types:
+        quantity, unit = DECLARED_TYPES[type_name]
+        simple = ET.SubElement(types, "SimpleType", name=type_name)
+        ET.SubElement(simple, "Real", quantity=quantity, unit=unit)
+    experiment = ET.Element("DefaultExperiment", experiment_attributes(interface))
+    structure = _model_structure(interface.variables, index)
+
+    for child in list(root):
+        root.remove(child)
+    for part in (cosim, units, types, log_categories, experiment, variables, structure):
+        if part is not None:
+            root.append(part)
+    ET.indent(root)
+    return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
+
+
+def experiment_attributes(interface: FmuInterface) -> dict[str, str]:
+    """The DefaultExperiment element's attributes, from the interface."""
+    experiment = interface.default_experiment
+    return {
+        "startTime": number_text(experiment.start_time),
+        "stopTime": number_text(experiment.stop_time),
+        "stepSize": number_text(experiment.step_size),
+    }
+
+
+def _rewrite_variable(element: ET.Element, spec: VariableSpec) -> None:
+    element.set("description", spec.description)
+    element.set("causality", spec.causality)
+    element.set("variability", spec.variability)
+    if spec.initial is None:
+        element.attrib.pop("initial", None)
+    else:
+        element.set("initial", spec.initial)
+    for child in list(element):
+        element.remove(child)
+    attributes: dict[str, str] = {}
+    if spec.declared_type:
+        attributes["declaredType"] = spec.declared_type
+        attributes["unit"] = DECLARED_TYPES[spec.declared_type][1]
+    if spec.min is not None:
+        attributes["min"] = number_text(spec.min)
+    if spec.max is not None:
+        attributes["max"] = number_text(spec.max)
+    if spec.causality != "output":
+        attributes["start"] = start_text(spec)
+    ET.SubElement(element, spec.type, attributes)
+
+
+def _model_structure(specs: tuple[VariableSpec, ...], index: dict[str, int]) -> ET.Element:
+    structure = ET.Element("ModelStructure")
+    outputs = [s for s in specs if s.causality == "output"]
+    if outputs:
+        for tag, field in (("Outputs", "depends_on"), ("InitialUnknowns", "initial_depends_on")):
+            group = ET.SubElement(structure, tag)
+            for spec in sorted(outputs, key=lambda s: index[s.name]):
+                try:
+                    deps = sorted(index[name] for name in getattr(spec, field))
+                except KeyError as missing:
+                    raise BuildError(f"{spec.name} depends on undeclared {missing}") from None
+                ET.SubElement(
+                    group, "Unknown", index=str(index[spec.name]),
+                    dependencies=" ".join(str(d) for d in deps),
+                )  # fmt: skip
+    return structure
+
+
+def libpython_path() -> str:
+    """The shared libpython of this interpreter, or "" when it has none (a static build)."""
+    name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
+    folder = sysconfig.get_config_var("LIBDIR") or ""
+    path = Path(folder) / name
+    return str(path) if name.endswith(tuple(".so" + s for s in ("", ".1", ".1.0"))) and path.is_file() else ""
+
+
+def compile_c(source: Path, target: Path, flags: list[str], what: str, shared: bool = True) -> Path:
+    """Compile one C file with the system's C compiler and fmpy's FMI headers on the path.
+
+    ``CC`` chooses the compiler (default ``cc``, then ``gcc``); a failure is a BuildError that
+    says ``what`` was being built and what the compiler said.
+    """
+    import fmpy
+
+    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not compiler:
+        raise BuildError(f"building {what} needs a C compiler: install gcc or set CC")
+    headers = Path(fmpy.__file__).parent / "c-code"
+    command = [compiler, *(["-shared", "-fPIC"] if shared else []), "-O2", "-std=c99", "-Wall",
+               f"-I{headers}", *flags, "-o", str(target), str(source), "-ldl", "-lm"]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise BuildError(f"compiling {what} failed:\n{done.stderr}")
+    return target
+
+
+def compile_guard(model_identifier: str, out_dir: Path) -> Path:
+    """Compile the status guard (``fmi_guard.c``) that becomes the FMU's linux64 binary."""
+    flags = ["-Wextra", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
+             f'-DAGV_LIBPYTHON="{libpython_path()}"']  # fmt: skip
+    return compile_c(_GUARD_SOURCE, out_dir / f"{model_identifier}.so", flags, "the FMUs' status guard")
+
+
+def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = None) -> Path:
+    """Build one FMU into ``out_dir`` and return its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    source = source_dir or fmu_source_dir()
+    script = source / FMU_SCRIPTS[model_identifier]
+    if not script.is_file():
+        raise BuildError(f"slave script {script} not found")
+    interface, overview = load_slave(script)
+    if interface is not INTERFACES[model_identifier]:
+        raise BuildError(f"{script} defines {interface.model_identifier}, expected {model_identifier}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="agvfmu_build_") as tmp:
+        work = Path(tmp)
+        package = work / "agvfmu"
+        package.mkdir()
+        for name in _CARRIED:
+            item, copy = _PACKAGE_ROOT / name, package / name
+            copy.parent.mkdir(parents=True, exist_ok=True)
+            if item.is_dir():
+                shutil.copytree(item, copy, ignore=shutil.ignore_patterns("__pycache__"))
+            else:
+                shutil.copy2(item, copy)
+        docs = work / "documentation"
+        docs.mkdir()
+        page = render_documentation(interface, overview, libpython=libpython_path())
+        (docs / "index.html").write_text(page, encoding="utf-8")
+        raw = FmuBuilder.build_FMU(
+            script,
+            dest=work / "raw",
+            project_files=[package],
+            documentation_folder=docs,
+            canGetAndSetFMUstate=True,
+            canSerializeFMUstate=True,
+        )
+        linux_binary = f"binaries/linux64/{model_identifier}.so"
+        guard = compile_guard(model_identifier, work) if sys.platform.startswith("linux") else None
+        target = out_dir / f"{model_identifier}.fmu"
+        with (
+            zipfile.ZipFile(raw) as source_zip,
+            zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as target_zip,
+        ):
+            for entry in source_zip.infolist():
+                name, data = entry.filename, source_zip.read(entry.filename)
+                if name == "modelDescription.xml":
+                    data = rewrite_model_description(data, interface)
+                elif name == linux_binary and guard is not None:
+                    # pythonfmu's binary goes beside the guard, which becomes the FMU's binary
+                    target_zip.write(guard, linux_binary)
+                    name = f"binaries/linux64/{model_identifier}_pythonfmu.so"
+                target_zip.writestr(name, data)
+    return target
+
+
+def build_fmus(out_dir: Path, source_dir: Path | None = None) -> dict[str, Path]:
+    """Build AGVTracker, AGVPlant and AGVReference into ``out_dir``."""
+    return {name: build_fmu(name, out_dir, source_dir) for name in FMU_SCRIPTS}

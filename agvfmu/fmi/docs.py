@@ -1,0 +1,163 @@
+"""Each FMU's ``documentation/index.html``, rendered from what the FMU really is.
+
+The variable table comes from the FMU's :class:`~agvfmu.fmi.interface.FmuInterface`; the
+equations are the source of the core functions the FMU evaluates (so the page cannot drift
+from the code); docstrings are shown as plain text, without reStructuredText roles.
+"""
+
+from __future__ import annotations
+
+import html
+import inspect
+import re
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from .._version import __version__
+from ..core import angles, kinematics, law, plant, trajectory
+from .interface import FmuInterface, VariableSpec
+
+__all__ = ["EQUATIONS", "plain_text", "equations_text", "render_documentation", "start_text", "number_text"]
+
+EQUATIONS: dict[str, tuple[Callable[..., Any], ...]] = {
+    "AGVTracker": (
+        angles.wrap_angle, law.error_equations, law.law_equations, kinematics.wheel_speeds,
+        kinematics.saturation_equations, law.lyapunov, law.lyapunov_rate,
+    ),
+    "AGVPlant": (
+        kinematics.body_velocity, kinematics.arc_displacement, kinematics.sinc, plant.wheel_response,
+        plant.DiffDrivePlant.step,
+    ),
+    "AGVReference": (
+        trajectory.ConstantCurvature.sample, trajectory.Route.progress, trajectory.Route.sample,
+    ),
+}  # fmt: skip
+"""Model identifier -> the core functions whose source is the FMU's equations."""
+
+_ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`~?([^`]+)`")
+
+
+def plain_text(docstring: str) -> str:
+    """A docstring without reStructuredText markup: roles become their target's short name."""
+
+    def short(match: re.Match[str]) -> str:
+        target = match.group(1)
+        return target.rsplit(".", 1)[-1] if match.group(0).split("`")[1].startswith("~") else target
+
+    text = _ROLE.sub(short, inspect.cleandoc(docstring))
+    return text.replace("``", "")
+
+
+def equations_text(functions: Sequence[Callable[..., Any]]) -> str:
+    """The source of each function, docstring as plain text, as the documentation shows it."""
+    parts = []
+    for function in functions:
+        source = inspect.getsource(function)
+        doc = function.__doc__ or ""
+        if doc:  # drop the docstring from the code; it is shown above it as text
+            source = re.sub(r'\n(\s*)(?:r?""")[\s\S]*?"""\n', "\n", source, count=1)
+        source = inspect.cleandoc("\n" + source) if source.startswith(" ") else source
+        name = f"{function.__module__}.{function.__qualname__}"
+        parts.append(
+            f"# {name}\n"
+            + "".join(f"#   {line}\n".replace("#   \n", "#\n") for line in plain_text(doc).splitlines())
+            + source.rstrip()
+        )
+    return "\n\n".join(parts) + "\n"
+
+
+def number_text(value: float | int) -> str:
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def start_text(spec: VariableSpec) -> str:
+    """The start value as the model description writes it."""
+    if spec.type == "Boolean":
+        return "true" if spec.start else "false"
+    if spec.type == "String":
+        return str(spec.start)
+    return number_text(spec.start)
+
+
+_HOST_NOTES = """
+<h2>Statuses and faults</h2>
+<ul>
+<li>An invalid parameter (a gain &lt;= 0, a wheel radius or track width &lt;= 0, a negative
+limit, a bad route) makes <code>fmi2ExitInitializationMode</code> return fmi2Error, with a
+log message naming the parameter; no step is taken with it.</li>
+<li>A step size &lt;= 0, or a communication point other than the FMU's time: fmi2Error and a
+log message.</li>
+<li>A NaN or infinite input: fmi2Discard from <code>fmi2DoStep</code> and a log message naming
+the input. AGVTracker then outputs zero wheel speeds for that step and recovers on the next;
+AGVPlant does not move (the step can be retried).</li>
+<li>Fixed parameters cannot be changed after initialization (fmi2Error).</li>
+<li><code>canGetAndSetFMUstate</code> and <code>canSerializeFMUstate</code>: the state is
+complete (wheel speeds, dead-time queue, noise generator, time).</li>
+</ul>
+<h2>Running outside Python (Modelica and Simulink-style tools, C hosts)</h2>
+<p>This FMU is built with pythonfmu: it runs the slave class found in <code>resources/</code> in
+an embedded CPython. It carries the parts of agvfmu it needs (<code>agvfmu.core</code>,
+<code>agvfmu.fmi.interface</code>, <code>agvfmu.fmi.slave</code>) and pythonfmu's Python part,
+and it needs only the Python standard library (no numpy, no agvfmu installed).</p>
+<p>The FMU's linux64 binary is agvfmu's status guard, which forwards every call to pythonfmu's
+binary beside it (<code>binaries/linux64/MODEL_pythonfmu.so</code>) and maps logged errors to
+fmi2Error. A host that is not itself Python must provide the interpreter:</p>
+<ul>
+<li><code>PYTHONHOME=/path/to/python/prefix</code> of a CPython 3.10 or newer, so the standard
+library is found (required);</li>
+<li>libpython in the process: the guard loads it itself, from <code>AGVFMU_LIBPYTHON</code> if
+set, else from the path it was built against ({libpython}); or preload it with
+<code>LD_PRELOAD=/path/to/libpython3.X.so.1.0</code>;</li>
+<li><code>PYTHONPATH</code> is not needed: <code>resources/</code> is put on
+<code>sys.path</code> by the FMU itself.</li>
+</ul>
+<p>Built and tested with CPython {python} on linux64, in fmpy and in a C host (dlopen,
+fmi2Instantiate with callbacks, fmi2DoStep loop, fmi2Terminate, fmi2FreeInstance).
+The win64 binary is pythonfmu's own, without the guard: there a Python failure is fmi2Fatal.
+An installed agvfmu of another version on the host's <code>sys.path</code> is imported in
+preference to the carried copy: keep them the same or leave agvfmu uninstalled there.</p>
+"""
+
+
+def render_documentation(
+    interface: FmuInterface,
+    overview: str,
+    host_notes: str | None = None,
+    libpython: str = "",
+    description: str | None = None,
+) -> str:
+    """documentation/index.html: what the FMU is, its variables with units, its equations."""
+    rows = []
+    for spec in interface.variables:
+        cells = (
+            spec.name, spec.causality, spec.type, spec.unit or "",
+            "" if spec.causality == "output" else start_text(spec),
+            "" if spec.min is None else number_text(spec.min), spec.description,
+        )  # fmt: skip
+        rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
+    python = ".".join(str(v) for v in sys.version_info[:3])
+    name = interface.model_identifier
+    notes = host_notes or _HOST_NOTES.format(python=python, libpython=html.escape(libpython or "none"))
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{name}</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px}}</style></head>
+<body>
+<h1>{name}</h1>
+<p>{html.escape(description or interface.description)}</p>
+<pre>{html.escape(plain_text(overview))}</pre>
+<h2>Variables</h2>
+<p>SI units, radians; headings counter-clockwise from +x in a right-handed world frame
+(x east, y north). Look value references up by name in modelDescription.xml.</p>
+<table><tr><th>name</th><th>causality</th><th>type</th><th>unit</th><th>start</th>
+<th>min</th><th>description</th></tr>
+{chr(10).join(rows)}
+</table>
+<h2>Equations</h2>
+<p>The source of the agvfmu core functions this FMU evaluates, as built into it.</p>
+<pre>{html.escape(equations_text(EQUATIONS[name]))}</pre>
+{notes}
+<p>agvfmu {__version__}</p>
+</body></html>
+"""

@@ -1,0 +1,183 @@
+"""Co-simulation master over fmpy's FMU2Slave: AGVReference -> AGVTracker -> AGVPlant.
+
+Per communication point t_k = t0 + k h (time is counted, never accumulated):
+
+1. read the reference at t_k and the measured pose at t_k (outputs of AGVReference and
+   AGVPlant, which have no direct feedthrough);
+2. set them as AGVTracker's inputs and read its outputs at t_k (direct feedthrough: they are
+   the command for t_k, so there is no extra step of delay and no zero-valued first step);
+3. set the wheel speeds as AGVPlant's inputs and step all three over [t_k, t_k + h].
+
+Parameters are applied by name from the model descriptions (an unknown name is an error);
+every FMI call that fails raises :class:`~agvfmu.errors.CoSimulationError` carrying the FMU's
+own log messages; instances are terminated and freed on every path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from ..fmi.instance import FMICallException, FMUInstance
+from ..fmi.interface import INTERFACES, POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER, WHEEL_SIGNALS
+from ..paths import default_build_dir
+from .scenarios import Scenario
+from .simulation import SimulationResult, step_count
+
+__all__ = ["ClosedLoop", "cosimulate", "FMU_NAMES"]
+
+FMU_NAMES = tuple(INTERFACES)
+"""The loop's FMUs by model identifier, in the order they are stepped."""
+_ERRORS = ("x_e", "y_e", "theta_e")
+_COMMANDS = ("v_cmd", "omega_cmd")
+_TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
+if not set(_TRACKER_OUT) <= set(TRACKER.names("output", "Real")):
+    raise ImportError("the result row needs tracker outputs that AGVTracker's interface lacks")
+
+
+def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
+    folder = Path(fmu_dir) if fmu_dir is not None else default_build_dir()
+    paths = {name: folder / f"{name}.fmu" for name in FMU_NAMES}
+    paths.update({k: Path(v) for k, v in (fmus or {}).items()})
+    return paths
+
+
+class ClosedLoop:
+    """The three FMU instances of a scenario, initialized and joined, on the grid t0 + k h.
+
+    A context manager. :meth:`run` advances between grid indices and returns the rows;
+    :meth:`get_state` / :meth:`set_state` save and restore the whole loop through FMI's
+    fmi2GetFMUstate / fmi2SetFMUstate (and :meth:`serialize_state` / :meth:`deserialize_state`
+    through bytes), which is what a what-if or a tool's step rejection does.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        fmu_dir: Path | str | None = None,
+        step: float | None = None,
+        fmus: Mapping[str, Path] | None = None,
+        t0: float = 0.0,
+    ) -> None:
+        self.scenario = scenario
+        self.h = scenario.step if step is None else step
+        self.t0 = t0
+        self.k = 0
+        self._paths = _fmu_paths(fmu_dir, fmus)
+        self._stack = ExitStack()
+
+    def __enter__(self) -> ClosedLoop:
+        try:
+            parameters = self.scenario.fmu_parameters()
+            self.instances = tuple(
+                self._stack.enter_context(FMUInstance(self._paths[name])) for name in FMU_NAMES
+            )
+            for role, instance in zip(FMU_NAMES, self.instances, strict=True):
+                instance.setup(parameters[role], self.t0)
+        except BaseException:
+            self._stack.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def run(self, k_stop: int) -> tuple[list[tuple[float, ...]], list[bool]]:
+        """Rows for grid points k .. k_stop (both included), stepping up to t_{k_stop}."""
+        rows, saturated = _run(*self.instances, self.t0, self.h, self.k, k_stop)
+        self.k = k_stop
+        return rows, saturated
+
+    def get_state(self) -> tuple[Any, ...]:
+        return tuple(i.call("getFMUstate") for i in self.instances) + (self.k,)
+
+    def set_state(self, state: tuple[Any, ...]) -> None:
+        for instance, fmu_state in zip(self.instances, state[:-1], strict=True):
+            instance.call("setFMUstate", fmu_state)
+        self.k = state[-1]
+
+    def serialize_state(self, state: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(
+            i.call("serializeFMUstate", s) for i, s in zip(self.instances, state[:-1], strict=True)
+        ) + (state[-1],)
+
+    def deserialize_state(self, data: tuple[Any, ...]) -> tuple[Any, ...]:
+        return tuple(
+            i.call("deSerializeFMUstate", d) for i, d in zip(self.instances, data[:-1], strict=True)
+        ) + (data[-1],)
+
+
+def cosimulate(
+    scenario: Scenario,
+    fmu_dir: Path | str | None = None,
+    step: float | None = None,
+    stop_time: float | None = None,
+    fmus: Mapping[str, Path] | None = None,
+) -> SimulationResult:
+    """Co-simulate a scenario through the three FMUs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its parameters are applied to the FMUs by name.
+    fmu_dir : Path, optional
+        Folder with AGVReference.fmu, AGVTracker.fmu and AGVPlant.fmu (default ``build/``).
+    step, stop_time : float, optional
+        Communication step and stop time, s (default: the scenario's).
+    fmus : mapping, optional
+        Paths of individual FMUs by model identifier, overriding ``fmu_dir``.
+    """
+    h = scenario.step if step is None else step
+    n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
+    with ClosedLoop(scenario, fmu_dir, h, fmus) as loop:
+        rows, saturated = loop.run(n)
+    return SimulationResult.from_rows(scenario.name, rows, saturated)
+
+
+def _run(
+    ref: FMUInstance,
+    tracker: FMUInstance,
+    plant: FMUInstance,
+    t0: float,
+    h: float,
+    k_start: int,
+    k_stop: int,
+) -> tuple[list[tuple[float, ...]], list[bool]]:
+    ref_out = ref.refs(REFERENCE_SIGNALS)
+    pose_out = plant.refs(POSE_SIGNALS)
+    tracker_in = tracker.refs(TRACKER.inputs)
+    tracker_out = tracker.refs(_TRACKER_OUT)
+    saturated_ref = tracker.refs(("saturated",))
+    wheels_in = plant.refs(WHEEL_SIGNALS)
+    get_ref, get_pose = ref.fmu.getReal, plant.fmu.getReal
+    set_tracker, get_tracker = tracker.fmu.setReal, tracker.fmu.getReal
+    get_saturated, set_wheels = tracker.fmu.getBoolean, plant.fmu.setReal
+    steppers = (ref.fmu.doStep, tracker.fmu.doStep, plant.fmu.doStep)
+    rows: list[tuple[float, ...]] = []
+    saturated: list[bool] = []
+    current = ref
+    k = k_start
+    try:
+        for k in range(k_start, k_stop + 1):
+            t = t0 + k * h
+            current = ref
+            r = get_ref(ref_out)
+            current = plant
+            pose = get_pose(pose_out)
+            current = tracker
+            set_tracker(tracker_in, r + pose)
+            x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
+            saturated.append(bool(get_saturated(saturated_ref)[0]))
+            rows.append((t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right))
+            if k == k_stop:
+                break
+            current = plant
+            set_wheels(wheels_in, [left, right])
+            for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):
+                current = instance
+                do_step(t, h)
+    except FMICallException as error:
+        raise current.failed(f"FMI call at t = {t0 + k * h!r} s", error) from None
+    return rows, saturated

@@ -1,0 +1,240 @@
+"""The closed loop as an SSP 1.0 package: SystemStructure.ssd plus a parameter set per scenario.
+
+``models/AGVClosedLoop/`` holds the package's text: ``SystemStructure.ssd`` (the three FMUs
+and their connections, units on every connector) and ``resources/<scenario>.ssv`` (one
+parameter set per scenario of ``models/*.toml``, generated from them: a test fails when they
+are stale). ``agvfmu build`` packs that text with the freshly built FMUs into
+``build/AGVClosedLoop.ssp``, which ``agvfmu simulate SCENARIO --ssp FILE`` and
+``fmpy.ssp.simulation.simulate_ssp`` both run.
+
+Parameter names in a set are ``<component>.<variable>`` (``tracker.k1``), the SSP way.
+The SSD's own ParameterBinding names the default set (paper-circle).
+
+Differences from our master (:mod:`agvfmu.cosim`) when fmpy's SSP master runs the package: it
+is a plain Jacobi loop that starts every connection at 0 and passes outputs on only after all
+components stepped, so the tracker sees a reference and a pose one step old (and zeros on the
+first step), and it accumulates time (t += h). It cannot set String parameters, so it cannot
+select a route: with it, the reference is the constant-curvature one.
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
+
+from ..errors import ScenarioError
+from ..fmi.interface import CONNECTIONS as INTERFACE_CONNECTIONS
+from ..fmi.interface import DEFAULT_EXPERIMENT, INTERFACES, UNITS
+from ..paths import models_dir
+from .scenarios import Scenario, list_scenarios, load_scenario
+
+__all__ = [
+    "SYSTEM_NAME",
+    "COMPONENTS",
+    "CONNECTIONS",
+    "ssp_sources",
+    "write_ssp_sources",
+    "pack_ssp",
+    "read_ssp_scenario",
+]
+
+SYSTEM_NAME = "AGVClosedLoop"
+DEFAULT_SET = "paper-circle"
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+
+# component name -> FMU model identifier (and the scenario section of its parameters)
+COMPONENTS = {"reference": "AGVReference", "tracker": "AGVTracker", "plant": "AGVPlant"}
+_COMPONENT_OF = {model: name for name, model in COMPONENTS.items()}
+CONNECTIONS = tuple(
+    (_COMPONENT_OF[start], output, _COMPONENT_OF[end], input_)
+    for start, output, end, input_ in INTERFACE_CONNECTIONS
+)
+"""(start component, start connector, end component, end connector)."""
+
+
+def _connectors(model: str) -> list[tuple[str, str, str]]:
+    """(name, kind, unit) of every Real input and output of an FMU, from its interface."""
+    return [
+        (spec.name, spec.causality, spec.unit or "1")
+        for spec in INTERFACES[model].variables
+        if spec.causality in ("input", "output") and spec.type == "Real"
+    ]
+
+
+def _q(prefix: str, tag: str) -> str:
+    return f"{{{NS[prefix]}}}{tag}"
+
+
+def _xml(root: ET.Element) -> str:
+    for prefix, uri in NS.items():  # the SSP prefixes rather than ns0, ns1 (done at use, not import)
+        ET.register_namespace(prefix, uri)
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
+
+
+def system_structure(stop_time: float = DEFAULT_EXPERIMENT.stop_time) -> str:
+    """SystemStructure.ssd of the closed loop."""
+    root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=SYSTEM_NAME)
+    system = ET.SubElement(root, _q("ssd", "System"), name=SYSTEM_NAME,
+                           description="AGV trajectory tracking: reference -> tracker -> plant")  # fmt: skip
+    bindings = ET.SubElement(system, _q("ssd", "ParameterBindings"))
+    ET.SubElement(bindings, _q("ssd", "ParameterBinding"), source=f"resources/{DEFAULT_SET}.ssv")
+    elements = ET.SubElement(system, _q("ssd", "Elements"))
+    for name, model in COMPONENTS.items():
+        component = ET.SubElement(
+            elements, _q("ssd", "Component"), name=name,
+            type="application/x-fmu-sharedlibrary", source=f"resources/{model}.fmu",
+        )  # fmt: skip
+        connectors = ET.SubElement(component, _q("ssd", "Connectors"))
+        for connector, kind, unit in _connectors(model):
+            element = ET.SubElement(connectors, _q("ssd", "Connector"), name=connector, kind=kind)
+            ET.SubElement(element, _q("ssc", "Real"), unit=unit)
+    connections = ET.SubElement(system, _q("ssd", "Connections"))
+    for start, start_connector, end, end_connector in CONNECTIONS:
+        ET.SubElement(
+            connections, _q("ssd", "Connection"), startElement=start,
+            startConnector=start_connector, endElement=end, endConnector=end_connector,
+        )  # fmt: skip
+    units = ET.SubElement(root, _q("ssd", "Units"))
+    used = sorted({u for model in COMPONENTS.values() for _, _, u in _connectors(model)})
+    for unit in used:
+        element = ET.SubElement(units, _q("ssc", "Unit"), name=unit)
+        ET.SubElement(element, _q("ssc", "BaseUnit"), {k: str(v) for k, v in UNITS[unit].items()})
+    ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0", stopTime=repr(stop_time))
+    return _xml(root)
+
+
+def _typed(value: Any) -> tuple[str, str]:
+    if isinstance(value, bool):
+        return "Boolean", "true" if value else "false"
+    if isinstance(value, int):
+        return "Integer", str(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ScenarioError(f"a parameter value {value!r} cannot go into an SSV")
+        return "Real", repr(value)
+    return "String", str(value)
+
+
+def parameter_set(scenario: Scenario) -> str:
+    """resources/<scenario>.ssv: every FMU parameter of the scenario, by component path."""
+    root = ET.Element(_q("ssv", "ParameterSet"), version="1.0", name=scenario.name)
+    parameters = ET.SubElement(root, _q("ssv", "Parameters"))
+    by_model = scenario.fmu_parameters()
+    for component, model in COMPONENTS.items():
+        for name, value in by_model[model].items():
+            element = ET.SubElement(parameters, _q("ssv", "Parameter"), name=f"{component}.{name}")
+            kind, text = _typed(value)
+            ET.SubElement(element, _q("ssv", kind), value=text)
+    return _xml(root)
+
+
+def ssp_sources() -> dict[str, str]:
+    """The text files of the package, generated from the scenarios in ``models/``."""
+    files = {"SystemStructure.ssd": system_structure()}
+    for name in list_scenarios():
+        files[f"resources/{name}.ssv"] = parameter_set(load_scenario(name))
+    return files
+
+
+def source_dir() -> Path:
+    return models_dir() / SYSTEM_NAME
+
+
+def write_ssp_sources(folder: Path | None = None) -> Path:
+    """Write :func:`ssp_sources` into ``models/AGVClosedLoop/`` (or ``folder``)."""
+    target = folder or source_dir()
+    for relative, text in ssp_sources().items():
+        path = target / relative
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    return target
+
+
+def pack_ssp(fmu_dir: Path, out: Path, sources: Path | None = None, tracker: Path | None = None) -> Path:
+    """Zip the package text of ``sources`` (default models/AGVClosedLoop) with the built FMUs.
+
+    ``tracker`` puts another tracker FMU (the native one) in the tracker component's place.
+    """
+    folder = sources or source_dir()
+    if not (folder / "SystemStructure.ssd").is_file():
+        raise ScenarioError(f"{folder} has no SystemStructure.ssd")
+    fmus = {model: fmu_dir / f"{model}.fmu" for model in COMPONENTS.values()}
+    if tracker is not None:
+        fmus["AGVTracker"] = tracker
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as package:
+        for path in sorted(folder.rglob("*")):
+            if path.is_file() and path.name != "SystemStructure.ssd":
+                package.write(path, path.relative_to(folder).as_posix())
+        ssd = ET.fromstring((folder / "SystemStructure.ssd").read_text(encoding="utf-8"))
+        for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+            model = COMPONENTS[component.get("name", "")]
+            component.set("source", f"resources/{fmus[model].name}")
+        package.writestr("SystemStructure.ssd", _xml(ssd))
+        for path in fmus.values():
+            package.write(path, f"resources/{path.name}")
+    return out
+
+
+def _value(element: ET.Element) -> Any:
+    for kind, convert in (("Real", float), ("Integer", int), ("String", str)):
+        typed = element.find(f"ssv:{kind}", NS)
+        if typed is not None:
+            return convert(typed.get("value", ""))
+    typed = element.find("ssv:Boolean", NS)
+    if typed is not None:
+        return typed.get("value") == "true"
+    raise ScenarioError(f"parameter {element.get('name')!r} has no value")
+
+
+def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, dict[str, Path]]:
+    """The scenario a package's parameter set describes, and the FMUs it carries.
+
+    Returns
+    -------
+    (scenario, fmus)
+        ``fmus`` maps model identifiers to the FMU files extracted into ``unzip_to``.
+    """
+    try:
+        package = zipfile.ZipFile(ssp)
+    except (OSError, zipfile.BadZipFile) as error:
+        raise ScenarioError(f"{ssp}: not an SSP package: {error}") from None
+    with package:
+        names = set(package.namelist())
+        resource = f"resources/{name}.ssv"
+        if resource not in names:
+            known = sorted(n[len("resources/") : -4] for n in names if n.endswith(".ssv"))
+            raise ScenarioError(f"{ssp} has no parameter set {name!r} (it has: {', '.join(known)})")
+        ssd = ET.fromstring(package.read("SystemStructure.ssd"))
+        sources = {
+            c.get("name"): c.get("source")
+            for c in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)
+        }  # fmt: skip
+        sections: dict[str, dict[str, Any]] = {
+            component: {} for component in COMPONENTS
+        }  # = scenario sections
+        for parameter in ET.fromstring(package.read(resource)).iterfind("ssv:Parameters/ssv:Parameter", NS):
+            component, _, variable = (parameter.get("name") or "").partition(".")
+            if component not in COMPONENTS:
+                raise ScenarioError(f"{ssp}: {resource}: unknown component in {parameter.get('name')!r}")
+            sections[component][variable] = _value(parameter)
+        fmus = {}
+        for component, model in COMPONENTS.items():
+            source = sources.get(component)
+            if source is None or source not in names:
+                raise ScenarioError(f"{ssp}: component {component!r} has no FMU in the package")
+            fmus[model] = Path(package.extract(source, unzip_to))
+    experiment = ssd.find("ssd:DefaultExperiment", NS)
+    default = DEFAULT_EXPERIMENT.stop_time
+    stop = float(experiment.get("stopTime", default)) if experiment is not None else default
+    scenario = Scenario(name=name, title=f"{name} (from {ssp.name})", stop_time=stop, **sections)
+    scenario.validate()
+    return scenario, fmus

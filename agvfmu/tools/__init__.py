@@ -1,0 +1,1 @@
+"""Tools over the layers below: figures, benchmarks and gain tuning."""

@@ -1,0 +1,295 @@
+"""Benchmarks: importable functions that measure and return figures (``agvfmu bench`` prints them).
+
+Every figure is the median over repeats, measured on the machine :func:`machine` describes.
+Nothing here is a pass/fail test; the targets of issue #5 are in :data:`TARGETS` so the
+command can say where a figure stands.
+
+- :func:`law_scalar_us`: one :func:`~agvfmu.core.law.backstepping_command` on Python floats
+  (the law's public entry point: error and reference in, command out), microseconds.
+- :func:`law_batch_meval_s`: millions of law evaluations per second on numpy batches.
+- :func:`cosim_step_us`: one macro step of the three-FMU closed loop through
+  :mod:`agvfmu.cosim` (:class:`~agvfmu.cosim.ClosedLoop`, i.e. its own stepping loop), microseconds.
+- :func:`cosim_floor_step_us`: the same master and loop driving three trivial pythonfmu FMUs
+  with the same variables (names, types, causalities) whose ``do_step`` does nothing and whose
+  outputs are plain attributes: the cost of fmpy plus pythonfmu alone.
+- :func:`core_step_us`: one step of the same loop in-process (:func:`agvfmu.simulation.simulate`):
+  what the FMUs compute, without FMI and without the slave adapters. ``cosim_adapter_us`` is
+  what is left: ``cosim_step_us - cosim_floor_step_us - core_step_us``.
+- :func:`batch_sim_s`: wall time of :func:`agvfmu.batch.simulate_batch` for a family of
+  closed-loop runs of the paper's circle (per-run gains and initial poses, ideal plant).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+import timeit
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "TARGETS",
+    "machine",
+    "law_scalar_us",
+    "law_batch_meval_s",
+    "cosim_step_us",
+    "cosim_floor_step_us",
+    "build_floor_fmus",
+    "core_step_us",
+    "batch_sim_s",
+    "run_benchmarks",
+]
+
+TARGETS: dict[str, tuple[str, float]] = {
+    "law_scalar_us": ("<=", 1.5),
+    "law_batch_meval_s_1e4": (">=", 10.0),
+    "cosim_ratio": ("<=", 1.3),
+    "batch_sim_s": ("<=", 5.0),
+    "native_chost_step_us": ("<=", 0.1),
+    "native_chost_speedup": (">=", 200.0),
+}
+"""Targets of issues #5 and #6 on the project's 2-core machine: key -> (comparison, value)."""
+
+
+def machine() -> dict[str, Any]:
+    """What the figures were measured on."""
+    import fmpy
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "numpy": np.__version__,
+        "fmpy": fmpy.__version__,
+    }
+
+
+def _median(measure: Callable[[], float], repeats: int) -> float:
+    return statistics.median(measure() for _ in range(max(1, repeats)))
+
+
+def law_scalar_us(repeats: int = 7, number: int = 100_000) -> float:
+    """Microseconds per :func:`~agvfmu.core.law.backstepping_command` on Python floats."""
+    from ...core import PAPER_CIRCLE_GAINS, ReferenceSample, TrackingError, backstepping_command
+
+    error = TrackingError(0.12, -0.25, 0.4)
+    reference = ReferenceSample(1.0, 0.0, 1.6, 0.2, 0.2, 0.01, -0.02)
+    gains = PAPER_CIRCLE_GAINS
+    timer = timeit.Timer(lambda: backstepping_command(error, reference, gains))
+    overhead = timeit.Timer(lambda: None)
+    # the call of the timing lambda itself is measured apart and taken off
+    return _median(lambda: (timer.timeit(number) - overhead.timeit(number)) / number * 1e6, repeats)
+
+
+def law_batch_meval_s(size: int, repeats: int = 7) -> float:
+    """Millions of law evaluations per second, :func:`backstepping_command` on arrays of ``size``."""
+    from ...core import PAPER_CIRCLE_GAINS, ReferenceSample, TrackingError, backstepping_command
+
+    rng = np.random.default_rng(0)
+    error = TrackingError(*rng.uniform(-1.0, 1.0, (3, size)))
+    reference = ReferenceSample(*rng.uniform(-1.0, 1.0, (7, size)))
+    number = max(1, int(2e6 // size))
+
+    def measure() -> float:
+        start = time.perf_counter()
+        for _ in range(number):
+            backstepping_command(error, reference, PAPER_CIRCLE_GAINS)
+        return size * number / (time.perf_counter() - start) / 1e6
+
+    return _median(measure, repeats)
+
+
+def _time_master(fmu_paths: dict[str, Path], step: float, stop_time: float) -> float:
+    """Microseconds per macro step of the master's loop (:class:`agvfmu.cosim.ClosedLoop`)."""
+    from ...sim.cosim import ClosedLoop
+    from ...sim.scenarios import load_scenario
+    from ...sim.simulation import step_count
+
+    n = step_count(stop_time, step)
+    with ClosedLoop(load_scenario("paper-circle"), step=step, fmus=fmu_paths) as loop:
+        start = time.perf_counter()
+        loop.run(n)
+        elapsed = time.perf_counter() - start
+    return elapsed / n * 1e6
+
+
+def cosim_step_us(fmu_dir: Path, step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3) -> float:
+    """Microseconds per macro step of the three agvfmu FMUs in ``fmu_dir`` (paper circle)."""
+    from ...sim.cosim import FMU_NAMES
+
+    paths = {name: Path(fmu_dir) / f"{name}.fmu" for name in FMU_NAMES}
+    return _median(lambda: _time_master(paths, step, stop_time), repeats)
+
+
+def cosim_floor_step_us(
+    floor_dir: Path, step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3
+) -> float:
+    """Microseconds per macro step of the same master over the trivial FMUs in ``floor_dir``."""
+    return cosim_step_us(floor_dir, step, stop_time, repeats)
+
+
+_FLOOR_TYPES = {"Real": ("Real", "0.0"), "Integer": ("Integer", "0"), "Boolean": ("Boolean", "False")}
+
+
+def _floor_script(model_name: str, variables: list[tuple[str, str, str, str]]) -> str:
+    lines = [
+        f'"""Trivial {model_name}: the variables of agvfmu\'s, no behaviour (benchmark floor)."""',
+        "",
+        "from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability",
+        "from pythonfmu.variables import Boolean, Integer, Real, String",
+        "",
+        "",
+        f"class {model_name}(Fmi2Slave):",
+        '    description = "benchmark floor"',
+        "",
+        "    def __init__(self, **kwargs):",
+        "        super().__init__(**kwargs)",
+    ]
+    for name, kind, causality, variability in variables:
+        start = '""' if kind == "String" else _FLOOR_TYPES[kind][1]
+        initial = {"parameter": "Fmi2Initial.exact", "output": "Fmi2Initial.calculated"}.get(
+            causality, "None"
+        )
+        lines += [
+            f"        self.{name} = {start}",
+            f"        self.register_variable({kind}({name!r}, causality=Fmi2Causality.{causality}, "
+            f"variability=Fmi2Variability.{variability}, initial={initial}))",
+        ]
+    lines += ["", "    def do_step(self, current_time, step_size):", "        return True", ""]
+    return "\n".join(lines)
+
+
+def build_floor_fmus(fmu_dir: Path, out_dir: Path) -> dict[str, Path]:
+    """Build trivial pythonfmu FMUs with the variables of the agvfmu FMUs in ``fmu_dir``.
+
+    Their slave scripts are generated from the real FMUs' model descriptions (same names,
+    types, causalities and variabilities, in the same order), so the same master loads and
+    drives them; ``do_step`` returns at once and every output is a plain attribute.
+    """
+    from fmpy import read_model_description
+    from pythonfmu.builder import FmuBuilder
+
+    from ...sim.cosim import FMU_NAMES
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name in FMU_NAMES:
+        description = read_model_description(str(Path(fmu_dir) / f"{name}.fmu"))
+        variables = [(v.name, v.type, v.causality, v.variability) for v in description.modelVariables]
+        script = out_dir / "src" / f"{name}.py"
+        script.parent.mkdir(parents=True, exist_ok=True)
+        script.write_text(_floor_script(name, variables), encoding="utf-8")
+        paths[name] = Path(FmuBuilder.build_FMU(script, dest=out_dir))
+    return paths
+
+
+def core_step_us(step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3) -> float:
+    """Microseconds per step of :func:`agvfmu.simulation.simulate` (paper circle): the work the
+    three FMUs do inside (reference sample, tracker, plant step) without FMI or the slaves."""
+    from ...sim.scenarios import load_scenario
+    from ...sim.simulation import simulate, step_count
+
+    scenario = load_scenario("paper-circle")
+    n = step_count(stop_time, step)
+
+    def measure() -> float:
+        start = time.perf_counter()
+        simulate(scenario, step, stop_time)
+        return (time.perf_counter() - start) / n * 1e6
+
+    return _median(measure, repeats)
+
+
+def batch_sim_s(runs: int = 10_000, stop_time: float = 20.0, step: float = 0.01, repeats: int = 3) -> float:
+    """Wall time (s) of the batch simulator for ``runs`` closed loops of the paper's circle.
+
+    Each run has its own gains (the paper's, each scaled by a factor in [e^-0.5, e^0.5]) and
+    its own initial pose (the paper's, moved by up to 0.2 m and 0.2 rad); ideal plant.
+    The time includes building the runs.
+    """
+    from ...sim.batch import BatchRuns, simulate_batch
+    from ...sim.scenarios import load_scenario
+
+    scenario = load_scenario("paper-circle")
+    rng = np.random.default_rng(5)
+    paper = np.array([scenario.tracker[k] for k in ("k1", "k2", "k3", "k4")])
+    start = np.array([scenario.plant[k] for k in ("x0", "y0", "theta0")])
+    gains = paper * np.exp(rng.uniform(-0.5, 0.5, (runs, 4)))
+    poses = start + rng.uniform(-0.2, 0.2, (runs, 3))
+
+    def measure() -> float:
+        begin = time.perf_counter()
+        simulate_batch(BatchRuns.like(scenario, gains=gains, pose0=poses), step, stop_time)
+        return time.perf_counter() - begin
+
+    return _median(measure, repeats)
+
+
+def run_benchmarks(quick: bool = False, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Every figure of ``agvfmu bench``, as the JSON it writes.
+
+    ``quick`` measures the same quantities with fewer repeats and smaller sizes (the co-
+    simulations over 2 s instead of 20 s, the batch with 1,000 runs instead of 10,000, once);
+    the sizes used are in the result under ``"sizes"``.
+    """
+    from ...fmi.build import build_fmus
+
+    say = progress or (lambda _message: None)
+    repeats = 1 if quick else 3
+    cosim_stop = 2.0 if quick else 20.0
+    batch_runs = 1_000 if quick else 10_000
+    figures: dict[str, Any] = {"machine": machine()}
+    say("law on floats")
+    figures["law_scalar_us"] = law_scalar_us(repeats=3 if quick else 7, number=20_000 if quick else 200_000)
+    say("law on numpy batches")
+    figures["law_batch_meval_s_1e4"] = law_batch_meval_s(10_000, repeats=3 if quick else 7)
+    figures["law_batch_meval_s_1e6"] = law_batch_meval_s(1_000_000, repeats=3 if quick else 7)
+    figures["law_batch_meval_s"] = figures["law_batch_meval_s_1e4"]
+    with tempfile.TemporaryDirectory(prefix="agvfmu_bench_") as tmp:
+        say("building the FMUs and the trivial floor FMUs")
+        real = build_fmus(Path(tmp) / "fmus")
+        floor_dir = Path(tmp) / "floor"
+        build_floor_fmus(Path(tmp) / "fmus", floor_dir)
+        say("co-simulation, h = 1 ms")
+        ours, floor = [], []
+        for _ in range(repeats):  # interleaved, so both see the same machine state
+            ours.append(cosim_step_us(real["AGVTracker"].parent, 1e-3, cosim_stop, repeats=1))
+            floor.append(cosim_floor_step_us(floor_dir, 1e-3, cosim_stop, repeats=1))
+        say("native and pythonfmu trackers, per step, in a C host and in fmpy")
+        from ...fmi.native.build import build_native
+        from .native import tracker_step_costs
+
+        native = build_native(Path(tmp) / "native")["2.0"]
+        figures.update(tracker_step_costs(real["AGVTracker"], native, quick=quick))
+    figures["cosim_step_us"] = statistics.median(ours)
+    figures["cosim_floor_step_us"] = statistics.median(floor)
+    figures["cosim_ratio"] = figures["cosim_step_us"] / figures["cosim_floor_step_us"]
+    say("the same loop in-process")
+    figures["core_step_us"] = core_step_us(1e-3, cosim_stop, repeats=repeats)
+    # what the slaves' adapters (fmi_slave, fmu_src) add beyond the plumbing and the core
+    figures["cosim_adapter_us"] = (
+        figures["cosim_step_us"] - figures["cosim_floor_step_us"] - figures["core_step_us"]
+    )
+    say(f"batch simulator, {batch_runs} runs")
+    figures["batch_sim_s"] = batch_sim_s(batch_runs, 20.0, 0.01, repeats=repeats)
+    figures["sizes"] = {
+        "quick": quick,
+        "repeats": repeats,
+        "cosim_step_s": 1e-3,
+        "cosim_stop_time_s": cosim_stop,
+        "batch_sim_runs": batch_runs,
+        "batch_sim_stop_time_s": 20.0,
+        "batch_sim_step_s": 0.01,
+    }
+    figures["python_executable"] = sys.executable
+    return figures
