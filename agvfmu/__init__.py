@@ -1,9 +1,16 @@
 """agvfmu: backstepping trajectory tracking for differential-drive AGVs.
 
-The law and everything numeric live in :mod:`agvfmu.core` (pure Python, re-exported here).
-The adapters over it: the FMU slaves (``fmu_src/``, built by :mod:`agvfmu.fmu_build`), the
-fmpy co-simulation master (:mod:`agvfmu.cosim`), the in-process simulation
-(:mod:`agvfmu.simulation`) and the command line (:mod:`agvfmu.cli`).
+The folders are the layers, each importing only those below it:
+
+- :mod:`agvfmu.core`: the law, the error transform, kinematics, references and the plant model
+  (pure Python numerics, re-exported here);
+- :mod:`agvfmu.fmi`: the FMU interfaces (declared once), the pythonfmu slave base, the FMU
+  build with its status guard, one fmpy-backed FMU instance, the native C FMUs;
+- :mod:`agvfmu.sim`: scenarios, the in-process loop, the co-simulation master, SSP, the batch
+  simulator;
+- :mod:`agvfmu.mavlink`: the MAVLink gateway for ArduPilot Rover and a simulated rover;
+- :mod:`agvfmu.tools`: figures, benchmarks, gain tuning;
+- :mod:`agvfmu.cli`: the ``agvfmu`` command line.
 
 This module imports only the core, so the copy an FMU carries stays light.
 """
