@@ -31,6 +31,7 @@ EQUATIONS: dict[str, tuple[Callable[..., Any], ...]] = {
     ),
     "AGVReference": (
         trajectory.ConstantCurvature.sample, trajectory.Route.progress, trajectory.Route.sample,
+        kinematics.arc_displacement, kinematics.sinc,
     ),
 }  # fmt: skip
 """Model identifier -> the core functions whose source is the FMU's equations."""
