@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: paper test build clean
+.PHONY: paper test build wheel clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,5 +23,8 @@ test: $(STAMP)
 build: $(STAMP)
 	$(BIN)/agvfmu build --out build
 
+wheel: $(STAMP)
+	$(BIN)/python -m pip wheel --no-deps --quiet -w dist .
+
 clean:
-	rm -rf results build/*.fmu
+	rm -rf results dist .setuptools-build build/*.fmu build/*.ssp
