@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import typer
 
+from .._version import __version__
 from . import fmu, mavlink, perf
 
 __all__ = ["app", "main"]
@@ -15,8 +16,28 @@ __all__ = ["app", "main"]
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    rich_markup_mode=None,  # help text is printed as written: "[default: ...]" stays
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
     help="Backstepping trajectory tracking for differential-drive AGVs: FMUs and co-simulation.",
 )
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"agvfmu {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Backstepping trajectory tracking for differential-drive AGVs: FMUs and co-simulation."""
+
+
 app.command("build")(fmu.build)
 app.command("simulate")(fmu.simulate)
 app.command("paper")(fmu.paper)
