@@ -47,6 +47,16 @@ def test_our_master_runs_each_parameter_set_like_the_scenario(package, name):
     np.testing.assert_allclose(result.data, simulate(load_scenario(name), stop_time=10.0).data, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["warehouse-route", "paper-circle"])
+def test_a_parameter_set_carries_its_experiment_title_and_claim(package, name, tmp_path):
+    original = load_scenario(name)
+    scenario, _ = read_ssp_scenario(package, name, tmp_path)
+    assert (scenario.stop_time, scenario.step) == (original.stop_time, original.step)
+    assert scenario.paper_claim == original.paper_claim
+    assert scenario.title.startswith(original.title)
+    assert scenario.fmu_parameters() == original.fmu_parameters()
+
+
 def test_unknown_parameter_set_names_the_known_ones(package, tmp_path):
     with pytest.raises(ScenarioError, match="paper-circle"):
         read_ssp_scenario(package, "nope", tmp_path)

@@ -47,7 +47,10 @@ NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "agv": "urn:agvfmu:scenario:1",
 }
+_EXPERIMENT_ANNOTATION = "agvfmu.scenario"
+"""Type of the SSV annotation that carries a parameter set's experiment, title and claim."""
 
 # component name -> FMU model identifier (and the scenario section of its parameters)
 COMPONENTS = {"reference": "AGVReference", "tracker": "AGVTracker", "plant": "AGVPlant"}
@@ -133,7 +136,32 @@ def parameter_set(scenario: Scenario) -> str:
             element = ET.SubElement(parameters, _q("ssv", "Parameter"), name=f"{component}.{name}")
             kind, text = _typed(value)
             ET.SubElement(element, _q("ssv", kind), value=text)
+    # what a parameter set alone does not say: its experiment, title and the paper's claim
+    annotations = ET.SubElement(root, _q("ssv", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type=_EXPERIMENT_ANNOTATION)
+    ET.SubElement(
+        annotation, _q("agv", "Scenario"), title=scenario.title, paperClaim=scenario.paper_claim,
+        stopTime=repr(scenario.stop_time), stepSize=repr(scenario.step),
+    )  # fmt: skip
     return _xml(root)
+
+
+def _scenario_annotation(parameter_set: ET.Element) -> dict[str, Any]:
+    """Title, claim, stop time and step of a parameter set, from its annotation (or {})."""
+    for annotation in parameter_set.iterfind("ssv:Annotations/ssc:Annotation", NS):
+        if annotation.get("type") == _EXPERIMENT_ANNOTATION:
+            element = annotation.find("agv:Scenario", NS)
+            if element is not None:
+                try:
+                    return {
+                        "title": element.get("title", ""),
+                        "paper_claim": element.get("paperClaim", ""),
+                        "stop_time": float(element.get("stopTime", "nan")),
+                        "step": float(element.get("stepSize", "nan")),
+                    }
+                except ValueError:
+                    raise ScenarioError("the parameter set's scenario annotation has a bad number") from None
+    return {}
 
 
 def ssp_sources() -> dict[str, str]:
@@ -218,10 +246,11 @@ def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, d
             c.get("name"): c.get("source")
             for c in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)
         }  # fmt: skip
-        sections: dict[str, dict[str, Any]] = {
-            component: {} for component in COMPONENTS
-        }  # = scenario sections
-        for parameter in ET.fromstring(package.read(resource)).iterfind("ssv:Parameters/ssv:Parameter", NS):
+        # the components are named as the scenario's sections
+        sections: dict[str, dict[str, Any]] = {component: {} for component in COMPONENTS}
+        parameter_set = ET.fromstring(package.read(resource))
+        annotated = _scenario_annotation(parameter_set)
+        for parameter in parameter_set.iterfind("ssv:Parameters/ssv:Parameter", NS):
             component, _, variable = (parameter.get("name") or "").partition(".")
             if component not in COMPONENTS:
                 raise ScenarioError(f"{ssp}: {resource}: unknown component in {parameter.get('name')!r}")
@@ -235,6 +264,8 @@ def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, d
     experiment = ssd.find("ssd:DefaultExperiment", NS)
     default = DEFAULT_EXPERIMENT.stop_time
     stop = float(experiment.get("stopTime", default)) if experiment is not None else default
-    scenario = Scenario(name=name, title=f"{name} (from {ssp.name})", stop_time=stop, **sections)
+    experiment_of_set = {"stop_time": stop, "step": DEFAULT_EXPERIMENT.step_size, **annotated}
+    experiment_of_set["title"] = f"{experiment_of_set.get('title') or name} (from {ssp.name})"
+    scenario = Scenario(name=name, **experiment_of_set, **sections)
     scenario.validate()
     return scenario, fmus
