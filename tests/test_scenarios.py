@@ -58,3 +58,21 @@ def test_replace_changes_only_known_parameters():
         s.replace(tracker={"k9": 1.0})
     with pytest.raises(ScenarioError, match=r"Gains\.k2"):
         s.replace(tracker={"k2": 0.0})
+
+
+@pytest.mark.parametrize(
+    "name, stem",
+    [
+        ("paper-circle", "paper-circle"),
+        ("../../escape", "escape"),
+        ("/etc/passwd", "etc-passwd"),
+        ("a b/c", "a-b-c"),
+        ("..", "scenario"),
+        ("tuned (k1=0.5)", "tuned-k1-0.5"),
+    ],
+)
+def test_a_scenario_name_becomes_a_safe_file_stem(name, stem):
+    from agvfmu.sim.scenarios import file_stem
+
+    assert file_stem(name) == stem
+    assert "/" not in file_stem(name) and not file_stem(name).startswith(".")

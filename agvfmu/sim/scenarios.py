@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -39,7 +40,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path"]
+__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path", "scenario_from_dict", "file_stem"]
 
 _REFERENCE_KEYS = tuple(inspect.signature(make_reference).parameters)
 _GAIN_KEYS = tuple(f.name for f in dataclasses.fields(Gains))
@@ -80,8 +81,17 @@ class Scenario:
     reference: Mapping[str, Any] = field(default_factory=dict)
     tracker: Mapping[str, Any] = field(default_factory=dict)
     plant: Mapping[str, Any] = field(default_factory=dict)
-    stop_time: float = 20.0
-    step: float = 0.01
+    stop_time: float = DEFAULT_EXPERIMENT.stop_time
+    step: float = DEFAULT_EXPERIMENT.step_size
+
+    @property
+    def slug(self) -> str:
+        """The name as a safe file stem: letters, digits, ``.``, ``_``, ``-`` only, never a path.
+
+        Output files are named after it, so a name like ``../../x`` or ``/etc/x`` written in a
+        scenario file cannot put them outside the output folder.
+        """
+        return file_stem(self.name)
 
     # the core objects, built from the same parameters the FMUs get
 
@@ -134,6 +144,12 @@ class Scenario:
             raise ScenarioError(f"scenario {self.name!r}: {error}") from None
         if not (self.step > 0.0 and self.stop_time > 0.0):
             raise ScenarioError(f"scenario {self.name!r}: step and stop_time must be > 0")
+
+
+def file_stem(name: str) -> str:
+    """``name`` reduced to a safe file stem (see :attr:`Scenario.slug`); never empty."""
+    stem = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip(".-_")
+    return stem[:100] or "scenario"
 
 
 def _defaults() -> dict[str, dict[str, Any]]:
