@@ -106,8 +106,8 @@ def test_a_diverging_run_is_flagged_and_leaves_the_others_alone():
     laggy = CIRCLE.replace(
         reference={"v_ref0": 0.5, "omega_ref0": 0.25}, plant={"dead_time": 0.25, "wheel_lag": 0.3}
     )
-    with pytest.raises(ValueError, match="finite"):
-        simulate(laggy)  # the per-run plant refuses the non-finite command it is given
+    alone = simulate(laggy)  # the per-run loop stops at the first row out of bounds
+    assert alone.diverged_at is not None and alone["time"][-1] == alone.diverged_at
     batch = simulate_batch(BatchRuns.from_scenarios([laggy, CIRCLE]), 0.01, 20.0)
     assert batch.diverged.tolist() == [True, False]
     assert batch.metrics(1) == simulate(CIRCLE).metrics()

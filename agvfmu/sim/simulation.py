@@ -4,14 +4,22 @@ The loop is the one the co-simulation master runs through the FMUs, in the same 
 t_k = t0 + k h the reference and the measured pose at t_k give the command, which the plant
 holds over [t_k, t_k + h]. The row at t_k records the reference, the measured pose, the errors
 and the command of t_k, so both simulations produce the same CSV.
+
+Both loops hand their rows to a :class:`Recorder` as they come: it streams them to the CSV,
+keeps the metrics exactly (settling times, peaks, final errors) while keeping at most a bounded
+number of rows in memory, reports progress, and stops the run at the first row that is not
+finite or whose position error exceeds the divergence bound: a diverging run is a result
+(``diverged_at``), not a silent number.
 """
 
 from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -21,11 +29,14 @@ from .scenarios import Scenario
 __all__ = [
     "COLUMNS",
     "SETTLING_TOLERANCE",
+    "DIVERGENCE_BOUND",
     "SimulationResult",
     "Metrics",
+    "Recorder",
     "step_count",
     "simulate",
     "settling_time",
+    "read_csv",
 ]
 
 COLUMNS = (
@@ -40,6 +51,9 @@ COLUMNS = (
 
 SETTLING_TOLERANCE = {"x_e": 0.02, "y_e": 0.02, "theta_e": 0.02}
 """Band (m, m, rad) the errors must stay in for a run to count as settled."""
+
+DIVERGENCE_BOUND = 100.0
+"""|x_e| or |y_e| beyond this many metres ends a run as diverged (as does any non-finite value)."""
 
 
 def step_count(stop_time: float, step: float) -> int:
@@ -90,11 +104,17 @@ class SimulationResult:
     scenario: str
     data: np.ndarray
     saturated: np.ndarray
+    diverged_at: float | None = None
+    """Time of the first non-finite or out-of-bound row, s; None for a run that did not diverge."""
+    exact_metrics: Metrics | None = None
+    """Metrics over every row, when ``data`` holds only a bounded subset of them."""
 
     def __getitem__(self, column: str) -> np.ndarray:
         return self.data[:, COLUMNS.index(column)]
 
     def metrics(self) -> Metrics:
+        if self.exact_metrics is not None:
+            return self.exact_metrics
         t = self["time"]
         return Metrics(
             settling_x=settling_time(t, self["x_e"], SETTLING_TOLERANCE["x_e"]),
@@ -124,6 +144,134 @@ class SimulationResult:
         return cls(scenario, np.asarray(rows, dtype=float), np.asarray(saturated, dtype=bool))
 
 
+class Recorder:
+    """Takes a run's rows as they come: CSV, exact metrics, bounded memory, divergence, progress.
+
+    Parameters
+    ----------
+    scenario : str
+        The run's name.
+    total : int
+        Number of rows the run will have if it does not diverge (n + 1).
+    csv_path : Path, optional
+        Stream the rows there (written to ``NAME.part`` and renamed by :meth:`result`, removed by
+        :meth:`abort`, so a failed run leaves no half-written file).
+    keep : int, optional
+        Largest number of rows kept in memory (evenly spaced, first and last kept); all when None.
+    bound : float
+        Divergence bound on |x_e| and |y_e|, m.
+    progress : callable, optional
+        Called with the fraction done, at most about 200 times a run.
+    """
+
+    _X_E, _Y_E, _TH_E = (COLUMNS.index(c) for c in ("x_e", "y_e", "theta_e"))
+    _V, _W = COLUMNS.index("v_cmd"), COLUMNS.index("omega_cmd")
+    _L, _R = COLUMNS.index("omega_left"), COLUMNS.index("omega_right")
+
+    def __init__(
+        self,
+        scenario: str,
+        total: int,
+        csv_path: Path | None = None,
+        keep: int | None = None,
+        bound: float = DIVERGENCE_BOUND,
+        progress: Callable[[float], None] | None = None,
+    ) -> None:
+        self.scenario = scenario
+        self.total = total
+        self.bound = bound
+        self.diverged_at: float | None = None
+        self._stride = 1 if keep is None or keep >= total else math.ceil((total - 1) / max(1, keep - 1))
+        self._rows: list[tuple[float, ...]] = []
+        self._saturated: list[bool] = []
+        self._count = 0
+        self._last: tuple[float, ...] | None = None
+        self._last_saturated = False
+        self._first_time = math.nan
+        self._settled = [math.nan, math.nan, math.nan]  # time the band was last re-entered
+        self._outside = [False, False, False]
+        self._peaks = [0.0, 0.0, 0.0]
+        self._progress = progress
+        self._report_every = max(1, total // 200)
+        self._path = csv_path
+        self._stream: IO[str] | None = None
+        if csv_path is not None:
+            csv_path.parent.mkdir(parents=True, exist_ok=True)
+            self._part = csv_path.with_name(csv_path.name + ".part")
+            self._stream = self._part.open("w", newline="", encoding="utf-8")
+            self._writer = csv.writer(self._stream)
+            self._writer.writerow(COLUMNS)
+
+    def add(self, row: tuple[float, ...], saturated: bool) -> bool:
+        """Take the row of the next communication point; False when the run must stop (diverged)."""
+        k = self._count
+        self._count += 1
+        if k == 0:
+            self._first_time = row[0]
+        if self._stream is not None:
+            self._writer.writerow([repr(float(v)) for v in row])
+        if k % self._stride == 0:
+            self._rows.append(row)
+            self._saturated.append(bool(saturated))
+        self._last, self._last_saturated = row, bool(saturated)
+        for i, (column, tolerance) in enumerate(
+            ((self._X_E, SETTLING_TOLERANCE["x_e"]), (self._Y_E, SETTLING_TOLERANCE["y_e"]),
+             (self._TH_E, SETTLING_TOLERANCE["theta_e"]))
+        ):  # fmt: skip
+            if self._outside[i]:
+                self._settled[i] = row[0]  # the first row after one outside the band
+            self._outside[i] = not abs(row[column]) <= tolerance
+        self._peaks[0] = max(self._peaks[0], abs(row[self._V]))
+        self._peaks[1] = max(self._peaks[1], abs(row[self._W]))
+        self._peaks[2] = max(self._peaks[2], abs(row[self._L]), abs(row[self._R]))
+        if self._progress is not None and (k % self._report_every == 0 or k + 1 == self.total):
+            self._progress(min(1.0, (k + 1) / self.total))
+        if not (
+            math.isfinite(sum(row))
+            and abs(row[self._X_E]) <= self.bound
+            and abs(row[self._Y_E]) <= self.bound
+        ):
+            self.diverged_at = row[0]
+            return False
+        return True
+
+    def _metrics(self) -> Metrics:
+        last = self._last
+        if last is None:
+            raise ValueError(f"{self.scenario}: the run has no rows")
+        settling = [
+            math.inf if outside else (self._first_time if math.isnan(t) else t)
+            for t, outside in zip(self._settled, self._outside, strict=True)
+        ]
+        return Metrics(
+            settling_x=settling[0], settling_y=settling[1], settling_theta=settling[2],
+            peak_v=self._peaks[0], peak_omega=self._peaks[1], peak_wheel=self._peaks[2],
+            final_x_e=float(last[self._X_E]), final_y_e=float(last[self._Y_E]),
+            final_theta_e=float(last[self._TH_E]),
+        )  # fmt: skip
+
+    def result(self) -> SimulationResult:
+        """The run as a result (and its CSV in place); the last row is always kept."""
+        if self._last is not None and self._rows[-1] is not self._last:
+            self._rows.append(self._last)
+            self._saturated.append(self._last_saturated)
+        if self._stream is not None and self._path is not None:
+            self._stream.close()
+            self._stream = None
+            self._part.replace(self._path)
+        return SimulationResult(
+            self.scenario, np.asarray(self._rows, dtype=float), np.asarray(self._saturated, dtype=bool),
+            self.diverged_at, self._metrics(),
+        )  # fmt: skip
+
+    def abort(self) -> None:
+        """The run failed: close and remove the partial CSV."""
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+            self._part.unlink(missing_ok=True)
+
+
 def read_csv(path: Path) -> np.ndarray:
     """The numbers of a result CSV, checking its header is :data:`COLUMNS`."""
     with path.open(encoding="utf-8") as stream:
@@ -134,7 +282,10 @@ def read_csv(path: Path) -> np.ndarray:
 
 
 def simulate(
-    scenario: Scenario, step: float | None = None, stop_time: float | None = None
+    scenario: Scenario,
+    step: float | None = None,
+    stop_time: float | None = None,
+    recorder: Callable[[int], Recorder] | None = None,
 ) -> SimulationResult:
     """Run the closed loop in-process (reference, law and plant of :mod:`agvfmu.core`).
 
@@ -145,6 +296,9 @@ def simulate(
         Communication step h, s (default: the scenario's).
     stop_time : float, optional
         s (default: the scenario's); a whole number of steps.
+    recorder : callable, optional
+        Makes the :class:`Recorder` for a run of that many rows (to stream a CSV, bound
+        memory, show progress); by default every row is kept in memory.
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
@@ -152,20 +306,24 @@ def simulate(
     gains = scenario.gains()
     vehicle = scenario.tracker_vehicle()
     plant = scenario.make_plant()
-    rows: list[tuple[float, ...]] = []
-    saturated: list[bool] = []
+    record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
     t0 = 0.0
-    for k in range(n + 1):
-        t = t0 + k * h
-        ref = reference.sample(t)
-        x, y, theta = plant.measured_pose
-        out = track(ref, x, y, theta, gains, vehicle)
-        rows.append((
-            t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
-            out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd,
-            out.omega_left, out.omega_right,
-        ))  # fmt: skip
-        saturated.append(out.saturated)
-        if k < n:
-            plant.step(t, h, out.omega_left, out.omega_right)
-    return SimulationResult.from_rows(scenario.name, rows, saturated)
+    try:
+        for k in range(n + 1):
+            t = t0 + k * h
+            ref = reference.sample(t)
+            x, y, theta = plant.measured_pose
+            out = track(ref, x, y, theta, gains, vehicle)
+            row = (
+                t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
+                out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd,
+                out.omega_left, out.omega_right,
+            )  # fmt: skip
+            if not record.add(row, out.saturated):
+                break
+            if k < n:
+                plant.step(t, h, out.omega_left, out.omega_right)
+    except BaseException:
+        record.abort()
+        raise
+    return record.result()
