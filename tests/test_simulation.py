@@ -73,3 +73,59 @@ def test_csv_round_trip_keeps_every_digit(tmp_path):
     path = result.to_csv(tmp_path / "run.csv")
     assert path.read_text().splitlines()[0] == ",".join(COLUMNS)
     np.testing.assert_array_equal(read_csv(path), result.data)
+
+
+def test_a_diverging_run_stops_at_its_first_bad_row_in_process_and_through_the_fmus(fmu_dir):
+    from agvfmu.sim.cosim import cosimulate
+    from agvfmu.sim.simulation import DIVERGENCE_BOUND
+
+    scenario = load_scenario("paper-circle")
+    alone = simulate(scenario, step=0.5)  # far too coarse a step for these gains: it blows up
+    through = cosimulate(scenario, fmu_dir, step=0.5)
+    assert alone.diverged_at is not None and alone.diverged_at == through.diverged_at
+    np.testing.assert_array_equal(alone.data, through.data)
+    last = alone.data[-1]
+    assert last[0] == alone.diverged_at
+    bad = ~np.isfinite(last).all() or max(abs(alone["x_e"][-1]), abs(alone["y_e"][-1])) > DIVERGENCE_BOUND
+    assert bad
+    before = alone.data[:-1]  # every row before it was still within the bound
+    assert np.isfinite(before).all()
+    assert np.max(np.abs(before[:, [COLUMNS.index("x_e"), COLUMNS.index("y_e")]])) <= DIVERGENCE_BOUND
+    assert simulate(scenario).diverged_at is None
+
+
+def test_the_recorder_keeps_exact_metrics_with_a_bounded_number_of_rows(tmp_path):
+    from agvfmu.sim.simulation import Recorder
+
+    scenario = load_scenario("paper-circle")
+    full = simulate(scenario, step=0.001)
+    csv_path = tmp_path / "run.csv"
+    seen = []
+    bounded = simulate(
+        scenario,
+        step=0.001,
+        recorder=lambda total: Recorder(scenario.name, total, csv_path, keep=500, progress=seen.append),
+    )
+    assert len(bounded.data) <= 501 and bounded.data[-1][0] == full.data[-1][0]
+    assert bounded.metrics() == full.metrics()  # computed over all 20,001 rows, not the 500 kept
+    np.testing.assert_array_equal(read_csv(csv_path), full.data)  # every row streamed to the CSV
+    assert not (tmp_path / "run.csv.part").exists()
+    assert seen == sorted(seen) and seen[-1] == 1.0 and 100 <= len(seen) <= 250
+
+
+def test_a_failed_run_leaves_no_half_written_csv(tmp_path):
+    from agvfmu.sim.simulation import Recorder
+
+    class Interrupted(Exception):
+        pass
+
+    def interrupt(fraction):
+        if fraction > 0.5:
+            raise Interrupted  # as a KeyboardInterrupt half-way would
+
+    scenario = load_scenario("paper-circle")
+    with pytest.raises(Interrupted):
+        simulate(
+            scenario, recorder=lambda n: Recorder(scenario.name, n, tmp_path / "run.csv", progress=interrupt)
+        )
+    assert list(tmp_path.iterdir()) == []

@@ -15,7 +15,7 @@ own log messages; instances are terminated and freed on every path.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -24,7 +24,7 @@ from ..fmi.instance import FMICallException, FMUInstance
 from ..fmi.interface import INTERFACES, POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER, WHEEL_SIGNALS
 from ..paths import default_build_dir
 from .scenarios import Scenario
-from .simulation import SimulationResult, step_count
+from .simulation import Recorder, SimulationResult, step_count
 
 __all__ = ["ClosedLoop", "cosimulate", "FMU_NAMES"]
 
@@ -86,9 +86,20 @@ class ClosedLoop:
 
     def run(self, k_stop: int) -> tuple[list[tuple[float, ...]], list[bool]]:
         """Rows for grid points k .. k_stop (both included), stepping up to t_{k_stop}."""
-        rows, saturated = _run(*self.instances, self.t0, self.h, self.k, k_stop)
-        self.k = k_stop
+        rows: list[tuple[float, ...]] = []
+        saturated: list[bool] = []
+
+        def keep(row: tuple[float, ...], flag: bool) -> bool:
+            rows.append(row)
+            saturated.append(flag)
+            return True
+
+        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, keep)
         return rows, saturated
+
+    def record(self, k_stop: int, recorder: Recorder) -> None:
+        """Hand the rows of grid points k .. k_stop to ``recorder``; stop early where it says."""
+        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, recorder.add)
 
     def get_state(self) -> tuple[Any, ...]:
         return tuple(i.call("getFMUstate") for i in self.instances) + (self.k,)
@@ -115,6 +126,7 @@ def cosimulate(
     step: float | None = None,
     stop_time: float | None = None,
     fmus: Mapping[str, Path] | None = None,
+    recorder: Callable[[int], Recorder] | None = None,
 ) -> SimulationResult:
     """Co-simulate a scenario through the three FMUs.
 
@@ -128,12 +140,20 @@ def cosimulate(
         Communication step and stop time, s (default: the scenario's).
     fmus : mapping, optional
         Paths of individual FMUs by model identifier, overriding ``fmu_dir``.
+    recorder : callable, optional
+        Makes the :class:`~agvfmu.sim.simulation.Recorder` for a run of that many rows; by
+        default every row is kept in memory. A diverging run stops at its first bad row.
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
-    with ClosedLoop(scenario, fmu_dir, h, fmus) as loop:
-        rows, saturated = loop.run(n)
-    return SimulationResult.from_rows(scenario.name, rows, saturated)
+    record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
+    try:
+        with ClosedLoop(scenario, fmu_dir, h, fmus) as loop:
+            loop.record(n, record)
+    except BaseException:
+        record.abort()
+        raise
+    return record.result()
 
 
 def _run(
@@ -144,7 +164,12 @@ def _run(
     h: float,
     k_start: int,
     k_stop: int,
-) -> tuple[list[tuple[float, ...]], list[bool]]:
+    emit: Callable[[tuple[float, ...], bool], bool],
+) -> int:
+    """Run grid points k_start .. k_stop, handing each row to ``emit``; the grid index reached.
+
+    ``emit`` returning False stops the run after that row, without stepping past it.
+    """
     ref_out = ref.refs(REFERENCE_SIGNALS)
     pose_out = plant.refs(POSE_SIGNALS)
     tracker_in = tracker.refs(TRACKER.inputs)
@@ -155,8 +180,6 @@ def _run(
     set_tracker, get_tracker = tracker.fmu.setReal, tracker.fmu.getReal
     get_saturated, set_wheels = tracker.fmu.getBoolean, plant.fmu.setReal
     steppers = (ref.fmu.doStep, tracker.fmu.doStep, plant.fmu.doStep)
-    rows: list[tuple[float, ...]] = []
-    saturated: list[bool] = []
     current = ref
     k = k_start
     try:
@@ -169,9 +192,9 @@ def _run(
             current = tracker
             set_tracker(tracker_in, r + pose)
             x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
-            saturated.append(bool(get_saturated(saturated_ref)[0]))
-            rows.append((t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right))
-            if k == k_stop:
+            flag = bool(get_saturated(saturated_ref)[0])
+            row = (t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right)
+            if not emit(row, flag) or k == k_stop:
                 break
             current = plant
             set_wheels(wheels_in, [left, right])
@@ -180,4 +203,4 @@ def _run(
                 do_step(t, h)
     except FMICallException as error:
         raise current.failed(f"FMI call at t = {t0 + k * h!r} s", error) from None
-    return rows, saturated
+    return k
