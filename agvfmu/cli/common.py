@@ -6,7 +6,10 @@ import math
 import os
 import sys
 import tempfile
+import time
 import zipfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -15,7 +18,7 @@ from rich.text import Text
 
 from ..errors import AgvfmuError
 
-__all__ = ["console", "errors", "fail", "seconds", "output_dir", "output_file", "fmu_file"]
+__all__ = ["console", "errors", "fail", "seconds", "output_dir", "output_file", "fmu_file", "progress_bar"]
 
 # markup=False: text from users, files and libraries is printed as it is, brackets and all
 console = Console(width=None if sys.stdout.isatty() else 140, markup=False, highlight=False)
@@ -67,3 +70,29 @@ def fmu_file(path: Path, flag: str) -> Path:
     if not zipfile.is_zipfile(path):
         raise AgvfmuError(f"{flag} {path}: not an FMU or SSP package (not a zip archive)")
     return path
+
+
+@contextmanager
+def progress_bar(description: str) -> Iterator[Callable[[float], None]]:
+    """A transient progress bar on a terminal (nothing otherwise); yields ``advance(fraction)``.
+
+    It appears only once the work has run for a second, so quick commands stay quiet.
+    """
+    if not console.is_terminal:
+        yield lambda fraction: None
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+               TimeElapsedColumn(), TimeRemainingColumn())  # fmt: skip
+    with Progress(*columns, console=console, transient=True, auto_refresh=False) as bar:
+        task = bar.add_task(description, total=1.0, visible=False)
+        started = time.monotonic()
+
+        def advance(fraction: float) -> None:
+            visible = time.monotonic() - started > 1.0
+            bar.update(task, completed=fraction, visible=visible)
+            if visible:
+                bar.refresh()
+
+        yield advance

@@ -2,17 +2,31 @@
 
 from __future__ import annotations
 
+import math
+import tempfile
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.table import Table
 
 from ..errors import AgvfmuError
 from ..paths import default_build_dir
-from .common import console, fail, seconds
+from ..sim.simulation import DIVERGENCE_BOUND
+from .common import console, fail, fmu_file, output_dir, output_file, progress_bar, seconds
 
 PAPER_SCENARIOS = ("paper-linear", "paper-circle")
 EXTRA_SCENARIOS = ("straight-line", "warehouse-route")
+
+
+MAX_STEPS = 1_000_000
+"""More communication steps than this in one run ask for --force (time and disk, not memory)."""
+KEEP_ROWS = 200_000
+"""Rows kept in memory for the figure; the CSV and the metrics have every row."""
+_RUN_ERRORS = (AgvfmuError, ValueError, OSError, zipfile.BadZipFile)
 
 
 def build(
@@ -23,17 +37,22 @@ def build(
 ) -> None:
     """Build AGVTracker.fmu, AGVPlant.fmu, AGVReference.fmu and the SSP package of the loop."""
     try:
-        _build_all(out or default_build_dir(), native)
-    except AgvfmuError as error:
+        folder = output_dir(out or default_build_dir(), "--out")
+        with progress_bar("building the FMUs") as advance:
+            _build_all(folder, native, advance)
+    except _RUN_ERRORS as error:
         raise fail(str(error)) from None
 
 
-def _build_all(folder: Path, native: bool = False) -> None:
-    from ..fmi.build import build_fmus
+def _build_all(folder: Path, native: bool = False, advance: Callable[[float], None] | None = None) -> None:
+    from ..fmi.build import FMU_SCRIPTS, build_fmu
     from ..sim.ssp import SYSTEM_NAME, pack_ssp
 
-    for name, path in build_fmus(folder).items():
-        console.print(f"built {name}: {path}")
+    parts = len(FMU_SCRIPTS) + 1 + (3 if native else 0)
+    for done, name in enumerate(FMU_SCRIPTS, start=1):
+        console.print(f"built {name}: {build_fmu(name, folder)}")
+        if advance is not None:
+            advance(done / parts)
     console.print(f"built {SYSTEM_NAME}: {pack_ssp(folder, folder / f'{SYSTEM_NAME}.ssp')}")
     if native:
         from ..fmi.native.build import build_native
@@ -44,6 +63,8 @@ def _build_all(folder: Path, native: bool = False) -> None:
             folder, folder / f"{SYSTEM_NAME}Native.ssp", tracker=path.parent / "AGVTrackerNative.fmu"
         )
         console.print(f"built {SYSTEM_NAME}Native: {ssp}")
+    if advance is not None:
+        advance(1.0)
 
 
 def _ensure_fmus(fmu_dir: Path | None) -> Path:
@@ -53,52 +74,78 @@ def _ensure_fmus(fmu_dir: Path | None) -> Path:
     missing = [n for n in FMU_NAMES if not (folder / f"{n}.fmu").is_file()]
     if missing and fmu_dir is None:
         console.print(f"building the FMUs into {folder} (missing: {', '.join(missing)})")
+        output_dir(folder, "the build folder")
         _build_all(folder)
     elif missing:
-        raise AgvfmuError(f"{folder} lacks {', '.join(m + '.fmu' for m in missing)}")
+        raise AgvfmuError(f"--fmu-dir {folder} lacks {', '.join(m + '.fmu' for m in missing)}")
+    for name in FMU_NAMES:
+        fmu_file(folder / f"{name}.fmu", "--fmu-dir")
     return folder
 
 
-def _run_scenario(
-    name: str,
-    out: Path,
-    fmu_dir: Path | None,
-    step: float | None,
-    stop: float | None,
-    in_process: bool,
-    plot: bool,
-    ssp: Path | None = None,
-    tracker: Path | None = None,
-):  # type: ignore[no-untyped-def]
+@dataclass(frozen=True)
+class RunRequest:
+    """What ``simulate`` (and ``paper``, per scenario) was asked for, checked."""
+
+    name: str
+    out: Path
+    fmu_dir: Path | None = None
+    step: float | None = None
+    stop: float | None = None
+    in_process: bool = False
+    plot: bool = True
+    ssp: Path | None = None
+    tracker: Path | None = None
+    force: bool = False
+
+
+def _positive(value: float | None, flag: str) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise AgvfmuError(f"{flag} must be a positive number of seconds, got {value!r}")
+
+
+def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
+    from ..sim.cosim import FMU_NAMES, cosimulate
     from ..sim.scenarios import load_scenario
-    from ..sim.simulation import simulate
+    from ..sim.simulation import Recorder, simulate, step_count
+    from ..sim.ssp import read_ssp_scenario
 
-    if ssp is not None:
-        import tempfile
+    _positive(request.step, "--step")
+    _positive(request.stop, "--stop")
+    if request.tracker is not None:
+        fmu_file(request.tracker, "--tracker")
+    with tempfile.TemporaryDirectory(prefix="agvfmu_ssp_") as unzipped:
+        if request.ssp is not None:
+            scenario, fmus = read_ssp_scenario(fmu_file(request.ssp, "--ssp"), request.name, Path(unzipped))
+        else:
+            scenario, fmus = load_scenario(request.name), {}
+        h = scenario.step if request.step is None else request.step
+        n = step_count(scenario.stop_time if request.stop is None else request.stop, h)
+        if n > MAX_STEPS and not request.force:
+            raise AgvfmuError(
+                f"--step {h!r} s over {h * n:g} s is {n:,} steps, more than {MAX_STEPS:,}: "
+                "pass --force to run it anyway (the CSV will be large)"
+            )
+        if request.ssp is None and not request.in_process:
+            folder = _ensure_fmus(request.fmu_dir)
+            fmus = {name: folder / f"{name}.fmu" for name in FMU_NAMES}
+        if request.tracker is not None:
+            fmus["AGVTracker"] = request.tracker
+        csv_path = request.out / f"{scenario.slug}.csv"
+        with progress_bar(f"simulating {scenario.name}") as advance:
 
-        from ..sim.cosim import cosimulate
-        from ..sim.ssp import read_ssp_scenario
+            def recorder(total: int) -> Recorder:
+                return Recorder(scenario.name, total, csv_path, keep=KEEP_ROWS, progress=advance)
 
-        with tempfile.TemporaryDirectory(prefix="agvfmu_ssp_") as unzipped:
-            scenario, fmus = read_ssp_scenario(ssp, name, Path(unzipped))
-            if tracker is not None:
-                fmus["AGVTracker"] = tracker
-            result = cosimulate(scenario, step=step, stop_time=stop, fmus=fmus)
-    elif in_process:
-        scenario = load_scenario(name)
-        result = simulate(scenario, step=step, stop_time=stop)
-    else:
-        from ..sim.cosim import cosimulate
-
-        scenario = load_scenario(name)
-        fmus = {"AGVTracker": tracker} if tracker is not None else None
-        result = cosimulate(scenario, _ensure_fmus(fmu_dir), step=step, stop_time=stop, fmus=fmus)
-    csv_path = result.to_csv(out / f"{scenario.name}.csv")
+            if request.in_process:
+                result = simulate(scenario, step=h, stop_time=h * n, recorder=recorder)
+            else:
+                result = cosimulate(scenario, step=h, stop_time=h * n, fmus=fmus, recorder=recorder)
     console.print(f"wrote {csv_path}")
-    if plot:
+    if request.plot:
         from ..tools.plotting import plot_result
 
-        console.print(f"wrote {plot_result(result, out / f'{scenario.name}.png', scenario.title)}")
+        console.print(f"wrote {plot_result(result, request.out / f'{scenario.slug}.png', scenario.title)}")
     return scenario, result
 
 
@@ -120,13 +167,32 @@ def simulate(
         None, "--tracker", help="Another tracker FMU in AGVTracker's place (e.g. build/AGVTrackerNative.fmu)."
     ),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Write the PNG figure."),
+    force: bool = typer.Option(False, "--force", help=f"Run even more than {MAX_STEPS:,} steps."),
 ) -> None:
-    """Co-simulate one scenario through the FMUs; write its CSV and figure."""
+    """Co-simulate one scenario through the FMUs; write its CSV and figure.
+
+    Exits with status 1 when the run diverges (after writing what it ran).
+    """
+    request = RunRequest(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker, force)
     try:
-        spec, result = _run_scenario(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker)
-    except (AgvfmuError, ValueError) as error:
+        output_dir(out, "--out")
+        spec, result = _run_scenario(request)
+    except _RUN_ERRORS as error:
         raise fail(str(error)) from None
-    _print_table([(spec, result.metrics())])
+    _print_table([(spec, result)])
+    if result.diverged_at is not None:
+        raise fail(_diverged(spec.name, result.diverged_at))
+
+
+def _diverged(name: str, t: float) -> str:
+    return (
+        f"{name} diverged at t = {t:.3f} s (a non-finite value or a position error beyond "
+        f"{DIVERGENCE_BOUND:g} m); the CSV and figure show the run up to there"
+    )
+
+
+def _labelled(name: str, result: Any) -> str:
+    return name if result.diverged_at is None else f"{name} (diverged at {result.diverged_at:.3f} s)"
 
 
 def _print_table(rows) -> Table:  # type: ignore[no-untyped-def]
@@ -140,9 +206,11 @@ def _print_table(rows) -> Table:  # type: ignore[no-untyped-def]
         "final max |error|",
     ):
         table.add_column(column, overflow="fold")
-    for scenario, m in rows:
+    for scenario, result in rows:
+        m = result.metrics()
         table.add_row(
-            scenario.name, scenario.paper_claim or "-",
+            _labelled(scenario.name, result),
+            scenario.paper_claim or "-",
             f"{seconds(m.settling_x)} / {seconds(m.settling_y)} / {seconds(m.settling_theta)}",
             seconds(m.settling),
             f"{m.peak_v:.2f} m/s / {m.peak_omega:.2f} rad/s / {m.peak_wheel:.1f} rad/s",
@@ -158,9 +226,13 @@ def _write_summary(rows, path: Path) -> Path:  # type: ignore[no-untyped-def]
         "| peak v (m/s) | peak omega (rad/s) | peak wheel (rad/s) | final x_e | final y_e | final theta_e |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for scenario, m in rows:
+    for scenario, result in rows:
+        m = result.metrics()
+        name = scenario.name + (
+            "" if result.diverged_at is None else f" (diverged at {result.diverged_at:.3f} s)"
+        )
         lines.append(
-            f"| {scenario.name} | {scenario.paper_claim or '-'} | {seconds(m.settling_x)} "
+            f"| {name} | {scenario.paper_claim or '-'} | {seconds(m.settling_x)} "
             f"| {seconds(m.settling_y)} | {seconds(m.settling_theta)} | {seconds(m.settling)} "
             f"| {m.peak_v:.3f} | {m.peak_omega:.3f} | {m.peak_wheel:.2f} "
             f"| {m.final_x_e:.2e} | {m.final_y_e:.2e} | {m.final_theta_e:.2e} |"
@@ -178,23 +250,33 @@ def paper(
     ),
 ) -> None:
     """The main job: build the FMUs, co-simulate the paper's experiments, print the table."""
-    folder = fmu_dir or default_build_dir()
     try:
-        _build_all(folder)
+        output_dir(out, "--out")
+        output_file(out / "summary.md", "--out")
+        folder = output_dir(fmu_dir or default_build_dir(), "--fmu-dir")
+        with progress_bar("building the FMUs") as advance:
+            _build_all(folder, advance=advance)
         names = PAPER_SCENARIOS + (EXTRA_SCENARIOS if extras else ())
-        rows = []
-        for name in names:
-            scenario, result = _run_scenario(name, out, folder, None, None, False, True)
-            rows.append((scenario, result.metrics()))
-    except (AgvfmuError, ValueError) as error:
+        rows = [_run_scenario(RunRequest(name, out, folder)) for name in names]
+    except _RUN_ERRORS as error:
         raise fail(str(error)) from None
     _print_table(rows)
     console.print(f"wrote {_write_summary(rows, out / 'summary.md')}")
+    diverged = [(s.name, r.diverged_at) for s, r in rows if r.diverged_at is not None]
+    if diverged:
+        raise fail("; ".join(_diverged(name, t) for name, t in diverged))
 
 
 def list_scenarios_command() -> None:
     """List the scenarios in models/."""
+    from ..paths import models_dir
     from ..sim.scenarios import list_scenarios, load_scenario
 
-    for name in list_scenarios():
-        console.print(f"{name}: {load_scenario(name).title}")
+    names = list_scenarios()
+    if not names:
+        raise fail(f"no scenarios in {models_dir()} (set AGVFMU_MODELS to a folder of *.toml files)")
+    try:
+        for name in names:
+            console.print(f"{name}: {load_scenario(name).title}")
+    except AgvfmuError as error:
+        raise fail(str(error)) from None
