@@ -1,7 +1,15 @@
 """The native tracker: C generated from the one law, FMI 2.0 and 3.0, no Python on the host."""
 
+import dataclasses
+import hashlib
+import inspect
 import math
+import re
+import subprocess
+import sys
+import textwrap
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +17,11 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
+import agvfmu.core.kinematics
+import agvfmu.core.law
 from agvfmu.core import Gains, ReferenceSample, Vehicle, track
 from agvfmu.errors import CoSimulationError
+from agvfmu.fmi.build import compile_c
 from agvfmu.fmi.instance import FMUInstance
 from agvfmu.fmi.native import codegen
 from agvfmu.fmi.native.build import FMU_FILES
@@ -18,10 +29,11 @@ from agvfmu.sim.cosim import cosimulate
 from agvfmu.sim.scenarios import list_scenarios, load_scenario
 from agvfmu.sim.simulation import simulate
 from agvfmu.sim.ssp import pack_ssp, read_ssp_scenario
-from agvfmu.tools.bench.native import compile_tracker_host, run_tracker_host, tracker_step_costs
+from agvfmu.tools.bench.native import compile_tracker_host, run_tracker_host
 
 INPUTS = codegen.INPUTS
 REAL_OUTPUTS = codegen.OUTPUTS[:-1]
+INCLUDE = Path(codegen.__file__).resolve().parents[1] / "include"
 
 
 def test_generated_c_is_what_the_law_generates_now():
@@ -29,11 +41,162 @@ def test_generated_c_is_what_the_law_generates_now():
         assert path.read_text() == text, f"{path.name} is stale: run python -m agvfmu.fmi.native.codegen"
 
 
-def test_the_generated_law_follows_the_python_definition():
-    """A change to the law in Python must show in the C: the generator really reads it."""
-    law = codegen.generate_law_header()
-    assert "agv_wrap_angle(theta_ref - theta)" in law and "domega_ref" in law and "dv_ref" in law
-    assert "sqrt" in law and "pow(" not in law
+# -- the generated equations against the Python law, compiled alone --------------------------
+
+_HARNESS = """#include "agv_tracker_native.c"
+/* rows of AGV_N_SETTABLE doubles (inputs, parameters) in, rows of outputs out, raw */
+int main(void) {{
+    double row[AGV_N_SETTABLE];
+    AgvTrackerOutput out;
+    while (fread(row, sizeof row[0], AGV_N_SETTABLE, stdin) == AGV_N_SETTABLE) {{
+        agv_tracker_equations(row, row + AGV_FIRST_PARAMETER, &out);
+        const double result[] = {{{fields}, (double)out.saturated}};
+        fwrite(result, sizeof result[0], sizeof result / sizeof result[0], stdout);
+    }}
+    return 0;
+}}
+"""
+
+
+def _compile_law(folder, equations=None):
+    """The generated C for ``equations`` (default: the core's) with the real FMI runtime around it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for path, text in codegen.generated_sources(equations).items():
+        (folder / path.name).write_text(text)
+    harness = folder / "harness.c"
+    harness.write_text(_HARNESS.format(fields=", ".join(f"out.{n}" for n in REAL_OUTPUTS)))
+    flags = [f"-I{folder}", f"-I{Path(codegen.__file__).parent}", "-Werror"]
+    return compile_c(harness, folder / "harness", flags, "the law harness", shared=False, fmi_version="2.0")
+
+
+def _run_law(binary, rows):
+    done = subprocess.run(
+        [str(binary)], input=np.ascontiguousarray(rows).tobytes(), capture_output=True, check=True
+    )
+    return np.frombuffer(done.stdout).reshape(len(rows), len(codegen.OUTPUTS))
+
+
+def _python_rows(rows):
+    """agvfmu.core.track on plain floats, one row at a time: what the pythonfmu tracker computes."""
+    result = []
+    for r in rows.tolist():
+        out = track(ReferenceSample(*r[:7]), r[7], r[8], r[9], Gains(*r[10:14]), Vehicle(*r[14:17]))
+        result.append([*out[:7], float(out.saturated)])
+    return np.array(result)
+
+
+def _law_cases(n, seed=2):
+    """Inputs and parameters per row: headings far outside (-pi, pi], a quarter without a limit."""
+    rng = np.random.default_rng(seed)
+    u = rng.uniform
+    rows = np.column_stack(
+        [u(-5, 5, n), u(-5, 5, n), u(-20, 20, n), u(-2, 2, n), u(-2, 2, n), u(-1, 1, n), u(-1, 1, n),
+         u(-5, 5, n), u(-5, 5, n), u(-20, 20, n),
+         u(0.1, 5, n), u(0.1, 5, n), u(1, 30, n), u(0.5, 8, n), u(0.03, 0.3, n), u(0.2, 1.0, n),
+         np.where(rng.random(n) < 0.25, 0.0, u(1, 60, n))]
+    )  # fmt: skip
+    # headings on the wrap's edges: exactly -pi (maps to +pi), +pi, multiples of 2 pi
+    edges = [-math.pi, math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, 0.0, -1e-300, 40 * math.pi]
+    rows[: len(edges), 9] = edges
+    rows[len(edges) : 2 * len(edges), 2] = edges
+    rows[-1, [2, 9]] = -math.pi, 0.0
+    return rows
+
+
+@pytest.fixture(scope="module")
+def law_binary(tmp_path_factory):
+    return _compile_law(tmp_path_factory.mktemp("law"))
+
+
+def test_the_generated_c_computes_the_python_law_bit_for_bit(law_binary):
+    rows = _law_cases(20_000)
+    got, expected = _run_law(law_binary, rows), _python_rows(rows)
+    for i, name in enumerate(codegen.OUTPUTS):
+        np.testing.assert_array_equal(got[:, i], expected[:, i], err_msg=name)
+    saturated, unlimited = expected[:, -1].astype(bool), rows[:, -1] == 0.0
+    assert 0 < saturated.sum() < (~unlimited).sum() and not saturated[unlimited].any()  # both branches
+    assert (np.abs(rows[:, 9]) > math.pi).mean() > 0.5 and np.all(np.abs(got[:, 6]) <= math.pi)  # the wrap
+    assert got[-1, 6] == math.pi  # theta_ref - theta = -pi exactly maps to +pi
+
+
+def _mutant(function, old, new):
+    """A copy of ``function`` with ``old`` replaced by ``new`` in its source, in its own module's scope."""
+    source = textwrap.dedent(inspect.getsource(function))
+    assert source.count(old) == 1, f"{old!r} is not in {function.__name__} once"
+    scope = dict(function.__globals__)
+    exec(compile(source.replace(old, new), f"<mutant of {function.__name__}>", "exec"), scope)
+    return scope[function.__name__]
+
+
+MUTANTS = {
+    # field of TrackerEquations, module the core calls it from, source edit
+    "dy_e sign": ("law", agvfmu.core.law, "law_equations", "dy_e = v_r * sin_e - omega", "dy_e = v_r * sin_e + omega"),
+    "k4 term sign": ("law", agvfmu.core.law, "law_equations", "y_e * half_c + k4 * half_s", "y_e * half_c - k4 * half_s"),
+    "rotation sign": ("error", agvfmu.core.law, "error_equations", "c * dy - s * dx", "c * dy + s * dx"),
+    "half track": ("wheels", agvfmu.core.law, "wheel_speeds", "0.5 * omega * vehicle", "omega * vehicle"),
+    "limit test": ("saturation", agvfmu.core.kinematics, "saturation_equations", "(peak > limit)", "(peak < limit)"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("mutant", list(MUTANTS))
+def test_a_mutated_core_function_gives_c_that_follows_it_and_not_the_law(tmp_path, monkeypatch, mutant):
+    """The generator reads the core's functions: change one and the C changes with it, exactly."""
+    field, module, name, old, new = MUTANTS[mutant]
+    function = _mutant(getattr(module, name), old, new)
+    rows = _law_cases(2000, seed=9)
+    got = _run_law(_compile_law(tmp_path, codegen.TrackerEquations(**{field: function})), rows)
+    law = _python_rows(rows)
+    differs = np.any(got != law, axis=1)
+    assert differs.mean() > 0.2, f"the mutant {mutant!r} was not seen in the C"
+    monkeypatch.setattr(module, name, function)  # the Python law with the same mutation
+    np.testing.assert_array_equal(got, _python_rows(rows))
+
+
+def test_the_guid_follows_the_interface_and_the_equations():
+    core = codegen.guid()
+    assert codegen.guid(codegen.trace_tracker()) == core
+    assert re.fullmatch(r"\{[0-9a-f-]{36}\}", core) and f'"{core}"' in codegen.MODEL_HEADER.read_text()
+    _, module, name, old, new = MUTANTS["dy_e sign"]
+    mutated = codegen.trace_tracker(codegen.TrackerEquations(law=_mutant(getattr(module, name), old, new)))
+    assert codegen.guid(mutated) != core
+    variables = codegen.tracker_variables()
+    k1 = variables.index(next(v for v in variables if v.name == "k1"))
+    for change in ({"start": 2.5}, {"description": "another gain"}, {"min": None}):
+        other = variables[:k1] + (dataclasses.replace(variables[k1], **change),) + variables[k1 + 1 :]
+        assert codegen.guid(variables=other) != core, change
+
+
+def test_the_tracer_refuses_what_it_cannot_trace():
+    def branching(omega_left, omega_right, limit, absolute, maximum, select):
+        scale = limit / maximum(absolute(omega_left), absolute(omega_right))
+        if scale < 1.0:  # an if on a traced value would silently keep one branch
+            return omega_left * scale, omega_right * scale, True
+        return omega_left, omega_right, False
+
+    with pytest.raises(TypeError, match="no truth value"):
+        codegen.trace_tracker(codegen.TrackerEquations(saturation=branching))
+    builtin_max = _mutant(agvfmu.core.kinematics.saturation_equations, "peak = maximum(", "peak = max(")
+    with pytest.raises(TypeError, match="no truth value"):
+        codegen.trace_tracker(codegen.TrackerEquations(saturation=builtin_max))
+
+
+def test_generating_the_c_needs_no_computer_algebra_and_no_fmpy():
+    script = (
+        "import sys; from agvfmu.fmi.native import codegen; codegen.generated_sources(); "
+        "print(sorted(m for m in ('sympy', 'fmpy') if m in sys.modules))"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+def test_the_vendored_fmi_headers_are_the_ones_the_readme_names():
+    readme = (INCLUDE / "README.md").read_text()
+    listed = dict(re.findall(r"`(fmi[23]/fmi\w+\.h)`[^\n]*`([0-9a-f]{64})`", readme))
+    assert sorted(listed) == sorted(str(p.relative_to(INCLUDE)) for p in INCLUDE.glob("fmi*/*.h"))
+    for name, digest in listed.items():
+        assert hashlib.sha256((INCLUDE / name).read_bytes()).hexdigest() == digest, name
+    assert "BSD 2-Clause" in (INCLUDE / "LICENSE.txt").read_text()
+    assert '"AGVTrackerNative: fmi3GetFloat32 is not supported"' in codegen.FMI3_STUBS.read_text()
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
@@ -82,14 +245,16 @@ def _random_cases(n, seed=7):
     return inputs
 
 
-def _python(inputs, gains, vehicle):
-    ref = ReferenceSample(*(inputs[:, i] for i in range(7)))
-    return track(ref, inputs[:, 7], inputs[:, 8], inputs[:, 9], gains, vehicle)
+def _python(inputs, parameters):
+    """The Python law on each row of inputs with the FMU's parameters (defaults: the declared starts)."""
+    values = {**codegen.TRACKER.parameter_starts(), **parameters}
+    return _python_rows(
+        np.column_stack([inputs] + [np.full(len(inputs), values[n]) for n in codegen.PARAMETERS])
+    )
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
 def test_native_and_python_agree_on_ten_thousand_random_inputs(native_dir, version):
-    gains, vehicle = Gains(1.7, 0.9, 14.0, 3.5), Vehicle(0.08, 0.42, wheel_speed_max=30.0)
     parameters = {
         "k1": 1.7,
         "k2": 0.9,
@@ -100,7 +265,7 @@ def test_native_and_python_agree_on_ten_thousand_random_inputs(native_dir, versi
         "wheel_speed_max": 30.0,
     }
     inputs = _random_cases(10_000)
-    expected = _python(inputs, gains, vehicle)
+    expected = _python(inputs, parameters)
     with FMUInstance(native_dir / FMU_FILES[version]) as tracker:
         tracker.setup(parameters)
         vr_in, vr_out, vr_sat = tracker.refs(INPUTS), tracker.refs(REAL_OUTPUTS), tracker.refs(("saturated",))
@@ -111,8 +276,8 @@ def test_native_and_python_agree_on_ten_thousand_random_inputs(native_dir, versi
             sat.append(bool(tracker.fmu.getBoolean(vr_sat)[0]))
     got = np.array(got)
     for i, name in enumerate(REAL_OUTPUTS):
-        np.testing.assert_allclose(got[:, i], getattr(expected, name), rtol=1e-12, atol=1e-12, err_msg=name)
-    np.testing.assert_array_equal(sat, expected.saturated)
+        np.testing.assert_array_equal(got[:, i], expected[:, i], err_msg=name)
+    np.testing.assert_array_equal(sat, expected[:, -1].astype(bool))
     assert 0 < sum(sat) < len(sat)
 
 
@@ -182,10 +347,10 @@ def test_native_runs_in_a_c_host_with_no_python_environment_at_all(hosts, native
     out, _ = run_tracker_host(
         hosts[version], native_dir / FMU_FILES[version], tmp_path, inputs, parameters, env={}
     )  # no PATH, no PYTHONHOME, no LD_PRELOAD: nothing
-    expected = _python(inputs, Gains(3.0, 3.0, 10.0, 4.0), Vehicle(0.1, 0.5, 25.0))
-    for i, name in enumerate(REAL_OUTPUTS):
-        np.testing.assert_allclose(out[:, i], getattr(expected, name), rtol=1e-12, atol=1e-12, err_msg=name)
-    np.testing.assert_array_equal(out[:, -1].astype(bool), expected.saturated)
+    expected = _python(inputs, parameters)
+    for i, name in enumerate(codegen.OUTPUTS):
+        np.testing.assert_array_equal(out[:, i], expected[:, i], err_msg=name)
+    assert 0 < expected[:, -1].sum() < len(expected)
 
 
 def test_the_ssp_package_and_fmpy_take_the_native_tracker(fmu_dir, native_dir, tmp_path):
@@ -203,10 +368,14 @@ def test_the_ssp_package_and_fmpy_take_the_native_tracker(fmu_dir, native_dir, t
     assert abs(result["tracker.y_e"][-1]) < 1e-6
 
 
-def test_step_cost_benchmark_measures_both_trackers(fmu_dir, native_dir):
-    figures = tracker_step_costs(fmu_dir / "AGVTracker.fmu", native_dir / FMU_FILES["2.0"], quick=True)
-    for key in ("native_chost_step_us", "pythonfmu_chost_step_us", "native_fmpy_step_us"):
-        assert figures[key] > 0.0 and math.isfinite(figures[key])
+@pytest.mark.parametrize("version", ["2.0", "3.0"])
+def test_the_benchmarks_timed_runs_compute_the_law(hosts, native_dir, tmp_path, version):
+    """The step cost the bench reports is the cost of steps that give the Python law's outputs."""
+    inputs = _random_cases(100, seed=0)
+    out, _ = run_tracker_host(
+        hosts[version], native_dir / FMU_FILES[version], tmp_path, inputs, {}, repeat=50
+    )
+    np.testing.assert_array_equal(out, _python(inputs, {}))
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
@@ -220,7 +389,6 @@ def test_the_gateways_fmu_mode_takes_the_native_tracker(native_dir, version):
         for row in _random_cases(300, seed=5):
             reference, pose = ReferenceSample(*row[:7]), Pose(*row[7:])
             got, expected = native(reference, pose), inline(reference, pose)
-            assert got.saturated == expected.saturated
-            np.testing.assert_allclose(got[:7], expected[:7], rtol=1e-12, atol=1e-12)
+            assert got == expected
     finally:
         native.close()

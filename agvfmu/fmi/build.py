@@ -180,20 +180,34 @@ def libpython_path() -> str:
     return str(path) if name.endswith(tuple(".so" + s for s in ("", ".1", ".1.0"))) and path.is_file() else ""
 
 
-def compile_c(source: Path, target: Path, flags: list[str], what: str, shared: bool = True) -> Path:
-    """Compile one C file with the system's C compiler and fmpy's FMI headers on the path.
+def compile_c(
+    source: Path,
+    target: Path,
+    flags: list[str],
+    what: str,
+    shared: bool = True,
+    fmi_version: str | None = None,
+) -> Path:
+    """Compile one C file with the system's C compiler and the standard's FMI headers on the path.
 
-    ``CC`` chooses the compiler (default ``cc``, then ``gcc``); a failure is a BuildError that
-    says ``what`` was being built and what the compiler said.
+    The headers are agvfmu's copies of the FMI standard's release headers, in
+    ``agvfmu/fmi/include/fmi2`` and ``fmi3`` (their README names the release of each).
+    ``fmi_version`` "2.0" or "3.0" puts that version's folder on the include path; None puts
+    both, for a source that chooses its version with a macro. ``CC`` chooses the compiler
+    (default ``cc``, then ``gcc``); a failure is a BuildError that says ``what`` was being
+    built and what the compiler said.
     """
-    import fmpy
-
+    include = Path(__file__).resolve().parent / "include"
+    folders: dict[str | None, list[Path]] = {"2.0": [include / "fmi2"], "3.0": [include / "fmi3"]}
+    folders[None] = folders["2.0"] + folders["3.0"]
+    if fmi_version not in folders:
+        raise BuildError(f"building {what}: no FMI headers for version {fmi_version!r} (2.0 or 3.0)")
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler:
         raise BuildError(f"building {what} needs a C compiler: install gcc or set CC")
-    headers = Path(fmpy.__file__).parent / "c-code"
+    headers = [f"-I{folder}" for folder in folders[fmi_version]]
     command = [compiler, *(["-shared", "-fPIC"] if shared else []), "-O2", "-std=c99", "-Wall",
-               f"-I{headers}", *flags, "-o", str(target), str(source), "-ldl", "-lm"]  # fmt: skip
+               *headers, *flags, "-o", str(target), str(source), "-ldl", "-lm"]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True)
     if done.returncode != 0:
         raise BuildError(f"compiling {what} failed:\n{done.stderr}")

@@ -1,9 +1,10 @@
 """Build AGVTrackerNative: the tracker as a C co-simulation FMU, FMI 2.0 and FMI 3.0.
 
-The C comes from :mod:`agvfmu.fmi.native.codegen` (the law generated from agvfmu.core; the
-variable table from the pythonfmu tracker's declarations) and ``agv_tracker_native.c`` (the
-FMI state machine). The model descriptions are written from the same declarations as the
-pythonfmu tracker's, so both have the same variables, units, bounds and dependencies.
+The C comes from :mod:`agvfmu.fmi.native.codegen` (the law traced from agvfmu.core; the
+variable table from :data:`agvfmu.fmi.interface.TRACKER`) and ``agv_tracker_native.c`` (the
+FMI state machine), compiled with the FMI headers vendored in ``agvfmu/fmi/include``. The
+model descriptions are written from the same declarations as the pythonfmu tracker's, so both
+have the same variables, units, bounds and dependencies.
 
 * ``AGVTrackerNative.fmu``: FMI 2.0, ``binaries/linux64``, sources listed in the model
   description's ``SourceFiles``;
@@ -164,14 +165,16 @@ def _build_description() -> bytes:
 
 def _compile(version: str, sources: Path, target: Path) -> None:
     flags = [f"-DAGV_FMI_VERSION={version[0]}", f"-I{sources}"]
-    compile_c(sources / _RUNTIME.name, target, flags, f"AGVTrackerNative (FMI {version})")
+    compile_c(
+        sources / _RUNTIME.name, target, flags, f"AGVTrackerNative (FMI {version})", fmi_version=version
+    )
 
 
 def build_native(out_dir: Path) -> dict[str, Path]:
     """Build both variants into ``out_dir``; returns {"2.0": path, "3.0": path}."""
     info = _info()
     sources = _sources()
-    guid = codegen.guid(sources[codegen.LAW_HEADER.name])
+    guid = codegen.guid()
     out_dir.mkdir(parents=True, exist_ok=True)
     built = {}
     with tempfile.TemporaryDirectory(prefix="agvfmu_native_") as tmp:
