@@ -119,11 +119,29 @@ def test_paper_circle_in_a_c_host_matches_python(host, fmu_dir, tmp_path, preloa
     assert expected.saturated.any()
 
 
-def test_c_host_without_python_home_fails_cleanly(host, fmu_dir, tmp_path):
-    """Without the environment the documentation asks for, instantiation fails, no crash."""
+_STDLIB = f"lib/python{sys.version_info.major}.{sys.version_info.minor}/os.py"
+_WRONG_ENVIRONMENTS = {
+    # name: (variables set, variables removed, what the guard's log line must say)
+    "missing libpython": (
+        {"PYTHONHOME": sys.base_prefix, "AGVFMU_LIBPYTHON": "/nonexistent/libpython.so"},
+        (),
+        ["cannot load libpython /nonexistent/libpython.so (AGVFMU_LIBPYTHON)", "set AGVFMU_LIBPYTHON="],
+    ),
+    "wrong PYTHONHOME": (
+        {"PYTHONHOME": "/nonexistent"},
+        (),
+        [f"PYTHONHOME=/nonexistent holds no /nonexistent/{_STDLIB}", "set PYTHONHOME to"],
+    ),
+    "PYTHONHOME unset": ({}, ("PYTHONHOME",), ["PYTHONHOME is not set", "set PYTHONHOME to"]),
+}
+
+
+@pytest.mark.parametrize("case", _WRONG_ENVIRONMENTS)
+def test_c_host_in_a_wrong_environment_fails_cleanly_saying_what_to_set(host, fmu_dir, tmp_path, case):
+    """Instantiation returns NULL with the guard's reason; Python never aborts the host."""
+    extra, removed, said = _WRONG_ENVIRONMENTS[case]
     config = _config(load_scenario("paper-circle"), fmu_dir, tmp_path, 0.01, 10)
-    env = _clean_environment(AGVFMU_LIBPYTHON="/nonexistent/libpython.so")
-    env = {k: v for k, v in env.items() if k != "PYTHONHOME"}
+    env = {k: v for k, v in _clean_environment(**extra).items() if k not in removed}
     done = subprocess.run(
         [str(host), str(config), str(tmp_path / "x.csv")],
         capture_output=True,
@@ -132,5 +150,13 @@ def test_c_host_without_python_home_fails_cleanly(host, fmu_dir, tmp_path):
         cwd=tmp_path,
         timeout=120,
     )
-    assert done.returncode == 2 and "fmi2Instantiate failed" in done.stderr
-    assert "libpython" in done.stderr
+    # the host's own exit for a NULL from fmi2Instantiate (a crash or abort is negative or 1)
+    assert done.returncode == 2, done.stderr[-3000:]
+    lines = done.stderr.splitlines()
+    assert lines[-1] == "host: fmi2Instantiate failed" and "Fatal Python error" not in done.stderr
+    reason = lines[-2]  # the first FMU's instantiation, logged through the host's logger
+    assert reason.startswith("[reference] status 4 logStatusFatal: agvfmu guard: "), reason
+    for text in said:
+        assert text in reason
+    if "PYTHONHOME" in case:  # the line names the folder the FMU was built with
+        assert f"holding {_STDLIB} (the FMU was built with PYTHONHOME={sys.base_prefix})" in reason

@@ -215,9 +215,15 @@ def compile_c(
 
 
 def compile_guard(model_identifier: str, out_dir: Path) -> Path:
-    """Compile the status guard (``fmi_guard.c``) that becomes the FMU's linux64 binary."""
+    """Compile the status guard (``guard.c``) that becomes the FMU's linux64 binary.
+
+    The guard knows pythonfmu's binary beside it, the libpython of this interpreter, its
+    prefix (``sys.base_prefix``, which the guard's message names when PYTHONHOME is missing)
+    and its ``sys.platlibdir`` (where the guard looks for the standard library).
+    """
     flags = ["-Wextra", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
-             f'-DAGV_LIBPYTHON="{libpython_path()}"']  # fmt: skip
+             f'-DAGV_LIBPYTHON="{libpython_path()}"', f'-DAGV_PYTHON_HOME="{sys.base_prefix}"',
+             f'-DAGV_PLATLIBDIR="{sys.platlibdir}"']  # fmt: skip
     return compile_c(_GUARD_SOURCE, out_dir / f"{model_identifier}.so", flags, "the FMUs' status guard")
 
 
