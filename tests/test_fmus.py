@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import zipfile
@@ -14,11 +15,13 @@ from fmpy.validation import validate_fmu
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, track
 from agvfmu.errors import CoSimulationError, UnknownVariableError
-from agvfmu.fmi.instance import FMUInstance
+from agvfmu.fmi.build import build_fmu
+from agvfmu.fmi.instance import FATAL, FMUInstance
 from agvfmu.paths import fmu_source_dir
 from agvfmu.sim.cosim import FMU_NAMES, cosimulate
 from agvfmu.sim.scenarios import load_scenario
 from agvfmu.sim.simulation import COLUMNS, simulate
+from tests.fmus.agv_tracker import FAULT
 
 SCENARIOS = ["paper-linear", "paper-circle", "straight-line", "warehouse-route"]
 
@@ -167,7 +170,7 @@ def test_invalid_parameter_is_reported_through_the_fmu_log(fmu_dir):
     with FMUInstance(fmu_dir / "AGVTracker.fmu") as tracker:
         with pytest.raises(CoSimulationError, match=r"Gains\.k1 must be > 0") as caught:
             tracker.setup(parameters)
-    assert "exitInitializationMode" in str(caught.value)
+    assert "exitInitializationMode failed (error)" in str(caught.value)  # fmi2Error, not fmi2Fatal
 
 
 def test_missing_fmu_says_how_to_build_it(tmp_path):
@@ -325,32 +328,117 @@ def test_plant_and_reference_slaves_in_process():
     assert reference.get_real([rvr["v_ref"]]) == [0.5]
 
 
-_REPEATED_FATAL = r"""
-import gc, sys
-from pathlib import Path
-from agvfmu.fmi.instance import FMUInstance
-from agvfmu.errors import CoSimulationError
-for _ in range(30):
-    try:
-        with FMUInstance(Path(sys.argv[1])) as tracker:
-            tracker.setup({"k1": -1.0})
-    except CoSimulationError:
-        pass
+FAULTY_SOURCE = Path(__file__).parent / "fmus"
+"""A slave script whose do_step raises (pythonfmu then returns fmi2Fatal), built by build_fmu."""
+
+_GUARD_AFTER_FATAL = r"""
+import gc, json, sys
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+path, folder = sys.argv[1], sys.argv[2]
+md = read_model_description(path)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+lines = []
+callbacks = fmi2CallbackFunctions()
+callbacks.logger = fmi2CallbackLoggerTYPE(lambda _e, _n, s, _c, m: lines.append([s, m.decode()]))
+callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+statuses = {}
+for run in range(20):  # freeing pythonfmu's instance after fmi2Fatal corrupts the heap: this would crash
+    unzipped = extract(path, unzipdir=f"{folder}/run{run}")
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier="AGVTracker")
+    fmu.instantiate(callbacks=callbacks, loggingOn=True)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    for name, args in (("doStep", (0.0, 0.01)), ("getReal", ([vr["v_cmd"]],)),
+                       ("setReal", ([vr["x"]], [1.0])), ("terminate", ())):
+        try:
+            getattr(fmu, name)(*args)
+            statuses[name] = 0
+        except FMICallException as error:
+            statuses[name] = error.status
+    fmu.freeInstance()
+    if run == 0:
+        first = list(lines)
     [[object() for _ in range(1000)] for _ in range(100)]
     gc.collect()
-print("survived")
+print(json.dumps({"statuses": statuses, "log": first}))
 """
 
 
-def test_master_makes_no_call_after_fmi2_fatal(fmu_dir, tmp_path):
-    """Freeing a pythonfmu instance after fmi2Fatal corrupts the heap; the master must not."""
-    script = tmp_path / "fatal.py"
-    script.write_text(_REPEATED_FATAL)
+@pytest.fixture(scope="module")
+def faulty_fmu(tmp_path_factory):
+    """An AGVTracker FMU whose fmi2DoStep raises, built by the project's own build."""
+    return build_fmu("AGVTracker", tmp_path_factory.mktemp("faulty"), source_dir=FAULTY_SOURCE)
+
+
+def _run_isolated(script_text, fmu, folder):
+    """Run a script on the FMU in its own process; the FMI calls reaching the slave, in order."""
+    script, calls = folder / "host.py", folder / "calls.log"
+    script.write_text(script_text)
     done = subprocess.run(
-        [sys.executable, str(script), str(fmu_dir / "AGVTracker.fmu")],
+        [sys.executable, str(script), str(fmu), str(folder)],
         capture_output=True,
         text=True,
         timeout=300,
+        env={**os.environ, "AGVFMU_TEST_CALLS": str(calls)},
     )
-    assert done.returncode == 0, done.stderr[-2000:]
-    assert "survived" in done.stdout
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1]), calls.read_text().split()
+
+
+def test_guard_makes_no_call_into_an_instance_after_fmi2_fatal(faulty_fmu, tmp_path):
+    """The slave raises in do_step: fmi2Fatal; then nothing reaches it, freeing included."""
+    report, calls = _run_isolated(_GUARD_AFTER_FATAL, faulty_fmu, tmp_path)
+    assert report["statuses"] == {"doStep": FATAL, "getReal": FATAL, "setReal": FATAL, "terminate": FATAL}
+    # what reached the slave's Python code, over the 20 runs: nothing after the raising step
+    assert calls == ["setup_experiment", "do_step"] * 20
+    log = report["log"]
+    assert log[0][0] == FATAL and FAULT in log[0][1], log  # pythonfmu's report of the exception
+    refusals = [text.split()[2] for status, text in log[1:] if status == FATAL]
+    assert refusals == ["fmi2GetReal", "fmi2SetReal", "fmi2Terminate"], log
+    assert all("refused" in text for _, text in log[1:4])
+    assert log[4] == [1, "agvfmu guard: fmi2FreeInstance frees only the guard: the instance returned "
+                         "fmi2Fatal and is left alone"]  # fmt: skip
+    assert len(log) == 5
+
+
+_INSTANCE_AFTER_FATAL = r"""
+import gc, json, sys
+from pathlib import Path
+from agvfmu.errors import CoSimulationError
+from agvfmu.fmi.instance import FMUInstance
+
+errors, messages = [], []
+for run in range(20):
+    tracker = FMUInstance(Path(sys.argv[1]))
+    with tracker:
+        tracker.setup({})
+        for name, args in (("doStep", (0.0, 0.01)), ("getReal", ([0],)), ("terminate", ())):
+            try:
+                tracker.call(name, *args)
+            except CoSimulationError as error:
+                errors.append(str(error).splitlines()[0])
+    messages.append(list(tracker.messages))  # after close(): what it logged, if it called
+    [[object() for _ in range(1000)] for _ in range(100)]
+    gc.collect()
+print(json.dumps({"errors": errors[:3], "n_errors": len(errors), "messages": messages}))
+"""
+
+
+def test_fmu_instance_remembers_fmi2_fatal_and_makes_no_further_call(faulty_fmu, tmp_path):
+    """After fmi2Fatal, call() raises naming it without calling, and close() calls nothing."""
+    report, calls = _run_isolated(_INSTANCE_AFTER_FATAL, faulty_fmu, tmp_path)
+    assert calls == ["setup_experiment", "do_step"] * 20
+    assert report["n_errors"] == 60
+    failed, *refused = report["errors"]
+    assert failed == "AGVTracker: doStep failed (fatal)"
+    for error, name in zip(refused, ("getReal", "terminate"), strict=True):
+        assert error.startswith(f"AGVTracker: {name} not called: the FMU returned fmi2Fatal earlier")
+    for messages in report["messages"]:
+        # the fault, and no line of the guard: no call (terminate, free included) reached it
+        assert len(messages) == 1 and "[fatal]" in messages[0] and FAULT in messages[0], messages

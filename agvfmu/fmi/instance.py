@@ -147,6 +147,18 @@ class FMUInstance:
     # -- the one choke point for FMI calls made outside the stepping loop ---------------
 
     def call(self, function: str, *args: Any) -> Any:
+        """Call fmpy's ``function`` on the instance; a failure raises CoSimulationError.
+
+        Raises
+        ------
+        CoSimulationError
+            The call failed (its status and the FMU's log lines are in the error), or the
+            FMU returned fmi2Fatal earlier: then the call is not made at all.
+        """
+        if self._fatal:
+            raise self.error(
+                f"{function} not called: the FMU returned fmi2Fatal earlier, after which FMI allows no call"
+            )
         try:
             return getattr(self.fmu, function)(*args)
         except FMICallException as error:
