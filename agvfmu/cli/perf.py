@@ -1,4 +1,4 @@
-"""``agvfmu bench`` and ``agvfmu tune``: benchmark figures, and gain tuning on Dask."""
+"""``agvfmu bench`` and ``agvfmu tune``: every benchmark figure in one command, and gain tuning on Dask."""
 
 from __future__ import annotations
 
@@ -16,61 +16,69 @@ from rich.table import Table
 from ..errors import AgvfmuError
 from .common import console, fail
 
-_UNITS = {
-    "law_scalar_us": "us",
-    "law_batch_meval_s_1e4": "M eval/s",
-    "law_batch_meval_s_1e6": "M eval/s",
-    "cosim_step_us": "us",
-    "cosim_floor_step_us": "us",
-    "cosim_ratio": "",
-    "core_step_us": "us",
-    "cosim_adapter_us": "us",
-    "batch_sim_s": "s",
-    "native_chost_step_us": "us",
-    "pythonfmu_chost_step_us": "us",
-    "native_chost_speedup": "x",
-    "native_fmpy_step_us": "us",
-    "pythonfmu_fmpy_step_us": "us",
-}
+
+def _group_names(text: str | None) -> tuple[str, ...]:
+    return tuple(name.strip() for name in (text or "").split(",") if name.strip())
+
+
+def _shown(value: float | None, unit: str) -> str:
+    return "none" if value is None else f"{value:.4g} {unit}".strip()
+
+
+def _repeats(count: int) -> str:
+    return f"{count} repeat" + ("" if count == 1 else "s")
 
 
 def bench(
-    json_path: Path | None = typer.Option(None, "--json", help="Also write the figures to this JSON file."),
+    json_path: Path | None = typer.Option(None, "--json", help="Also write every figure to this JSON file."),
     quick: bool = typer.Option(
         False,
         "--quick",
         help="Fewer repeats, co-simulations over 2 s instead of 20 s, the batch with 1,000 runs "
-        "instead of 10,000 (the figures are then rougher; sizes are in the JSON).",
+        "instead of 10,000, 1 s per gateway point instead of 8 s (rougher figures; targets "
+        "defined for the full sizes are not judged; sizes are in the JSON).",
     ),
+    only: str | None = typer.Option(
+        None, "--only", help="Run only these groups, comma-separated: core, native, gateway [default: all]."
+    ),
+    skip: str | None = typer.Option(None, "--skip", help="Skip these groups, comma-separated."),
+    note: str = typer.Option("", "--note", help="Free text kept in the JSON (e.g. what else ran)."),
 ) -> None:
-    """Measure the law, the co-simulation and the batch simulator; print (and write) the figures."""
-    from ..tools.bench import TARGETS, run_benchmarks
+    """Measure the law, co-simulation, batch simulator, native tracker and gateway; print the figures."""
+    from ..tools.bench import FIGURES, TARGETS, run_benchmarks, select_groups
 
     try:
-        figures = run_benchmarks(quick=quick, progress=lambda m: console.print(f"measuring: {m}"))
-    except (AgvfmuError, ValueError, OSError) as error:
+        groups = select_groups(_group_names(only), _group_names(skip))
+        result = run_benchmarks(
+            groups, quick=quick, progress=lambda m: console.print(f"measuring: {m}"), note=note
+        )
+    except (AgvfmuError, ValueError, OSError, RuntimeError) as error:
         raise fail(str(error)) from None
-    table = Table(title="agvfmu bench (medians over repeats)" + (" --quick" if quick else ""))
-    for column in ("figure", "value", "target", "status"):
+    sizes = result["sizes"]
+    title = f"agvfmu bench: {', '.join(groups)}" + (" --quick" if quick else "") + " (medians over repeats)"
+    table = Table(title=title)
+    for column in ("figure", "value", "median of", "target", "judged"):
         table.add_column(column)
-    for key, unit in _UNITS.items():
-        value = figures[key]
+    for key, figure in FIGURES.items():
+        if key not in result:
+            continue
         target = TARGETS.get(key)
-        status = ""
-        if target is not None:
-            comparison, bound = target
-            ok = value <= bound if comparison == "<=" else value >= bound
-            status = "met" if ok else f"missed by {abs(value / bound - 1.0) * 100.0:.0f} %"
-        shown = f"{value:.3f} {unit}".strip()
-        table.add_row(key, shown, f"{target[0]} {target[1]:g}" if target else "", status)
+        repeats = _repeats(sizes[figure.repeats]) if figure.repeats else "its parts"
+        shown_target = f"{target.comparison} {target.bound:g}" if target else ""
+        table.add_row(
+            key, _shown(result[key], figure.unit), repeats, shown_target, result["judgements"].get(key, "")
+        )
     console.print(table)
-    m = figures["machine"]
+    m = result["machine"]
     console.print(
-        f"machine: {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}, numpy {m['numpy']}"
+        f"machine: {m['platform']}, {m['cpu_model'] or m['processor']}, {m['cpu_count']} CPUs, "
+        f"{m['implementation']} {m['python']}, numpy {m['numpy']}, fmpy {m['fmpy']}; "
+        f"load average {result['run']['load_average_before'][0]:.2f} before, "
+        f"{result['run']['load_average_after'][0]:.2f} after"
     )
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
+        json_path.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         console.print(f"wrote {json_path}")
 
 

@@ -2,9 +2,22 @@
 
 ``core`` (the law, the co-simulation loop and its floor, the batch simulator), ``native`` (the
 native tracker in a C host and in fmpy) and ``gateway`` (the MAVLink gateway's latency over
-loopback). ``agvfmu bench`` prints them; nothing here is a pass/fail test.
+loopback) measure; ``figures`` declares every figure, size and target and judges; ``run`` runs
+the groups into the JSON ``agvfmu bench --json`` writes; ``readme`` renders the README's table
+from the committed results file. Nothing here is a pass/fail test.
 """
 
-from .core import TARGETS, machine, run_benchmarks
+from .figures import FIGURES, GROUPS, SIZES, TARGETS, derive, judge
+from .run import machine, run_benchmarks, select_groups
 
-__all__ = ["TARGETS", "machine", "run_benchmarks"]
+__all__ = [
+    "FIGURES",
+    "GROUPS",
+    "SIZES",
+    "TARGETS",
+    "derive",
+    "judge",
+    "machine",
+    "run_benchmarks",
+    "select_groups",
+]

@@ -1,76 +1,44 @@
-"""Benchmarks: importable functions that measure and return figures (``agvfmu bench`` prints them).
-
-Every figure is the median over repeats, measured on the machine :func:`machine` describes.
-Nothing here is a pass/fail test; the targets of issue #5 are in :data:`TARGETS` so the
-command can say where a figure stands.
+"""The core group of ``agvfmu bench``: the law, the co-simulation loop and its floor, the batch
+simulator. Importable functions that measure and return figures, each the median over repeats;
+nothing here is a pass/fail test (the targets and the judgement are in :mod:`.figures`).
 
 - :func:`law_scalar_us`: one :func:`~agvfmu.core.law.backstepping_command` on Python floats
   (the law's public entry point: error and reference in, command out), microseconds.
 - :func:`law_batch_meval_s`: millions of law evaluations per second on numpy batches.
 - :func:`cosim_step_us`: one macro step of the three-FMU closed loop through
-  :mod:`agvfmu.cosim` (:class:`~agvfmu.cosim.ClosedLoop`, i.e. its own stepping loop), microseconds.
+  :mod:`agvfmu.sim.cosim` (:class:`~agvfmu.sim.cosim.ClosedLoop`, its own stepping loop), microseconds.
 - :func:`cosim_floor_step_us`: the same master and loop driving three trivial pythonfmu FMUs
   with the same variables (names, types, causalities) whose ``do_step`` does nothing and whose
   outputs are plain attributes: the cost of fmpy plus pythonfmu alone.
-- :func:`core_step_us`: one step of the same loop in-process (:func:`agvfmu.simulation.simulate`):
+- :func:`core_step_us`: one step of the same loop in-process (:func:`agvfmu.sim.simulation.simulate`):
   what the FMUs compute, without FMI and without the slave adapters. ``cosim_adapter_us`` is
   what is left: ``cosim_step_us - cosim_floor_step_us - core_step_us``.
-- :func:`batch_sim_s`: wall time of :func:`agvfmu.batch.simulate_batch` for a family of
+- :func:`batch_sim_s`: wall time of :func:`agvfmu.sim.batch.simulate_batch` for a family of
   closed-loop runs of the paper's circle (per-run gains and initial poses, ideal plant).
 """
 
 from __future__ import annotations
 
-import os
-import platform
 import statistics
-import sys
-import tempfile
 import time
 import timeit
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 __all__ = [
-    "TARGETS",
-    "machine",
+    "CosimPair",
     "law_scalar_us",
     "law_batch_meval_s",
     "cosim_step_us",
     "cosim_floor_step_us",
+    "cosim_pair_us",
     "build_floor_fmus",
     "core_step_us",
     "batch_sim_s",
-    "run_benchmarks",
 ]
-
-TARGETS: dict[str, tuple[str, float]] = {
-    "law_scalar_us": ("<=", 1.5),
-    "law_batch_meval_s_1e4": (">=", 10.0),
-    "cosim_ratio": ("<=", 1.3),
-    "batch_sim_s": ("<=", 5.0),
-    "native_chost_step_us": ("<=", 0.1),
-    "native_chost_speedup": (">=", 200.0),
-}
-"""Targets of issues #5 and #6 on the project's 2-core machine: key -> (comparison, value)."""
-
-
-def machine() -> dict[str, Any]:
-    """What the figures were measured on."""
-    import fmpy
-
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "python": platform.python_version(),
-        "implementation": platform.python_implementation(),
-        "numpy": np.__version__,
-        "fmpy": fmpy.__version__,
-    }
 
 
 def _median(measure: Callable[[], float], repeats: int) -> float:
@@ -109,7 +77,7 @@ def law_batch_meval_s(size: int, repeats: int = 7) -> float:
 
 
 def _time_master(fmu_paths: dict[str, Path], step: float, stop_time: float) -> float:
-    """Microseconds per macro step of the master's loop (:class:`agvfmu.cosim.ClosedLoop`)."""
+    """Microseconds per macro step of the master's loop (:class:`agvfmu.sim.cosim.ClosedLoop`)."""
     from ...sim.cosim import ClosedLoop
     from ...sim.scenarios import load_scenario
     from ...sim.simulation import step_count
@@ -135,6 +103,26 @@ def cosim_floor_step_us(
 ) -> float:
     """Microseconds per macro step of the same master over the trivial FMUs in ``floor_dir``."""
     return cosim_step_us(floor_dir, step, stop_time, repeats)
+
+
+@dataclass(frozen=True)
+class CosimPair:
+    """Medians of the real and the floor co-simulation, measured interleaved (microseconds)."""
+
+    step_us: float
+    floor_step_us: float
+
+
+def cosim_pair_us(
+    fmu_dir: Path, floor_dir: Path, step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3
+) -> CosimPair:
+    """:func:`cosim_step_us` and :func:`cosim_floor_step_us`, one of each per repeat in turn, so
+    both see the same machine state; each the median over ``repeats``."""
+    ours, floor = [], []
+    for _ in range(max(1, repeats)):
+        ours.append(cosim_step_us(fmu_dir, step, stop_time, repeats=1))
+        floor.append(cosim_floor_step_us(floor_dir, step, stop_time, repeats=1))
+    return CosimPair(statistics.median(ours), statistics.median(floor))
 
 
 _FLOOR_TYPES = {"Real": ("Real", "0.0"), "Integer": ("Integer", "0"), "Boolean": ("Boolean", "False")}
@@ -194,7 +182,7 @@ def build_floor_fmus(fmu_dir: Path, out_dir: Path) -> dict[str, Path]:
 
 
 def core_step_us(step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3) -> float:
-    """Microseconds per step of :func:`agvfmu.simulation.simulate` (paper circle): the work the
+    """Microseconds per step of :func:`agvfmu.sim.simulation.simulate` (paper circle): the work the
     three FMUs do inside (reference sample, tracker, plant step) without FMI or the slaves."""
     from ...sim.scenarios import load_scenario
     from ...sim.simulation import simulate, step_count
@@ -233,63 +221,3 @@ def batch_sim_s(runs: int = 10_000, stop_time: float = 20.0, step: float = 0.01,
         return time.perf_counter() - begin
 
     return _median(measure, repeats)
-
-
-def run_benchmarks(quick: bool = False, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Every figure of ``agvfmu bench``, as the JSON it writes.
-
-    ``quick`` measures the same quantities with fewer repeats and smaller sizes (the co-
-    simulations over 2 s instead of 20 s, the batch with 1,000 runs instead of 10,000, once);
-    the sizes used are in the result under ``"sizes"``.
-    """
-    from ...fmi.build import build_fmus
-
-    say = progress or (lambda _message: None)
-    repeats = 1 if quick else 3
-    cosim_stop = 2.0 if quick else 20.0
-    batch_runs = 1_000 if quick else 10_000
-    figures: dict[str, Any] = {"machine": machine()}
-    say("law on floats")
-    figures["law_scalar_us"] = law_scalar_us(repeats=3 if quick else 7, number=20_000 if quick else 200_000)
-    say("law on numpy batches")
-    figures["law_batch_meval_s_1e4"] = law_batch_meval_s(10_000, repeats=3 if quick else 7)
-    figures["law_batch_meval_s_1e6"] = law_batch_meval_s(1_000_000, repeats=3 if quick else 7)
-    figures["law_batch_meval_s"] = figures["law_batch_meval_s_1e4"]
-    with tempfile.TemporaryDirectory(prefix="agvfmu_bench_") as tmp:
-        say("building the FMUs and the trivial floor FMUs")
-        real = build_fmus(Path(tmp) / "fmus")
-        floor_dir = Path(tmp) / "floor"
-        build_floor_fmus(Path(tmp) / "fmus", floor_dir)
-        say("co-simulation, h = 1 ms")
-        ours, floor = [], []
-        for _ in range(repeats):  # interleaved, so both see the same machine state
-            ours.append(cosim_step_us(real["AGVTracker"].parent, 1e-3, cosim_stop, repeats=1))
-            floor.append(cosim_floor_step_us(floor_dir, 1e-3, cosim_stop, repeats=1))
-        say("native and pythonfmu trackers, per step, in a C host and in fmpy")
-        from ...fmi.native.build import build_native
-        from .native import tracker_step_costs
-
-        native = build_native(Path(tmp) / "native")["2.0"]
-        figures.update(tracker_step_costs(real["AGVTracker"], native, quick=quick))
-    figures["cosim_step_us"] = statistics.median(ours)
-    figures["cosim_floor_step_us"] = statistics.median(floor)
-    figures["cosim_ratio"] = figures["cosim_step_us"] / figures["cosim_floor_step_us"]
-    say("the same loop in-process")
-    figures["core_step_us"] = core_step_us(1e-3, cosim_stop, repeats=repeats)
-    # what the slaves' adapters (fmi_slave, fmu_src) add beyond the plumbing and the core
-    figures["cosim_adapter_us"] = (
-        figures["cosim_step_us"] - figures["cosim_floor_step_us"] - figures["core_step_us"]
-    )
-    say(f"batch simulator, {batch_runs} runs")
-    figures["batch_sim_s"] = batch_sim_s(batch_runs, 20.0, 0.01, repeats=repeats)
-    figures["sizes"] = {
-        "quick": quick,
-        "repeats": repeats,
-        "cosim_step_s": 1e-3,
-        "cosim_stop_time_s": cosim_stop,
-        "batch_sim_runs": batch_runs,
-        "batch_sim_stop_time_s": 20.0,
-        "batch_sim_step_s": 0.01,
-    }
-    figures["python_executable"] = sys.executable
-    return figures

@@ -13,14 +13,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from ...fmi.build import compile_c
 from ...fmi.native.codegen import INPUTS, OUTPUTS
 
-__all__ = ["HOST_SOURCE", "compile_tracker_host", "run_tracker_host", "tracker_step_costs"]
+__all__ = ["HOST_SOURCE", "compile_tracker_host", "run_tracker_host", "native_sizes", "tracker_step_costs"]
 
 HOST_SOURCE = Path(__file__).resolve().parent / "tracker_host.c"
 REAL_OUTPUTS = OUTPUTS[:-1]
@@ -85,12 +84,45 @@ def _fmpy_step_us(fmu: Path, inputs: np.ndarray, steps: int) -> float:
         return (time.perf_counter() - start) / steps * 1e6
 
 
-def tracker_step_costs(pythonfmu_tracker: Path, native_tracker: Path, quick: bool = False) -> dict[str, Any]:
-    """Per-step cost (µs) of both trackers in the C host and in fmpy, measured in one run."""
-    rng = np.random.default_rng(0)
-    inputs = rng.uniform(-1.0, 1.0, (100, len(INPUTS)))
-    repeats = 3
+def native_sizes(quick: bool = False) -> dict[str, int]:
+    """The sizes :func:`tracker_step_costs` measures at (keys of the bench JSON's ``sizes``)."""
+    rows = len(_inputs())
     native_repeat, python_repeat, fmpy_steps = (2000, 20, 2000) if quick else (20000, 200, 20000)
+    return {
+        "native_repeats": 3,
+        "native_chost_native_steps": rows * native_repeat,
+        "native_chost_pythonfmu_steps": rows * python_repeat,
+        "native_fmpy_native_steps": fmpy_steps,
+        "native_fmpy_pythonfmu_steps": fmpy_steps // 10,
+    }
+
+
+def _inputs() -> np.ndarray:
+    return np.random.default_rng(0).uniform(-1.0, 1.0, (100, len(INPUTS)))
+
+
+def tracker_step_costs(
+    pythonfmu_tracker: Path, native_tracker: Path, quick: bool = False
+) -> dict[str, float]:
+    """Per-step cost of both trackers in the C host and in fmpy, measured in one run.
+
+    Parameters
+    ----------
+    pythonfmu_tracker, native_tracker : Path
+        The pythonfmu ``AGVTracker.fmu`` and the native FMI 2.0 tracker FMU.
+    quick : bool
+        Fewer steps per repeat (:func:`native_sizes` gives them).
+
+    Returns
+    -------
+    dict
+        ``native_chost_step_us``, ``pythonfmu_chost_step_us``, ``native_fmpy_step_us``,
+        ``pythonfmu_fmpy_step_us``: each the median over the repeats, microseconds per step.
+        The repeats interleave the four, so they see the same machine state.
+    """
+    sizes = native_sizes(quick)
+    inputs = _inputs()
+    rows = len(inputs)
     figures: dict[str, list[float]] = {
         k: []
         for k in (
@@ -104,17 +136,31 @@ def tracker_step_costs(pythonfmu_tracker: Path, native_tracker: Path, quick: boo
     with tempfile.TemporaryDirectory(prefix="agvfmu_bench_") as tmp:
         folder = Path(tmp)
         host = compile_tracker_host("2.0", folder / "tracker_host")
-        for _ in range(repeats):
-            _, ns = run_tracker_host(host, native_tracker, folder, inputs, {}, native_repeat, env={})
-            figures["native_chost_step_us"].append(ns / 1e3)
+        for _ in range(sizes["native_repeats"]):
             _, ns = run_tracker_host(
-                host, pythonfmu_tracker, folder, inputs, {}, python_repeat, env=python_env
+                host, native_tracker, folder, inputs, {}, sizes["native_chost_native_steps"] // rows, env={}
             )
-            figures["pythonfmu_chost_step_us"].append(ns / 1e3)
-            figures["native_fmpy_step_us"].append(_fmpy_step_us(native_tracker, inputs, fmpy_steps))
+            figures["native_chost_step_us"].append(_ns(ns) / 1e3)
+            _, ns = run_tracker_host(
+                host,
+                pythonfmu_tracker,
+                folder,
+                inputs,
+                {},
+                sizes["native_chost_pythonfmu_steps"] // rows,
+                env=python_env,
+            )
+            figures["pythonfmu_chost_step_us"].append(_ns(ns) / 1e3)
+            figures["native_fmpy_step_us"].append(
+                _fmpy_step_us(native_tracker, inputs, sizes["native_fmpy_native_steps"])
+            )
             figures["pythonfmu_fmpy_step_us"].append(
-                _fmpy_step_us(pythonfmu_tracker, inputs, fmpy_steps // 10)
+                _fmpy_step_us(pythonfmu_tracker, inputs, sizes["native_fmpy_pythonfmu_steps"])
             )
-    result: dict[str, Any] = {k: statistics.median(v) for k, v in figures.items()}
-    result["native_chost_speedup"] = result["pythonfmu_chost_step_us"] / result["native_chost_step_us"]
-    return result
+    return {k: statistics.median(v) for k, v in figures.items()}
+
+
+def _ns(cost: float | None) -> float:
+    if cost is None:
+        raise RuntimeError("the C tracker host printed no cost")
+    return cost
