@@ -33,6 +33,10 @@ def _family():
             plant={"x0": 0.2, "theta0": 0.5, "v0": 0.0, "omega0": 0.0, "wheel_radius": 0.12},
         ),
         CIRCLE.replace(reference={"v_ref0": 0.4, "omega_ref0": -0.3, "theta_ref0": 7.0}),
+        # a dead time shorter than a step (a command acts inside the step it is given in), and
+        # one within the 1e-9 h tolerance of the grid (no split of a step in two)
+        CIRCLE.replace(plant={"dead_time": 0.004, "wheel_lag": 0.05}),
+        CIRCLE.replace(plant={"dead_time": 0.02 + 5e-12, "wheel_accel_max": 30.0}),
     ]
 
 
@@ -59,7 +63,7 @@ def test_the_family_really_exercises_the_options(family_batch):
     """Guard against a family that agrees because every run is the ideal plant."""
     scenarios, batch = family_batch
     ideal = simulate(CIRCLE, 0.01, 20.0)
-    for i in (4, 5, 6, 7, 8, 9):
+    for i in (4, 5, 6, 7, 8, 9, 13, 14):
         assert np.max(np.abs(batch.run(i)["x"] - ideal["x"])) > 1e-3, i
     assert batch.saturation_time[10] > 0.0 and batch.saturation_time[0] == 0.0
 

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle, arc_displacement, wheel_speeds
+from agvfmu.core.kinematics import select_scalar
+from agvfmu.core.plant import follow_dead_time
 
 VEHICLE = Vehicle(wheel_radius=0.1, track_width=0.5)
 
@@ -134,3 +136,53 @@ def test_state_round_trip_continues_identically():
         plant.step(k * 0.01, 0.01, 3.0, -2.0)
         again.append(plant.measured_pose)
     assert first == again
+
+
+def test_every_switching_instant_inside_one_long_step_is_hit():
+    # commands at 0, 0.1 and 0.11 s act at 0.25, 0.35 and 0.36 s: all three inside the last step
+    plant = DiffDrivePlant(0.0, 0.0, 0.0, VEHICLE, PlantOptions(dead_time=0.25, v0=0.1))
+    speeds = (0.2, 0.4, 0.8)
+    for t, h, v in zip((0.0, 0.1, 0.11), (0.1, 0.01, 0.39), speeds, strict=True):
+        left, right = wheel_speeds(v, 0.0, VEHICLE)
+        plant.step(t, h, left, right)
+    assert plant.x == pytest.approx(0.1 * 0.25 + 0.2 * 0.1 + 0.4 * 0.01 + 0.8 * 0.14, rel=1e-12)
+    assert plant.velocity == pytest.approx((0.8, 0.0))
+
+
+@pytest.mark.parametrize("kind", ["float", "array"])
+def test_the_dead_time_schedule_splits_each_run_at_its_own_instants(kind):
+    """follow_dead_time on floats and on arrays: the segments and the target of each."""
+    due_times = {"float": [[0.004, 0.0083]], "array": [[0.004, 0.0083], [math.inf], [0.0, 0.01 + 1e-12]]}[
+        kind
+    ]
+    runs = len(due_times)
+    queues = [list(d) for d in due_times]
+    acting = [0] * runs  # commands promoted so far, per run
+    pieces = [[] for _ in range(runs)]  # (length, commands acting) per run
+
+    def next_due():
+        due = [q[0] if q else math.inf for q in queues]
+        return due[0] if kind == "float" else np.array(due)
+
+    def promote(mask):
+        for i in range(runs):
+            if np.broadcast_to(mask, (runs,))[i]:
+                queues[i].pop(0)
+                acting[i] += 1
+
+    def advance(dt, mask):
+        for i in range(runs):
+            if np.broadcast_to(mask, (runs,))[i]:
+                pieces[i].append((float(np.broadcast_to(dt, (runs,))[i]), acting[i]))
+
+    ops = (bool, min, select_scalar) if kind == "float" else (np.any, np.minimum, np.where)
+    follow_dead_time(0.0, 0.01, 0.01, next_due, promote, advance, *ops)
+    expected = [
+        [(0.004, 0), (0.0043, 1), (0.0017, 2)],  # two switches inside the step
+        [(0.01, 0)],  # nothing due: one segment
+        [(0.01, 1)],  # due at the start acts from the start; due within 1e-9 h of the end: no split
+    ]
+    for i in range(runs):
+        assert [c for _, c in pieces[i]] == [c for _, c in expected[i]], i
+        np.testing.assert_allclose([d for d, _ in pieces[i]], [d for d, _ in expected[i]], rtol=1e-12)
+    assert acting == [2, 0, 2][:runs]

@@ -12,8 +12,20 @@ a real vehicle shows (DESIGN section 8: about 0.25 s dead time, about 1 m/s^2, 0
 * noise: seeded Gaussian noise on the measured pose (the true pose is kept apart).
 
 With a lag or an acceleration limit the plant integrates on an internal grid of at most
-``internal_step`` seconds (exact for the lag alone and for the limit alone; second order when
-both act together). Dead-time switching instants are always hit exactly.
+``internal_step`` seconds. What is exact and what is not:
+
+* the wheel speeds at the sub-step ends, and their means over each sub-step, are exact for the
+  lag alone and for the acceleration limit alone; when both act, the lag's move is clipped to
+  the limit's, an approximation (measured: within 3e-8 rad/s of a 1e-6 s grid at the default
+  1e-3 s, within 1e-8 at 1e-4 s, over 2 s of commands that switch);
+* the pose is approximated: each sub-step moves it along the exact arc of constant v and
+  omega taken from the sub-step's mean wheel speeds, which is exact only while the curvature
+  is constant (a straight line, or both wheels moving in proportion); otherwise the error is
+  second order in the sub-step (measured: 7e-8 m after 2 s of a turning command with a 0.3 s
+  lag at 1e-3 s, 7e-10 m at 1e-4 s, against a 1e-6 s grid).
+
+Dead-time switching instants are always hit exactly (:func:`follow_dead_time`, which the
+batch plant runs too).
 """
 
 from __future__ import annotations
@@ -29,7 +41,7 @@ from typing import Any
 from .kinematics import arc_displacement, body_velocity, select_scalar, wheel_speeds
 from .params import Vehicle, check_finite
 
-__all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response"]
+__all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response", "follow_dead_time"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +110,8 @@ def wheel_response(
     """A wheel's speed after dt and its mean over dt, moving from w towards target: written once.
 
     First-order lag of time constant ``lag`` (0 = none) and angular-acceleration limit ``accel``
-    (0 = none), exact for either alone, second order when both act. Written over ``exp``,
+    (0 = none), exact for either alone; when both act, the lag's move is clipped to the
+    limit's (an approximation that shrinks with dt). Written over ``exp``,
     ``copysign`` and ``select(condition, a, b)``, so :class:`DiffDrivePlant` evaluates it on
     floats and the batch simulator on arrays (``np.where``). ``some_lag`` / ``some_accel``
     false say that no element has a lag / a limit, so that case is skipped.
@@ -130,6 +143,68 @@ def wheel_response(
             )
         new, mean = select(has_lag, lag_new, new), select(has_lag, lag_mean, mean)
     return new, mean
+
+
+DEAD_TIME_TOLERANCE = 1e-9
+"""Relative tolerance (of the step h) within which a command counts as acting at an instant."""
+
+
+def follow_dead_time(
+    start: Any,
+    end: Any,
+    h: Any,
+    next_due: Callable[[], Any],
+    promote: Callable[[Any], None],
+    advance: Callable[[Any, Any], None],
+    any_true: Callable[[Any], bool],
+    minimum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> None:
+    """Split a step at the instants where delayed commands start to act: the dead-time schedule.
+
+    From ``start`` to ``end`` (s, a step of length ``h``), every command whose acting time is
+    reached (within :data:`DEAD_TIME_TOLERANCE` h) becomes the wheels' target, in order, and
+    the wheels advance towards the current target segment by segment, each segment ending at
+    the step's end or at the next acting time, whichever is first. A step thus hits every
+    switching instant exactly, however many fall inside it.
+
+    Written once over the operations it is handed, as :func:`wheel_response` is, so
+    :class:`DiffDrivePlant` runs it on floats (``bool``, ``min``, ``select_scalar``) and the
+    batch plant on arrays of runs (``np.any``, ``np.minimum``, ``np.where``; a run whose step
+    is done waits, masked, while the others finish theirs). It holds no state and does
+    nothing itself: the queue of commands lives behind the three callbacks.
+
+    Parameters
+    ----------
+    start, end : float or numpy.ndarray
+        The step's start and end times, s.
+    h : float
+        The step's length, s (it scales the tolerance).
+    next_due : callable
+        ``next_due()``: acting time of the earliest command that is not yet the target, s
+        (``inf`` where there is none).
+    promote : callable
+        ``promote(mask)``: make that command the target where ``mask`` is true.
+    advance : callable
+        ``advance(dt, mask)``: move the wheels and the pose by ``dt`` seconds towards the
+        current target where ``mask`` is true.
+    any_true, minimum, select : callable
+        ``any``, element-wise ``min`` and ``select(condition, a, b)`` of the number type.
+    """
+    tol = DEAD_TIME_TOLERANCE * h
+    s = start
+    while True:
+        due_at = next_due()
+        due = due_at <= s + tol
+        if any_true(due):
+            promote(due)
+            continue
+        moving = s < end - tol
+        if not any_true(moving):
+            return
+        until = select(moving, minimum(end, due_at), s)
+        advance(until - s, moving)
+        s = until
 
 
 def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
@@ -220,21 +295,17 @@ class DiffDrivePlant:
             left = min(max(left, -limit), limit)
             right = min(max(right, -limit), limit)
         self._pending.append((t + o.dead_time, left, right))
-        end = t + h
-        tol = 1e-9 * h
-        s = t
-        while True:
-            while self._pending and self._pending[0][0] <= s + tol:
-                _, tl, tr = self._pending.popleft()
-                self._target = (tl, tr)
-            if s >= end - tol:
-                break
-            segment_end = min(end, self._pending[0][0]) if self._pending else end
-            self._advance(segment_end - s)
-            s = segment_end
+        follow_dead_time(t, t + h, h, self._next_due, self._promote, self._advance, bool, min, select_scalar)
         self._sample_noise()
 
-    def _advance(self, dt: float) -> None:
+    def _next_due(self) -> float:
+        return self._pending[0][0] if self._pending else math.inf
+
+    def _promote(self, due: bool) -> None:
+        _, left, right = self._pending.popleft()
+        self._target = (left, right)
+
+    def _advance(self, dt: float, moving: bool = True) -> None:
         o = self.options
         if not o.has_wheel_dynamics:
             self.wheels = self._target

@@ -8,8 +8,12 @@ plant options. Every step evaluates the same core functions the per-run simulati
 one :func:`~agvfmu.core.law.law_equations`, wheel speeds and wheel-speed limit), and
 :class:`BatchPlant`, the same model as :class:`~agvfmu.core.plant.DiffDrivePlant` (motor
 limit, dead time with its switching instants hit exactly, first-order lag, acceleration
-limit, internal step) written over arrays. Without noise it agrees with the per-run
-simulation run by run to rounding (``tests/test_batch.py`` checks 1e-9).
+limit, internal step) written over arrays, with the same wheel response
+(:func:`~agvfmu.core.plant.wheel_response`) and dead-time schedule
+(:func:`~agvfmu.core.plant.follow_dead_time`). Without noise it agrees with the per-run
+simulation run by run to rounding: ``tests/test_batch.py`` asks 1e-9; the largest difference
+measured on its runs was 7.8e-14 (per-run gains and starts in one batch), and 0 on its
+thirteen-scenario family.
 
 Measurement noise: the per-run plant draws it from ``random.Random(noise_seed).gauss``; the
 batch draws it from one numpy generator seeded with all runs' ``noise_seed`` values. The noise
@@ -33,7 +37,7 @@ import numpy as np
 
 from ..core import ConstantCurvature, PlantOptions, ReferenceSample, track, wheel_speeds
 from ..core.kinematics import arc_displacement, body_velocity
-from ..core.plant import wheel_response
+from ..core.plant import follow_dead_time, wheel_response
 from ..core.trajectory import Reference
 from .scenarios import Scenario
 from .simulation import COLUMNS, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
@@ -232,8 +236,10 @@ class BatchPlant:
     first acts, the initial wheel speeds are the target); in between, each wheel follows its
     target through the lag and acceleration limit on an internal grid of at most
     ``internal_step``, and the pose moves along the exact arc of the mean wheel speeds of
-    each internal step. A dead-time switching instant inside a step splits it in two, as in
-    the scalar plant (with the same 1e-9 h tolerance).
+    each internal step. The dead-time schedule (which command acts when, and the split of a
+    step at a switching instant) is :func:`~agvfmu.core.plant.follow_dead_time`, the one the
+    scalar plant runs, here on arrays: commands are kept in a ring and ``active[i]`` is the
+    index of the command run i's wheels follow (-1: the initial wheel speeds).
     """
 
     def __init__(self, runs: BatchRuns, t0: float, h: float, rng: np.random.Generator) -> None:
@@ -252,11 +258,12 @@ class BatchPlant:
         left, right = wheel_speeds(o["v0"], o["omega0"], self.vehicle)
         self.wheels = (left, right)
         self.initial = (left.copy(), right.copy())
-        # ring of the commands given but maybe not yet acting; active[i] is the index of the
-        # command run i's wheels follow (-1: the initial wheel speeds)
+        # ring of the commands given but maybe not yet acting
         self.ring_size = int(np.max(np.ceil(self.dead_time / h))) + 3
         self.ring = np.zeros((2, self.ring_size, self.n))
         self.active = np.full(self.n, -1, dtype=np.int64)
+        self._given = -1  # index of the latest command given
+        self._due: np.ndarray | None = None  # acting time of command active + 1, s
         self.columns = np.arange(self.n)
         self.noise_std = np.stack([o["noise_position_std"], o["noise_position_std"], o["noise_heading_std"]])
         self.noisy = bool(np.any(self.noise_std > 0.0))
@@ -301,24 +308,26 @@ class BatchPlant:
             return
         self.ring[0, k % self.ring_size] = omega_left
         self.ring[1, k % self.ring_size] = omega_right
-        tol = 1e-9 * self.h
-        while True:  # commands due by the start of the step (normally one, or none)
-            due = (self.active < k) & (self._acts_at(self.active + 1) <= t + tol)
-            if not np.any(due):
-                break
-            self.active += due
-        following = self.active + 1
-        switch_at = self._acts_at(following)
-        switching = (following <= k) & (switch_at < end)
-        first = np.where(switching, switch_at - t, end - t)
-        self._advance(first, None)
-        self.active += switching
-        second = switching & (switch_at < end - tol)
-        if np.any(second):
-            self._advance(np.where(second, end - switch_at, 0.0), second)
+        self._given, self._due = k, None
+        follow_dead_time(
+            t, end, self.h, self._next_due, self._promote, self._advance,
+            np.any, np.minimum, np.where,
+        )  # fmt: skip
         self._sample_noise()
 
+    def _next_due(self) -> np.ndarray:
+        if self._due is None:  # changes only when a command is given or promoted
+            following = self.active + 1
+            self._due = np.where(following <= self._given, self._acts_at(following), np.inf)
+        return self._due
+
+    def _promote(self, due: np.ndarray) -> None:
+        self.active += due
+        self._due = None
+
     def _advance(self, dt: np.ndarray, mask: np.ndarray | None) -> None:
+        if mask is not None and bool(np.all(mask)):
+            mask = None  # every run moves: no masking needed
         target = np.stack(self._target())
         substeps = np.where(self.dynamics, np.maximum(1.0, np.ceil(dt / self.internal_step - 1e-9)), 1.0)
         if mask is not None:
