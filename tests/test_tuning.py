@@ -1,26 +1,93 @@
-"""Gain tuning: better than the paper's gains within the wheel limit, the same on Dask, usable output."""
+"""Gain tuning: measured per run, on the tracking cost alone, against the paper's gains.
+
+The search minimises a family cost whose wheel-limit penalty the paper's gains pay on the
+circle, and the paper's gains seed it, so "the tuned gains cost less" holds by construction.
+These tests compare on what the seed does not win by construction: the tracking cost alone,
+settling and saturation, each measured here on runs of the per-run simulation
+(:func:`agvfmu.sim.simulation.simulate`), not through ``evaluate_gains`` or the batch
+simulator; and on the laggy circle, where the paper's gains diverge.
+"""
 
 import dataclasses
 import logging
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import tomllib
 from typer.testing import CliRunner
 
 from agvfmu.cli.main import app
+from agvfmu.paths import models_dir
 from agvfmu.sim.batch import BatchRuns, simulate_batch
 from agvfmu.sim.scenarios import load_scenario
 from agvfmu.sim.simulation import simulate
-from agvfmu.tools.tuning import TuningOptions, evaluate_gains, run_costs, scenario_toml, tune, write_outputs
+from agvfmu.tools.tuning import (
+    TuningOptions,
+    family_poses,
+    run_costs,
+    scenario_toml,
+    tracking_costs,
+    tune,
+    write_outputs,
+)
+from agvfmu.tools.tuning.report import changes
 
 CIRCLE = load_scenario("paper-circle")
 PAPER = (1.4, 1.4, 25.0, 5.0)
 # DESIGN section 8's vehicle: 0.25 s dead time and 0.3 s wheel lag, on a faster circle, starting near it
-LAGGY = CIRCLE.replace(
-    reference={"v_ref0": 0.5, "omega_ref0": 0.25},
-    plant={"dead_time": 0.25, "wheel_lag": 0.3, "x0": 0.9, "y0": 0.05, "theta0": 1.67},
-)
+LAGGY = load_scenario(models_dir() / "tuning" / "laggy-circle.toml")
+
+
+@dataclass(frozen=True)
+class Measured:
+    """One run of the per-run simulation, measured in this file."""
+
+    tracking: float  # IAE(x_e) + IAE(y_e) + IAE(theta_e) + effort_weight * effort; inf if it diverged
+    settling: float  # s, all three errors
+    saturation_time: float  # s
+    peak_wheel: float  # rad/s
+    final_error: float  # largest |x_e|, |y_e|, |theta_e| at the end
+
+
+def _measure(scenario, gains, pose, limit, effort_weight=1e-3):
+    k1, k2, k3, k4 = (float(g) for g in gains)
+    one = scenario.replace(
+        tracker={"k1": k1, "k2": k2, "k3": k3, "k4": k4, "wheel_speed_max": limit},
+        plant={"x0": pose[0], "y0": pose[1], "theta0": pose[2]},
+    )
+    try:
+        run = simulate(one)
+    except ValueError:  # the per-run plant refuses the non-finite command of a diverged loop
+        run = None
+    if run is None or run.diverged_at is not None:  # or the error passed DIVERGENCE_BOUND (100 m)
+        return Measured(math.inf, math.inf, math.nan, math.inf, math.inf)
+    t = run["time"]
+    iae = sum(np.trapezoid(np.abs(run[column]), t) for column in ("x_e", "y_e", "theta_e"))
+    vehicle = one.tracker_vehicle()
+    ref_left = (run["v_ref"] - 0.5 * run["omega_ref"] * vehicle.track_width) / vehicle.wheel_radius
+    ref_right = (run["v_ref"] + 0.5 * run["omega_ref"] * vehicle.track_width) / vehicle.wheel_radius
+    effort = np.trapezoid((run["omega_left"] - ref_left) ** 2 + (run["omega_right"] - ref_right) ** 2, t)
+    m = run.metrics()
+    return Measured(
+        tracking=float(iae + effort_weight * effort),
+        settling=max(m.settling_x, m.settling_y, m.settling_theta),
+        saturation_time=one.step * np.count_nonzero(run.saturated[:-1]),
+        peak_wheel=float(np.max(np.maximum(np.abs(run["omega_left"]), np.abs(run["omega_right"])))),
+        final_error=max(abs(run["x_e"][-1]), abs(run["y_e"][-1]), abs(run["theta_e"][-1])),
+    )
+
+
+def _family(scenario, gains, poses, limit):
+    return [_measure(scenario, gains, pose, limit) for pose in poses]
+
+
+def _verdict_lines(report):
+    """The report's "Improved: ..." and "Worse: ..." lines, by their first word."""
+    return {
+        line.split(":")[0]: line for line in report.splitlines() if line.startswith(("Improved", "Worse"))
+    }
 
 
 @pytest.fixture(scope="module")
@@ -28,29 +95,87 @@ def circle_tuning():
     return tune(CIRCLE, TuningOptions(budget=96, family_size=6, seed=3))
 
 
-def test_tuned_gains_cost_strictly_less_than_the_papers_within_the_wheel_limit(circle_tuning, tmp_path):
+@pytest.fixture(scope="module")
+def circle_outputs(circle_tuning, tmp_path_factory):
+    return write_outputs(circle_tuning, tmp_path_factory.mktemp("tuned"))
+
+
+def test_on_the_circle_the_report_gives_tracking_and_penalty_apart_as_measured_per_run(
+    circle_tuning, circle_outputs
+):
     result = circle_tuning
     assert result.baseline.gains == PAPER
-    assert result.tuned.cost < result.baseline.cost
     assert result.wheel_limit == 20.0  # paper-circle sets no limit: the documented default
-    assert result.tuned.within_limit and result.tuned.peak_wheel <= 20.0 + 1e-9
-    assert result.baseline.saturation_time > 0.0  # the paper's gains do hit a 20 rad/s limit
-    # the figures in the result are the family's, recomputed independently
-    options = result.options
-    again = evaluate_gains(CIRCLE, np.array([result.tuned.gains, PAPER]), options)
-    np.testing.assert_allclose(again, [result.tuned.cost, result.baseline.cost], rtol=1e-12)
-    paths = write_outputs(result, tmp_path)
-    report = paths["report"].read_text()
-    lower = result.baseline.cost - result.tuned.cost
-    assert f"{lower:.4f} lower ({100.0 * result.improvement:.1f} %)" in report
-    assert f"{result.tuned.cost:.4f}" in report and f"{result.baseline.cost:.4f}" in report
-    assert "never saturated" in report
-    assert paths["plot"].stat().st_size > 10_000
+    poses = family_poses(CIRCLE, result.options)
+    tuned = _family(CIRCLE, result.tuned.gains, poses, 20.0)
+    paper = _family(CIRCLE, PAPER, poses, 20.0)
+    # the tuned gains stay within the limit on every start; the paper's gains reach it
+    assert all(m.saturation_time == 0.0 and m.peak_wheel <= 20.0 for m in tuned)
+    assert max(m.saturation_time for m in paper) > 0.0
+    assert result.tuned.within_limit and not result.baseline.within_limit
+    # the tracking cost alone, measured here, is what the report gives, and the penalty the rest
+    tracking_tuned = np.mean([m.tracking for m in tuned])
+    tracking_paper = np.mean([m.tracking for m in paper])
+    assert result.tuned.tracking_cost == pytest.approx(tracking_tuned, rel=1e-9)
+    assert result.baseline.tracking_cost == pytest.approx(tracking_paper, rel=1e-9)
+    assert result.baseline.penalty == pytest.approx(result.baseline.cost - tracking_paper, rel=1e-9)
+    assert result.tuned.settling == tuned[0].settling and result.baseline.settling == paper[0].settling
+    # the report says which got better and which worse, as measured here
+    report = circle_outputs["report"].read_text()
+    lines = _verdict_lines(report)
+    for measure, tuned_value, paper_value in (
+        ("tracking cost", tracking_tuned, tracking_paper),
+        ("settling of the nominal run", tuned[0].settling, paper[0].settling),
+        ("worst settling over the family", max(m.settling for m in tuned), max(m.settling for m in paper)),
+        ("longest saturation", 0.0, max(m.saturation_time for m in paper)),
+    ):
+        assert tuned_value != paper_value, measure
+        assert measure in lines["Improved" if tuned_value < paper_value else "Worse"], measure
+    worse = tracking_tuned > tracking_paper
+    assert f"The tuned gains track {'worse' if worse else 'better'}" in report
+    relative = 100.0 * abs(tracking_tuned / tracking_paper - 1.0)
+    assert (
+        f"{tracking_paper:.4f} -> {tracking_tuned:.4f} ({relative:.1f} % {'higher' if worse else 'lower'})"
+        in report
+    )
+    assert f"| {result.baseline.tracking_cost:.4f} | {result.baseline.penalty:.4f} |" in report
 
 
-def test_tuned_scenario_file_is_a_complete_scenario_that_simulate_takes(circle_tuning, tmp_path):
-    paths = write_outputs(circle_tuning, tmp_path)
+def test_on_the_laggy_circle_the_tuned_gains_track_where_the_papers_diverge():
+    options = TuningOptions(budget=64, family_size=4, seed=0)
+    result = tune(LAGGY, options)
+    own = float(LAGGY.tracker["wheel_speed_max"])
+    assert own == 0.0  # the scenario's tracker has no limit
+    poses = family_poses(LAGGY, options)
+    held_out = family_poses(LAGGY, dataclasses.replace(options, seed=99))[1:]  # starts the search never saw
+    # the paper's gains: without a limit the loop blows up; with the tuning's 20 rad/s they saturate
+    assert math.isinf(_measure(LAGGY, PAPER, poses[0], own).tracking)
+    paper = _family(LAGGY, PAPER, poses, 20.0)
+    assert all(m.saturation_time > 5.0 and math.isinf(m.settling) for m in paper)
+    # the tuned gains, with the tuning's limit and without one, on the family and on new starts
+    starts = np.concatenate([poses, held_out])
+    limited, unlimited = (_family(LAGGY, result.tuned.gains, starts, limit) for limit in (20.0, own))
+    for m in limited + unlimited:
+        assert m.saturation_time == 0.0 and math.isfinite(m.settling) and m.final_error < 0.005
+    tuned = limited[: len(poses)]
+    tracking_tuned = np.mean([m.tracking for m in tuned])
+    tracking_paper = np.mean([m.tracking for m in paper])
+    assert tracking_tuned < 0.1 * tracking_paper  # on the tracking cost alone, the penalty left out
+    assert result.tuned.tracking_cost == pytest.approx(tracking_tuned, rel=1e-9)
+    assert result.baseline.diverged_without_limit > 0 and result.tuned.diverged_without_limit == 0
+    measured = {c.measure.split(" (")[0]: c for c in changes(result)}
+    assert measured["tracking cost"].verdict == "improved"
+    assert measured["diverged runs with the scenario's own tracker limit"].verdict == "improved"
+
+
+def test_tuned_scenario_file_is_a_complete_scenario_that_simulate_takes(
+    circle_tuning, circle_outputs, tmp_path
+):
+    paths = circle_outputs
     assert paths["toml"].name == "paper-circle-tuned.toml"
+    png = paths["plot"].read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert (int.from_bytes(png[16:20], "big"), int.from_bytes(png[20:24], "big")) == (1100, 800)  # 11 x 8 in
     loaded = load_scenario(paths["toml"])
     expected = circle_tuning.tuned_scenario()
     assert loaded.name == "paper-circle-tuned"
@@ -70,25 +195,18 @@ def test_tuned_scenario_file_is_a_complete_scenario_that_simulate_takes(circle_t
 
 def test_a_route_scenario_round_trips_through_toml(tmp_path):
     route = load_scenario("warehouse-route").replace(plant={"noise_seed": 4, "dead_time": 0.1})
+    route = dataclasses.replace(route, title='a "quoted" title\\ with θ', paper_claim="line one\nline two")
+    text = scenario_toml(route, "a comment\non two lines")
+    assert text.startswith("# a comment\n# on two lines\n")
+    assert tomllib.loads(text)["title"] == route.title
     path = tmp_path / "route.toml"
-    path.write_text(scenario_toml(route, "a comment\non two lines"))
+    path.write_text(text, encoding="utf-8")
     loaded = load_scenario(path)
     for section in ("reference", "tracker", "plant"):
         assert dict(getattr(loaded, section)) == dict(getattr(route, section))
     assert (loaded.stop_time, loaded.step) == (route.stop_time, route.step)
-
-
-def test_gains_for_a_laggy_vehicle_hold_where_the_papers_diverge():
-    # no wheel limit, as in the scenario: the paper's gains blow up (errors beyond 1 km)
-    assert simulate_batch(BatchRuns.from_scenarios([LAGGY]), 0.01, 20.0).diverged[0]
-    result = tune(LAGGY, TuningOptions(budget=64, family_size=4, seed=0))
-    assert result.tuned.diverged == 0 and result.tuned.within_limit
-    assert result.tuned.cost < 0.1 * result.baseline.cost
-    # with the tracker unlimited as in the scenario (the tuned gains never reach the limit)
-    k1, k2, k3, k4 = result.tuned.gains
-    run = simulate(LAGGY.replace(tracker={"k1": k1, "k2": k2, "k3": k3, "k4": k4}))
-    assert max(abs(run["x_e"][-1]), abs(run["y_e"][-1])) < 0.005 and abs(run["theta_e"][-1]) < 0.005
-    assert math.isfinite(run.metrics().settling)
+    assert (loaded.title, loaded.paper_claim) == (route.title, route.paper_claim)
+    assert isinstance(tomllib.loads(text)["plant"]["noise_seed"], int)
 
 
 def test_the_same_seed_gives_the_same_result_on_a_two_worker_dask_cluster():
@@ -136,6 +254,9 @@ def test_cost_is_the_documented_sum_and_divergence_costs_the_penalty():
     )
     assert costs[0] == pytest.approx(expected, rel=1e-12) and result.saturation_time[0] > 0.0
     assert result.diverged[1] and costs[1] == 500.0
+    tracking = tracking_costs(result, options)
+    assert tracking[0] == pytest.approx(expected - 7.0 * result.saturation_time[0] - 3.0, rel=1e-12)
+    assert math.isinf(tracking[1])  # a diverged run has no tracking cost
 
 
 def test_tuning_options_are_checked():

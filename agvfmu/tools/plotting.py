@@ -1,18 +1,38 @@
-"""The paper's figures for one run: path against reference, pose errors, v and omega."""
+"""Figures as PNG files: the paper's panels for one run (path, pose errors, v and omega, wheels).
+
+Drawn with matplotlib's object-oriented API (:class:`matplotlib.figure.Figure` on an Agg
+canvas), so no backend is selected and no pyplot state is touched: importing this module, or
+drawing, changes nothing process-wide.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
+from ..sim.simulation import SETTLING_TOLERANCE, SimulationResult
 
-matplotlib.use("Agg")  # files only; no display is needed or assumed
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-import matplotlib.pyplot as plt  # noqa: E402
+__all__ = ["new_figure", "save_png", "plot_result"]
 
-from ..sim.simulation import SETTLING_TOLERANCE, SimulationResult  # noqa: E402
 
-__all__ = ["plot_result"]
+def new_figure(width: float, height: float, **options: Any) -> Figure:
+    """A :class:`matplotlib.figure.Figure` of width x height inches on its own Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width, height), **options)
+    FigureCanvasAgg(figure)
+    return figure
+
+
+def save_png(figure: Figure, path: Path, dpi: int) -> Path:
+    """Write the figure as a PNG file (making its folder) and return the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi)
+    return path
 
 
 def plot_result(result: SimulationResult, path: Path, title: str = "") -> Path:
@@ -23,7 +43,8 @@ def plot_result(result: SimulationResult, path: Path, title: str = "") -> Path:
     speeds against time.
     """
     t = result["time"]
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), layout="constrained")
+    fig = new_figure(12, 8.5, layout="constrained")
+    axes = fig.subplots(2, 2)
     ax = axes[0, 0]
     ax.plot(result["x_ref"], result["y_ref"], "--", color="tab:gray", label="reference")
     ax.plot(result["x"], result["y"], color="tab:blue", label="AGV")
@@ -57,7 +78,4 @@ def plot_result(result: SimulationResult, path: Path, title: str = "") -> Path:
     for a in axes.flat:
         a.grid(True, alpha=0.3)
     fig.suptitle(title or result.scenario)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_png(fig, path, dpi=110)
