@@ -82,7 +82,7 @@ GATEWAY_MEASURES: dict[str, tuple[str, str]] = {
     "max_ms": ("ms", "gateway latency, largest"),
     "wire_median_ms": ("ms", "pose sent to setpoint received by the pose source, median"),
     "wire_p99_ms": ("ms", "pose sent to setpoint received, 99th percentile"),
-    "served": ("", "fraction of the poses that produced a pose-triggered setpoint"),
+    "served": ("", "pose-triggered setpoints over the poses expected in the tracking time (seconds x rate)"),
 }
 """The figures of one gateway measurement (names of :func:`.gateway.measure`'s result)."""
 

@@ -68,7 +68,7 @@ def _gateway_table(result: Mapping[str, Any]) -> list[str]:
     sizes = result["sizes"]
     lines = [
         "| law | pose rate | gateway latency median / p99 / max | pose sent to setpoint received, "
-        "median / p99 | poses served |",
+        "median / p99 | setpoints per expected pose |",
         "|---|---|---|---|---|",
     ]
     for law in GATEWAY_LAWS:
@@ -76,14 +76,14 @@ def _gateway_table(result: Mapping[str, Any]) -> list[str]:
 
             def ms(name: str, law: str = law, rate: int = rate) -> str:
                 value = result[gateway_key(law, rate, name)]
-                return "none" if value is None else f"{value:.2f}"
+                return "none" if value is None else f"{value:.3g}"
 
             served = result[gateway_key(law, rate, "served")]
             label = "in-process" if law == "inprocess" else "AGVTracker.fmu"
             lines.append(
                 f"| {label} | {rate} Hz | {ms('median_ms')} / {ms('p99_ms')} / {ms('max_ms')} ms "
                 f"| {ms('wire_median_ms')} / {ms('wire_p99_ms')} ms "
-                f"| {'none' if served is None else f'{served:.1%}'} |"
+                f"| {'none' if served is None else f'{served:.3f}'} |"
             )
     highest = result["gateway_highest_rate_hz"]
     ladder = sizes["gateway_ladder_hz"]
@@ -97,7 +97,9 @@ def _gateway_table(result: Mapping[str, Any]) -> list[str]:
         "",
         f"Each row is one measurement of {sizes['gateway_seconds']:g} s of poses over loopback UDP, the pose",
         "source in its own process, control at the pose rate; gateway latency runs from reading the",
-        f"pose's bytes to writing the setpoint. Trying the rates {', '.join(str(r) for r in ladder)} Hz",
+        "pose's bytes to writing the setpoint; the last column counts the pose-triggered setpoints",
+        f"against the {sizes['gateway_seconds']:g} s x rate poses expected. Trying the rates "
+        f"{', '.join(str(r) for r in ladder)} Hz",
         f"in turn ({sizes['gateway_seconds']:g} s each, in-process law),",
         "the gateway kept up (at least 98 % of the poses served, p99 gateway latency below one period)",
         f"with {kept}.",
