@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -202,13 +203,23 @@ def compile_c(
     folders[None] = folders["2.0"] + folders["3.0"]
     if fmi_version not in folders:
         raise BuildError(f"building {what}: no FMI headers for version {fmi_version!r} (2.0 or 3.0)")
-    compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    chosen = os.environ.get("CC")
+    compiler = (
+        shlex.split(chosen) if chosen else [c for c in (shutil.which("cc") or shutil.which("gcc"),) if c]
+    )
     if not compiler:
         raise BuildError(f"building {what} needs a C compiler: install gcc or set CC")
     headers = [f"-I{folder}" for folder in folders[fmi_version]]
-    command = [compiler, *(["-shared", "-fPIC"] if shared else []), "-O2", "-std=c99", "-Wall",
+    command = [*compiler, *(["-shared", "-fPIC"] if shared else []), "-O2", "-std=c99", "-Wall",
                *headers, *flags, "-o", str(target), str(source), "-ldl", "-lm"]  # fmt: skip
-    done = subprocess.run(command, capture_output=True, text=True)
+    try:
+        done = subprocess.run(command, capture_output=True, text=True)
+    except OSError as error:  # the compiler itself is missing or not executable
+        source_of = f"CC={chosen}" if chosen else compiler[0]
+        raise BuildError(
+            f"building {what} needs a C compiler: {source_of} cannot be run ({error.strerror}); "
+            "install gcc or set CC to a C compiler"
+        ) from None
     if done.returncode != 0:
         raise BuildError(f"compiling {what} failed:\n{done.stderr}")
     return target

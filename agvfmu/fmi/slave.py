@@ -47,7 +47,7 @@ class AgvSlave(Fmi2Slave):
     * a problem of the inputs (non-finite values) is logged with status discard and
       ``do_step`` returns False (fmi2Discard).
 
-    The FMU's status guard (the FMU's binary, see :mod:`agvfmu.fmu_build`) returns fmi2Error
+    The FMU's status guard (the FMU's binary, see :mod:`agvfmu.fmi.build`) returns fmi2Error
     for a call during which an error was logged.
     """
 
