@@ -105,8 +105,11 @@ and it needs only the Python standard library (no numpy, no agvfmu installed).</
 binary beside it (<code>binaries/linux64/MODEL_pythonfmu.so</code>) and maps logged errors to
 fmi2Error. A host that is not itself Python must provide the interpreter:</p>
 <ul>
-<li><code>PYTHONHOME=/path/to/python/prefix</code> of a CPython 3.10 or newer, so the standard
-library is found (required);</li>
+<li><code>PYTHONHOME=/path/to/python/prefix</code> of the CPython whose libpython is loaded
+(required, and checked: before Python starts the guard looks for
+<code>$PYTHONHOME/lib/python3.X/os.py</code>; without it, or with PYTHONHOME unset, in which case
+CPython would take the standard library of whatever <code>python3</code> is first on PATH,
+<code>fmi2Instantiate</code> returns NULL with a log line saying what to set);</li>
 <li>libpython in the process: the guard loads it itself, from <code>AGVFMU_LIBPYTHON</code> if
 set, else from the path it was built against ({libpython}); or preload it with
 <code>LD_PRELOAD=/path/to/libpython3.X.so.1.0</code>;</li>
@@ -115,6 +118,8 @@ set, else from the path it was built against ({libpython}); or preload it with
 </ul>
 <p>Built and tested with CPython {python} on linux64, in fmpy and in a C host (dlopen,
 fmi2Instantiate with callbacks, fmi2DoStep loop, fmi2Terminate, fmi2FreeInstance).
+After an fmi2Fatal (a Python exception in the slave, a bug) the guard refuses every later call
+with a log line, and <code>fmi2FreeInstance</code> frees only the guard.
 The win64 binary is pythonfmu's own, without the guard: there a Python failure is fmi2Fatal.
 An installed agvfmu of another version on the host's <code>sys.path</code> is imported in
 preference to the carried copy: keep them the same or leave agvfmu uninstalled there.</p>
