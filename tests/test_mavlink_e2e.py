@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
-from agvfmu.mavlink.ardupilot import GUIDED, VELOCITY_YAW_RATE_MASK
+from agvfmu.mavlink.ardupilot import GUIDED
 from agvfmu.mavlink.simrover import SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 
@@ -119,7 +119,8 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
     # what the rover received: velocity + yaw-rate setpoints it acted on, then the final stop
     acted = [s for s in rover.setpoints if s.acted_on]
     assert len(acted) >= 0.9 * tracking.sum()
-    assert all(s.type_mask == VELOCITY_YAW_RATE_MASK for s in rover.setpoints)
+    # velocity + yaw rate in the body frame: mask 0x5C7, MAV_FRAME_BODY_NED (8), as decoded by the rover
+    assert {(s.type_mask, s.frame) for s in rover.setpoints} == {(1479, 8)}
     assert rover.setpoints[-1].vx == 0.0 and rover.setpoints[-1].yaw_rate == 0.0
     assert rover.state == (GUIDED, True)
     assert abs(rover.motion[-1].v) < 0.01 and abs(rover.motion[-1].omega) < 0.01  # it stopped

@@ -10,11 +10,10 @@ import os
 import time
 
 import numpy as np
-from pymavlink import mavutil
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
-from agvfmu.mavlink.ardupilot import GUIDED, HOLD
-from agvfmu.mavlink.link import load_signing_key, mavlink
+from agvfmu.mavlink.ardupilot import GUIDED, HOLD, command_long
+from agvfmu.mavlink.link import Link, load_signing_key, mavlink
 from agvfmu.mavlink.simrover import SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 
@@ -22,12 +21,8 @@ ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_ma
 
 
 def third_party(port, key=None, system=1, component=1):
-    link = mavutil.mavlink_connection(
-        f"udpout:{LOOPBACK}:{port}", source_system=system, source_component=component
-    )
-    if key is not None:
-        link.setup_signing(key, sign_outgoing=True)
-    return link
+    """A MAVLink 2 sender to a local UDP port: unsigned, or signing with ``key``."""
+    return Link(f"udpout:{LOOPBACK}:{port}", system, component, signing_key=key)
 
 
 def test_signing_required_ignores_third_parties_and_signed_traffic_works(tmp_path, fmu_dir):
@@ -46,13 +41,15 @@ def test_signing_required_ignores_third_parties_and_signed_traffic_works(tmp_pat
         time.sleep(1.0)  # the gateway binds its port
         with rover_thread(f"udpout:{LOOPBACK}:{port}", ROVER, signing_key=key) as rover:
             assert wait_for(lambda: rover.setpoints and rover.setpoints[-1].acted_on, 20.0), "never engaged"
-            rover_port = rover.link.connection.port.getsockname()[1]
+            rover_port = rover.link.local_address()[1]
             # an unsigned SET_MODE and one signed with a wrong key, to the rover
             for sender in (third_party(rover_port, system=255, component=190),
                            third_party(rover_port, wrong, system=255, component=190)):  # fmt: skip
                 for _ in range(5):
-                    sender.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, HOLD)
-                    sender.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, HOLD, 0, 0, 0, 0, 0)
+                    sender.send(
+                        sender.mav.set_mode_encode(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, HOLD)
+                    )
+                    sender.send(command_long((1, 1), mavlink.MAV_CMD_DO_SET_MODE, 1, HOLD))
                     time.sleep(0.05)
                 sender.close()
             # forged poses 50 m away, as if from the vehicle (system 1, component 1), to the gateway
@@ -60,8 +57,8 @@ def test_signing_required_ignores_third_parties_and_signed_traffic_works(tmp_pat
             for sender in (third_party(port), third_party(port, wrong)):
                 for k in range(50):
                     stamp = 10_000_000 + 40 * k
-                    sender.mav.local_position_ned_send(stamp, 50.0, 50.0, 0.0, 0.0, 0.0, 0.0)
-                    sender.mav.attitude_send(stamp, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0)
+                    sender.send(sender.mav.local_position_ned_encode(stamp, 50.0, 50.0, 0.0, 0.0, 0.0, 0.0))
+                    sender.send(sender.mav.attitude_encode(stamp, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0))
                     forged += 2
                     time.sleep(0.01)
                 sender.close()

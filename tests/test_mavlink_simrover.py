@@ -22,7 +22,7 @@ class Client:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             if self.link.wait(end - time.monotonic()):
-                self.received.extend(self.link.receive())
+                self.received.extend(item.message for item in self.link.receive())
 
     def command(self, command, *params):
         self.link.send(

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 from .link import mavlink
 
 __all__ = [
@@ -11,6 +14,8 @@ __all__ = [
     "MODE_NAMES",
     "VELOCITY_YAW_RATE_MASK",
     "ACCEL_IGNORE",
+    "Setpoint",
+    "command_long",
     "mode_name",
 ]
 
@@ -44,3 +49,30 @@ def mode_name(mode: int | None) -> str:
     if mode is None:
         return "unknown"
     return MODE_NAMES.get(mode, f"mode {mode}")
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A velocity + yaw-rate setpoint: forward speed (m/s) and MAVLink yaw_rate (rad/s, clockwise)."""
+
+    v: float
+    yaw_rate: float
+
+    @property
+    def is_zero(self) -> bool:
+        return self.v == 0.0 and self.yaw_rate == 0.0
+
+    def message(self, time_boot_ms: int, target: tuple[int, int]) -> Any:
+        """SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_BODY_NED with :data:`VELOCITY_YAW_RATE_MASK`."""
+        return mavlink.MAVLink_set_position_target_local_ned_message(
+            time_boot_ms & 0xFFFFFFFF, *target, mavlink.MAV_FRAME_BODY_NED, VELOCITY_YAW_RATE_MASK,
+            0.0, 0.0, 0.0, self.v, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.yaw_rate,
+        )  # fmt: skip
+
+
+def command_long(target: tuple[int, int], command: int, *params: float, confirmation: int = 0) -> Any:
+    """COMMAND_LONG of ``command`` to (system, component); missing parameters are 0."""
+    if len(params) > 7:
+        raise ValueError(f"COMMAND_LONG has 7 parameters, got {len(params)}")
+    padded = [float(p) for p in params] + [0.0] * (7 - len(params))
+    return mavlink.MAVLink_command_long_message(*target, command, confirmation, *padded)

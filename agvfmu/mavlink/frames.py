@@ -21,7 +21,6 @@ __all__ = [
     "NedPose",
     "pose_from_ned",
     "ned_from_pose",
-    "omega_from_yawspeed",
     "yaw_rate_from_omega",
     "omega_from_yaw_rate",
     "yawspeed_from_omega",
@@ -55,11 +54,6 @@ def pose_from_ned(north_m: float, east_m: float, yaw_rad: float) -> Pose:
 def ned_from_pose(x_m: float, y_m: float, theta_rad: float) -> NedPose:
     """LOCAL_POSITION_NED x, y and ATTITUDE.yaw (in (-pi, pi]) of a tracker pose."""
     return NedPose(y_m, x_m, wrap_angle(_HALF_PI - theta_rad))
-
-
-def omega_from_yawspeed(yawspeed_rad_s: float) -> float:
-    """Tracker yaw rate (CCW positive) from ATTITUDE.yawspeed (CW positive)."""
-    return -yawspeed_rad_s
 
 
 def yawspeed_from_omega(omega_rad_s: float) -> float:

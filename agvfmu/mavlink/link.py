@@ -1,40 +1,44 @@
-"""MAVLink 2 links: opening a pymavlink connection, signing, and receiving in one place.
+"""MAVLink 2 links: a transport, signing, and receiving in one place.
 
-pymavlink picks MAVLink 1 or 2 from a process-wide environment variable; signing needs
-MAVLink 2, so this module selects it before pymavlink's dialect is loaded and every link of
-agvfmu speaks MAVLink 2 from its first byte (ArduPilot does too).
+The dialect is pymavlink's generated MAVLink 2 ``ardupilotmega`` module, imported by name
+(``pymavlink.dialects.v20``): every link of agvfmu speaks MAVLink 2 from its first byte
+(ArduPilot does too, and signing needs it) without touching pymavlink's process-wide
+``MAVLINK20`` switch, and without ``mavutil`` (whose import sets ``MAVLINK_DIALECT`` in the
+environment). The bytes travel over :mod:`.transport`.
 
 :class:`Link` is the one choke point for incoming bytes: it reads what the transport has,
 parses it, counts what is malformed, unsigned or wrongly signed, and hands back only whole,
-accepted messages. A UDP datagram is parsed on its own, so a truncated packet in one datagram
-cannot swallow the start of the next.
+accepted messages, each with the time its bytes were read (:class:`Received`). A UDP datagram
+is parsed on its own, so a truncated packet in one datagram cannot swallow the start of the
+next.
 """
 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import logging
-import os
 import select
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
-from pymavlink import mavutil  # noqa: E402
+from ..errors import AgvfmuError
+from .transport import TransportError, open_transport
 
-mavutil.set_dialect("ardupilotmega")
-mavlink: Any = mavutil.mavlink
+mavlink: Any = _dialect
 """The MAVLink 2 ardupilotmega dialect module (constants and message classes)."""
 
-from ..errors import AgvfmuError  # noqa: E402
-
-__all__ = ["mavlink", "LinkError", "LinkCounters", "Link", "load_signing_key"]
+__all__ = ["mavlink", "LinkError", "LinkCounters", "Link", "Received", "load_signing_key"]
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
+
+_SIGNING_EPOCH = 1420070400  # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
+_link_ids = itertools.count()  # each signing link of a process its own link id, as pymavlink's own
 
 
 class LinkError(AgvfmuError, ConnectionError):
@@ -85,20 +89,36 @@ class LinkCounters:
         return dict(vars(self))
 
 
+@dataclass(frozen=True)
+class Received:
+    """An accepted message and the ``time.monotonic()`` (s) at which its bytes were read."""
+
+    message: Any
+    arrival: float
+
+
 class Link:
-    """A MAVLink 2 endpoint on a pymavlink connection string.
+    """A MAVLink 2 endpoint on a connection string.
 
     Parameters
     ----------
     url : str
-        pymavlink connection string: ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, ``udpin:HOST:PORT``,
-        ``udpout:HOST:PORT``, or a serial device, optionally ``DEVICE,BAUD``.
+        Connection string (pymavlink's forms): ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``,
+        ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, or a serial device, optionally
+        ``DEVICE,BAUD``.
     system_id, component_id : int
         This endpoint's own MAVLink ids.
     signing_key : bytes, optional
         32-byte key: outgoing messages are signed with it.
     require_signing : bool
         With a key, refuse (and count) incoming messages that are unsigned or wrongly signed.
+
+    Attributes
+    ----------
+    mav : mavlink.MAVLink
+        The encoder: ``link.send(link.mav.heartbeat_encode(...))``.
+    peer_gone : bool
+        True once a stream transport (a TCP connection, a serial port) has ended for good.
     """
 
     def __init__(
@@ -110,95 +130,80 @@ class Link:
         require_signing: bool = True,
     ) -> None:
         self.url = url
+        if signing_key is not None and len(signing_key) != 32:
+            raise LinkError("a MAVLink 2 signing key has 32 bytes")
         device, baud = _split_baud(url)
         try:
-            self.connection = mavutil.mavlink_connection(
-                device, baud=baud, source_system=system_id, source_component=component_id,
-                autoreconnect=False, input=True,
-            )  # fmt: skip
-        except (OSError, ValueError) as error:
+            self._transport = open_transport(device, baud)
+        except TransportError as error:
             raise LinkError(f"cannot open MAVLink connection {url!r}: {error}") from None
-        self.mav = self.connection.mav
-        self.counters = LinkCounters()
-        self._datagrams = isinstance(self.connection, mavutil.mavudp)
+        self.mav = mavlink.MAVLink(self._transport, srcSystem=system_id, srcComponent=component_id)
         if signing_key is not None:
-            if len(signing_key) != 32:
-                raise LinkError("a MAVLink 2 signing key has 32 bytes")
-            allow = None if require_signing else (lambda _mav, _msgid: True)
-            self.connection.setup_signing(signing_key, sign_outgoing=True, allow_unsigned_callback=allow)
-        self._read_nothing = False
+            signing = self.mav.signing
+            signing.secret_key = signing_key
+            signing.sign_outgoing = True
+            signing.allow_unsigned_callback = None if require_signing else (lambda _mav, _msgid: True)
+            signing.timestamp = int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 1e5)
+            signing.link_id = min(next(_link_ids), 255)
+        self._parser = self._new_parser()
+        self.counters = LinkCounters()
+        self.peer_gone = False
         self.signing = signing_key is not None
         self.require_signing = signing_key is not None and require_signing
+
+    def _new_parser(self) -> Any:
+        """A parser sharing the encoder's signing state (key, replay timestamps)."""
+        parser = mavlink.MAVLink(None, srcSystem=self.mav.srcSystem, srcComponent=self.mav.srcComponent)
+        parser.robust_parsing = True  # malformed input comes back as BAD_DATA, never raises
+        parser.signing = self.mav.signing
+        return parser
 
     # -- receiving: the one place --------------------------------------------------------
 
     def fileno(self) -> int:
-        return int(self.connection.fd)
+        return self._transport.fileno()
 
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for input; True when some is there."""
         try:
-            readable, _, _ = select.select([self.connection.fd], [], [], max(0.0, timeout))
+            readable, _, _ = select.select([self._transport.fileno()], [], [], max(0.0, timeout))
         except (OSError, ValueError):
             return False
         return bool(readable)
 
-    def receive(self, max_reads: int = 64) -> list[Any]:
+    def receive(self, max_reads: int = 64) -> list[Received]:
         """Read what is waiting (at most ``max_reads`` reads) and return the accepted messages.
 
-        Each message gets ``_arrival``: the ``time.monotonic()`` at which its bytes were read.
+        A stream whose peer has gone sets :attr:`peer_gone` (a listening TCP link instead
+        goes back to accepting a new peer).
         """
-        accepted: list[Any] = []
-        fd_before = self.connection.fd
-        self._read_nothing = True
+        accepted: list[Received] = []
         for _ in range(max_reads):
             try:
-                data = self.connection.recv(4096)
+                data = self._transport.read()
             except OSError as error:
                 log.debug("receive failed: %s", error)
                 break
             arrival = time.monotonic()
+            if data is None:
+                self.peer_gone = True
+                break
             if not data:
                 break
-            self._read_nothing = False
-            for msg in self._parse(bytes(data)):
-                msg._arrival = arrival
-                accepted.append(msg)
-        if self.connection.fd != fd_before:  # a listening link accepted a peer: not an EOF
-            self._read_nothing = False
+            accepted.extend(Received(msg, arrival) for msg in self._parse(data))
         return accepted
-
-    def drop_closed_peer(self) -> bool:
-        """After :meth:`wait` said readable and :meth:`receive` read nothing: the TCP peer left.
-
-        A listening TCP link goes back to accepting a new peer (as ArduPilot's TCP port
-        does); other links report True so their owner can treat the peer as gone.
-        """
-        conn = self.connection
-        if not self._read_nothing or self._datagrams:
-            return False
-        if isinstance(conn, mavutil.mavtcpin) and conn.port is not None:
-            conn.port.close()
-            conn.port = None
-            conn.fd = conn.listen.fileno()
-            _reset_parser(self.mav)
-            log.info("%s: the peer closed the connection; listening again", self.url)
-            return False
-        return True
 
     def local_address(self) -> tuple[str, int]:
         """The (host, port) this link's socket is bound to (a listening TCP link: its listener)."""
-        conn = self.connection
-        sock = getattr(conn, "listen", None) or getattr(conn, "port", None)
-        if sock is None or not hasattr(sock, "getsockname"):
-            raise LinkError(f"{self.url} has no socket address")
-        host, port = sock.getsockname()[:2]
-        return str(host), int(port)
+        try:
+            return self._transport.local_address()
+        except (TransportError, OSError) as error:
+            raise LinkError(f"{self.url} has no socket address: {error}") from None
 
     def _parse(self, data: bytes) -> list[Any]:
         messages = []
         malformed = False
-        for msg in self.mav.parse_buffer(data) or []:
+        for msg in self._parser.parse_buffer(data) or []:
             kind = msg.get_type()
             if kind == "BAD_DATA":
                 if str(getattr(msg, "reason", "")) == "Invalid signature":
@@ -214,9 +219,9 @@ class Link:
             else:
                 self.counters.messages += 1
                 messages.append(msg)
-        if self._datagrams and self.mav.buf_len() > 0:
+        if self._transport.datagrams and self._parser.buf_len() > 0:
             # a datagram carries whole packets: what is left is a truncated one
-            _reset_parser(self.mav)
+            self._parser = self._new_parser()
             self.counters.bad_data += 1
             malformed = True
         if malformed:
@@ -226,12 +231,12 @@ class Link:
     # -- sending -------------------------------------------------------------------------
 
     def send(self, message: Any) -> None:
-        """Send one message (signed when the link has a key)."""
+        """Send one message (MAVLink 2; signed when the link has a key)."""
         self.mav.send(message)
 
     def close(self) -> None:
         try:
-            self.connection.close()
+            self._transport.close()
         except OSError:
             pass
 
@@ -248,14 +253,6 @@ def _split_baud(url: str) -> tuple[str, int]:
     if sep and baud.isdigit() and not url.startswith(("tcp", "udp")):
         return device, int(baud)
     return url, 115200
-
-
-def _reset_parser(mav: Any) -> None:
-    """Drop a partial packet from pymavlink's parser (the state its own resync leaves)."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
 
 
 def _is_signed(packet: bytes | bytearray) -> bool:

@@ -109,13 +109,14 @@ class SimRoverOptions:
 
 
 class SetpointRecord(NamedTuple):
-    """A SET_POSITION_TARGET_LOCAL_NED as the rover received it (monotonic time, s)."""
+    """A SET_POSITION_TARGET_LOCAL_NED as the rover received it (monotonic time, s; its MAV_FRAME)."""
 
     time: float
     vx: float
     yaw_rate: float
     type_mask: int
     acted_on: bool
+    frame: int
 
 
 class MotionRecord(NamedTuple):
@@ -252,13 +253,13 @@ class SimRover:
                 return
             if not self.link.wait(remaining):
                 continue
-            messages = self.link.receive()
-            if not messages and self.link.drop_closed_peer():
+            received = self.link.receive()
+            with self._lock:
+                for item in received:
+                    self._handle(item.message)
+            if self.link.peer_gone:  # nothing more will come: wait out the tick
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return
-            with self._lock:
-                for msg in messages:
-                    self._handle(msg)
 
     def _tick(self, t: float, h: float, k: int) -> None:
         o = self.options
@@ -429,7 +430,7 @@ class SimRover:
         position = not mask & _POSITION_IGNORE
         usable = usable and yaw_rate and not heading and not position
         acted = usable and self.armed
-        self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted))
+        self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted, msg.coordinate_frame))
         if acted:
             speed = (
                 math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed), msg.vx)

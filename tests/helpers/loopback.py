@@ -1,4 +1,4 @@
-"""Loopback helpers for tests, benchmarks and demos: free ports and a rover in a thread.
+"""Loopback helpers for tests: free ports, a rover in a thread, a message through the wire.
 
 Everything binds to 127.0.0.1 and to ports the operating system picks, so parallel runs do
 not collide, and everything stops by itself.
@@ -16,9 +16,12 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from agvfmu.mavlink.link import mavlink
 from agvfmu.mavlink.simrover import SimRover, SimRoverOptions
 
-__all__ = ["LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of", "wait_for"]
+__all__ = [
+    "LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of", "wait_for", "through_the_wire",
+]  # fmt: skip
 
 LOOPBACK = "127.0.0.1"
 
@@ -82,3 +85,11 @@ def wait_for(predicate: Callable[[], Any], timeout: float) -> bool:
             return True
         time.sleep(0.01)
     return False
+
+
+def through_the_wire(message: Any, system: int = 1, component: int = 1) -> Any:
+    """``message`` packed as MAVLink 2 by (system, component) and parsed back, as a link delivers it."""
+    packet = message.pack(mavlink.MAVLink(None, srcSystem=system, srcComponent=component))
+    parsed = mavlink.MAVLink(None).parse_buffer(bytes(packet))
+    assert parsed is not None and len(parsed) == 1, parsed
+    return parsed[0]

@@ -85,12 +85,15 @@ def pose_source(port: int, rate: float, seconds: float, results) -> None:  # typ
             continue
         readable, _, _ = select.select([link.fileno()], [], [], max(0.0, min(due, end) - now))
         if readable:
-            for msg in link.receive():
-                kind = msg.get_type()
+            for item in link.receive():
+                kind = item.message.get_type()
                 if kind == "COMMAND_LONG":
-                    link.send(mav.command_ack_encode(msg.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191))
+                    ack = mav.command_ack_encode(
+                        item.message.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191
+                    )
+                    link.send(ack)
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED" and not math.isnan(last_pose_sent):
-                    wire.append(msg._arrival - last_pose_sent)
+                    wire.append(item.arrival - last_pose_sent)
     link.close()
     results.put((sent, wire))
 

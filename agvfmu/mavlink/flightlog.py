@@ -1,0 +1,82 @@
+"""The gateway's flight log: one CSV row per control tick (and one for the final stop)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+from typing import IO, Any
+
+from ..core import ReferenceSample, TrackerOutput
+from ..sim.simulation import COLUMNS
+from .ardupilot import Setpoint
+from .frames import Pose
+
+__all__ = ["LOG_COLUMNS", "FlightLog"]
+
+LOG_COLUMNS = COLUMNS + ("dv_ref", "domega_ref", "v_sp", "yaw_rate_sp", "pose_age", "state", "wall_time")
+"""The ``--log`` CSV: the core's columns (``time`` is the reference's time, s), the reference's
+rates (so the law can be re-evaluated from the file), the setpoint sent (forward speed m/s,
+MAVLink yaw_rate rad/s clockwise; nan when none was), the pose's age (s), the state and the
+monotonic clock (s)."""
+
+_NAN = math.nan
+_NO_POSE = Pose(_NAN, _NAN, _NAN)
+_NO_SAMPLE = ReferenceSample(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN)
+_NO_OUTPUT = TrackerOutput(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, False)
+_NO_SETPOINT = Setpoint(_NAN, _NAN)
+
+
+class FlightLog:
+    """A CSV of :data:`LOG_COLUMNS` at ``path``, or nothing when ``path`` is None.
+
+    Numbers are written with ``repr`` (they read back exactly). Use as a context manager.
+    """
+
+    def __init__(self, path: Path | None) -> None:
+        self.path = path
+        self._file: IO[str] | None = None
+        self._writer: Any = None
+
+    def __enter__(self) -> FlightLog:
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = self.path.open("w", newline="", encoding="utf-8", buffering=1)
+            self._writer = csv.writer(self._file)
+            self._writer.writerow(LOG_COLUMNS)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = self._writer = None
+
+    def write(
+        self,
+        now: float,
+        state: str,
+        pose: Pose | None,
+        pose_age: float,
+        reference_time: float | None = None,
+        sample: ReferenceSample | None = None,
+        output: TrackerOutput | None = None,
+        setpoint: Setpoint | None = None,
+    ) -> None:
+        """One row: monotonic ``now`` (s), the state, the pose and its age (s), and what the tick did.
+
+        ``reference_time``, ``sample`` and ``output`` are those of a tracking tick (nan
+        otherwise); ``setpoint`` what was sent (nan when nothing was).
+        """
+        if self._writer is None:
+            return
+        p = pose or _NO_POSE
+        ref = sample or _NO_SAMPLE
+        out = output or _NO_OUTPUT
+        sp = setpoint or _NO_SETPOINT
+        t = reference_time if reference_time is not None and sample is not None else _NAN
+        numbers = (
+            t, ref.x, ref.y, ref.theta, ref.v, ref.omega, p.x, p.y, p.theta,
+            out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd, out.omega_left, out.omega_right,
+            ref.dv, ref.domega, sp.v, sp.yaw_rate, pose_age,
+        )  # fmt: skip
+        self._writer.writerow([repr(float(v)) for v in numbers] + [state, repr(now)])
