@@ -60,3 +60,14 @@ def test_a_stream_no_rate_is_accepted_for_is_given_up_and_late_acks_are_ignored(
     streams.on_ack(ACCEPTED)
     streams.on_ack(ACCEPTED)  # nothing in flight: ignored
     assert streams.accepted_rate == 2.0 and not streams.pending
+
+
+def test_the_accepted_rate_is_the_lowest_even_when_a_later_stream_gets_more():
+    streams = StreamRateNegotiator(40.0)
+    request(streams.poll(0.0, VEHICLE))
+    streams.on_ack(DENIED)
+    assert request(streams.poll(0.0, VEHICLE)) == (LOCAL_POSITION_NED, 25.0, 0)
+    streams.on_ack(ACCEPTED)
+    assert request(streams.poll(0.0, VEHICLE)) == (ATTITUDE, 40.0, 0)
+    streams.on_ack(ACCEPTED)
+    assert streams.accepted_rate == 25.0  # poses come at the slower stream's rate
