@@ -57,7 +57,10 @@ def output_file(path: Path, flag: str) -> Path:
     """``path`` as a file the command can write, checked up front (its folder is made)."""
     if path.is_dir():
         raise AgvfmuError(f"{flag} {path}: is a folder, not a file")
-    output_dir(path.parent if str(path.parent) else Path("."), flag)
+    try:
+        output_dir(path.parent if str(path.parent) else Path("."), flag)
+    except AgvfmuError as error:
+        raise AgvfmuError(f"{flag} {path}: its folder {str(error).split(' ', 1)[1]}") from None
     if path.exists() and not os.access(path, os.W_OK):
         raise AgvfmuError(f"{flag} {path}: exists and is not writable")
     return path

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from ..errors import AgvfmuError
-from .common import console, fail
+from .common import console, fail, output_dir, output_file
 
 
 def _group_names(text: str | None) -> tuple[str, ...]:
@@ -48,6 +49,8 @@ def bench(
     from ..tools.bench import FIGURES, TARGETS, run_benchmarks, select_groups
 
     try:
+        if json_path is not None:
+            output_file(json_path, "--json")
         groups = select_groups(_group_names(only), _group_names(skip))
         result = run_benchmarks(
             groups, quick=quick, progress=lambda m: console.print(f"measuring: {m}"), note=note
@@ -82,12 +85,21 @@ def bench(
         console.print(f"wrote {json_path}")
 
 
+class DaskUnreachable(AgvfmuError):
+    """The Dask scheduler given with --scheduler cannot be reached."""
+
+
 @contextmanager
 def _dask_client(scheduler: str | None, workers: int | None):  # type: ignore[no-untyped-def]
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        client = Client(scheduler, timeout="5s")
+        try:
+            client = Client(scheduler, timeout="5s")
+        except (OSError, TimeoutError) as error:
+            raise DaskUnreachable(
+                f"--scheduler {scheduler}: cannot reach the Dask scheduler ({error})"
+            ) from None
         try:
             yield client
         finally:
@@ -147,21 +159,34 @@ def tune(
 ) -> None:
     """Tune k1..k4 for a scenario family; write SCENARIO-tuned.toml, SCENARIO-tuning.md and .png."""
     from ..sim.scenarios import load_scenario
-    from ..tools.tuning import TuningOptions, write_outputs
+    from ..tools.tuning import TuningOptions, summary, write_outputs
     from ..tools.tuning import tune as run_tuning
 
     try:
+        output_dir(out, "--out")
         spec = load_scenario(scenario)
         overrides = _plant_overrides(dead_time, wheel_lag, wheel_accel_max)
         if overrides:
             spec = spec.replace(plant=overrides)
-        options = TuningOptions(budget=budget, seed=seed, family_size=family_size, wheel_limit=wheel_limit)
+        try:
+            options = TuningOptions(
+                budget=budget, seed=seed, family_size=family_size, wheel_limit=wheel_limit
+            )
+        except ValueError as error:  # name the flag, not the field
+            raise ValueError(
+                re.sub(r"TuningOptions\.(\w+)", lambda m: "--" + m[1].replace("_", "-"), str(error))
+            ) from None
         if workers is not None and workers < 1:
             raise ValueError(f"--workers must be >= 1, got {workers}")
         if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://", "ucx://")):
             raise ValueError(f"--scheduler must be an address such as tcp://HOST:PORT, got {scheduler!r}")
         generations = max(1, math.ceil(options.budget / options.population))
         total = generations * options.population
+        if total != options.budget:
+            console.print(
+                f"--budget {options.budget} is rounded up to {total} evaluations: "
+                f"{generations} generation(s) of {options.population} candidates"
+            )
         columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
         with Progress(*columns, console=console, transient=False) as bar:
             task = bar.add_task(f"tuning {spec.name}: evaluations", total=total)
@@ -174,14 +199,10 @@ def tune(
         paths = write_outputs(result, out)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
-    except (OSError, TimeoutError) as error:
-        raise fail(f"cannot reach the Dask scheduler {scheduler}: {error}") from None
-    t, b = result.tuned, result.baseline
-    console.print(
-        f"tuned k1..k4 = {', '.join(f'{g:.4g}' for g in t.gains)}: cost {t.cost:.4f} against "
-        f"{b.cost:.4f} with the scenario's gains ({100.0 * result.improvement:.1f} % lower); "
-        f"peak wheel {t.peak_wheel:.2f} rad/s (limit {result.wheel_limit:g}), "
-        f"{t.diverged} of {len(t.run_costs)} runs diverged (scenario's gains: {b.diverged})"
-    )
+    except DaskUnreachable as error:
+        raise fail(str(error)) from None
+    except OSError as error:
+        raise fail(f"--out {out}: cannot write the results ({error.strerror or error})") from None
+    console.print(summary(result))
     for path in paths.values():
         console.print(f"wrote {path}")

@@ -86,11 +86,11 @@ def write_outputs(result: TuningResult, out_dir: Path) -> dict[str, Path]:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    name = result.scenario.name
+    name, stem = result.scenario.name, result.scenario.slug  # files named after a safe stem only
     paths = {
-        "toml": out_dir / f"{name}-tuned.toml",
-        "report": out_dir / f"{name}-tuning.md",
-        "plot": out_dir / f"{name}-tuning.png",
+        "toml": out_dir / f"{stem}-tuned.toml",
+        "report": out_dir / f"{stem}-tuning.md",
+        "plot": out_dir / f"{stem}-tuning.png",
     }
     t, b = result.tuned, result.baseline
     comment = (
