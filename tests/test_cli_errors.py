@@ -71,6 +71,12 @@ CASES = [
     ("too-many-steps", ["simulate", "paper-circle", "--step", "1e-6", "--out", "o"], {}, r"pass --force"),
     ("not-whole-steps", ["simulate", "paper-circle", "--stop", "1.005", "--step", "0.01", "--out", "o"], {},
      r"not a whole number"),
+    ("tune-out-is-a-file", ["tune", "paper-circle", "--serial", "--out", "afile"], {}, r"--out afile: exists and is not a folder"),
+    ("tune-budget-zero", ["tune", "paper-circle", "--serial", "--budget", "0", "--out", "o"], {}, r"--budget must be"),
+    ("tune-no-scheduler", ["tune", "paper-circle", "--scheduler", "tcp://127.0.0.1:9", "--out", "o"], {},
+     r"--scheduler tcp://127\.0\.0\.1:9: cannot reach the Dask scheduler"),
+    ("bench-json-under-a-file", ["bench", "--quick", "--only", "core", "--json", "afile/b.json"], {},
+     r"--json afile/b\.json: its folder afile: exists and is not a folder"),
     ("unknown-ssp-set", ["simulate", "nope", "--ssp", "build/AGVClosedLoop.ssp", "--out", "o"], {},
      r"has no parameter set 'nope'"),
 ]  # fmt: skip
