@@ -43,13 +43,14 @@ def test_generated_c_is_what_the_law_generates_now():
 
 # -- the generated equations against the Python law, compiled alone --------------------------
 
-_HARNESS = """#include "agv_tracker_native.c"
-/* rows of AGV_N_SETTABLE doubles (inputs, parameters) in, rows of outputs out, raw */
+_HARNESS = """#include <stdio.h>
+#include "agv_tracker_law.h"
+/* rows of 17 doubles (inputs, parameters) in, rows of outputs out, raw */
 int main(void) {{
-    double row[AGV_N_SETTABLE];
+    double row[17];
     AgvTrackerOutput out;
-    while (fread(row, sizeof row[0], AGV_N_SETTABLE, stdin) == AGV_N_SETTABLE) {{
-        agv_tracker_equations(row, row + AGV_FIRST_PARAMETER, &out);
+    while (fread(row, sizeof row[0], 17, stdin) == 17) {{
+        agv_tracker_equations(row, row + 10, &out);
         const double result[] = {{{fields}, (double)out.saturated}};
         fwrite(result, sizeof result[0], sizeof result / sizeof result[0], stdout);
     }}
@@ -196,7 +197,7 @@ def test_the_vendored_fmi_headers_are_the_ones_the_readme_names():
     for name, digest in listed.items():
         assert hashlib.sha256((INCLUDE / name).read_bytes()).hexdigest() == digest, name
     assert "BSD 2-Clause" in (INCLUDE / "LICENSE.txt").read_text()
-    assert '"AGVTrackerNative: fmi3GetFloat32 is not supported"' in codegen.FMI3_STUBS.read_text()
+    assert 'return agv_unsupported(instance, "fmi3GetFloat32");' in codegen.FMI3_STUBS.read_text()
 
 
 @pytest.mark.parametrize("version", ["2.0", "3.0"])
@@ -218,8 +219,11 @@ def test_native_fmus_validate_and_match_the_python_trackers_description(native_d
         assert ours[name].description == v.description
     with zipfile.ZipFile(path) as z:
         names = set(z.namelist())
+    layer = "fmi2.c" if version == "2.0" else "fmi3.c"
     assert {
-        "sources/agv_tracker_native.c",
+        f"sources/{layer}",
+        "sources/agv_instance.c",
+        "sources/tracker_model.c",
         "sources/agv_tracker_law.h",
         "sources/agv_tracker_model.h",
     } <= names

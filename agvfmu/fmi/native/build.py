@@ -1,17 +1,24 @@
-"""Build AGVTrackerNative: the tracker as a C co-simulation FMU, FMI 2.0 and FMI 3.0.
+"""Build the native FMUs: tracker, plant and reference in C, each for FMI 2.0 and FMI 3.0.
 
-The C comes from :mod:`agvfmu.fmi.native.codegen` (the law traced from agvfmu.core; the
-variable table from :data:`agvfmu.fmi.interface.TRACKER`) and ``agv_tracker_native.c`` (the
-FMI state machine), compiled with the FMI headers vendored in ``agvfmu/fmi/include``. The
-model descriptions are written from the same declarations as the pythonfmu tracker's, so both
-have the same variables, units, bounds and dependencies.
+The C of each FMU is the shared FMI layer (``fmi2.c`` or ``fmi3.c`` over the one state
+machine in ``agv_instance.c``), the model's own file (``tracker_model.c``, ``plant_model.c``,
+``reference_model.c``: the model only) and the headers :mod:`agvfmu.fmi.native.codegen`
+generates from the core and from :mod:`agvfmu.fmi.interface`; compiled with the FMI headers
+vendored in ``agvfmu/fmi/include`` through :func:`agvfmu.fmi.build.compile_c`. The model
+descriptions are written from the same declarations as the pythonfmu FMUs', so each native
+FMU has its twin's variables, value references, units, bounds and dependencies.
 
-* ``AGVTrackerNative.fmu``: FMI 2.0, ``binaries/linux64``, sources listed in the model
-  description's ``SourceFiles``;
-* ``AGVTrackerNative-fmi3.fmu``: FMI 3.0, ``binaries/x86_64-linux``, ``sources/buildDescription.xml``.
+Files, for each model identifier M (``AGVTrackerNative``, ``AGVPlantNative``,
+``AGVReferenceNative``):
 
-Both carry their C sources in ``sources/`` (they compile with the FMI headers of their
-version; ``-DAGV_FMI_VERSION=3`` selects 3.0) and need no Python at all.
+* ``M.fmu``: FMI 2.0, ``binaries/linux64``, sources listed in the model description's
+  ``SourceFiles`` (link with ``-lm``: FMI 2.0 has no place to say so);
+* ``M-fmi3.fmu``: FMI 3.0, ``binaries/x86_64-linux``, ``sources/buildDescription.xml``
+  (which names libm).
+
+Every FMU carries its C in ``sources/`` and needs no Python at all. The archives are
+reproducible: fixed timestamps, files 0644 and folders 0755, entries in a fixed order, the
+binary stripped of its symbol table (so no build path is in it).
 """
 
 from __future__ import annotations
@@ -25,58 +32,120 @@ from xml.etree import ElementTree as ET
 from ..._version import __version__
 from ..build import compile_c, experiment_attributes, rewrite_model_description
 from ..docs import render_documentation
-from ..interface import DECLARED_TYPES, TRACKER, UNITS, FmuInterface
+from ..interface import DECLARED_TYPES, UNITS, FmuInterface, VariableSpec
 from . import codegen
 
-__all__ = ["MODEL_IDENTIFIER", "FMU_FILES", "build_native"]
+__all__ = [
+    "MODEL_IDENTIFIER",
+    "FMU_FILES",
+    "NATIVE_FMUS",
+    "NATIVE_MODELS",
+    "VERSIONS",
+    "fmu_file",
+    "build_native",
+    "build_native_fmu",
+    "write_reproducible_zip",
+]
 
-MODEL_IDENTIFIER = "AGVTrackerNative"
-FMU_FILES = {"2.0": f"{MODEL_IDENTIFIER}.fmu", "3.0": f"{MODEL_IDENTIFIER}-fmi3.fmu"}
-_RUNTIME = Path(__file__).resolve().parent / "agv_tracker_native.c"
+NATIVE_MODELS: dict[str, str] = {
+    "AGVTracker": "AGVTrackerNative",
+    "AGVPlant": "AGVPlantNative",
+    "AGVReference": "AGVReferenceNative",
+}
+"""The pythonfmu FMU's model identifier -> its native twin's."""
+VERSIONS = ("2.0", "3.0")
+_SHORT = {native: short for short, (native, _) in codegen.MODELS.items()}
 _PLATFORM = {"2.0": "linux64", "3.0": "x86_64-linux"}
+_HERE = Path(__file__).resolve().parent
+_LAYER = {"2.0": ("fmi2.c", "agv_instance.c"), "3.0": ("fmi3.c", "agv_instance.c")}
+_HEADERS = ("agv_layer.h", "agv_math.h")
+
+
+def fmu_file(model_identifier: str, version: str) -> str:
+    """The file name of a native FMU: ``M.fmu`` (FMI 2.0) or ``M-fmi3.fmu`` (FMI 3.0)."""
+    return f"{model_identifier}.fmu" if version == "2.0" else f"{model_identifier}-fmi3.fmu"
+
+
+NATIVE_FMUS: dict[tuple[str, str], str] = {
+    (native, version): fmu_file(native, version) for native in NATIVE_MODELS.values() for version in VERSIONS
+}
+"""(native model identifier, FMI version) -> file name, for all six."""
+MODEL_IDENTIFIER = NATIVE_MODELS["AGVTracker"]
+FMU_FILES = {version: fmu_file(MODEL_IDENTIFIER, version) for version in VERSIONS}
+"""The native tracker's files by FMI version."""
 
 _HOST_NOTES = """
 <h2>Statuses and faults</h2>
 <ul>
-<li>An invalid parameter (a gain, wheel radius or track width &lt;= 0, a negative limit, a
-non-finite value): ExitInitializationMode returns Error with a log message naming it.</li>
+<li>An invalid parameter: ExitInitializationMode returns Error with a log message naming it.</li>
 <li>A step size &lt;= 0 or a communication point other than the FMU's time: Error.</li>
-<li>A NaN or infinite input: zero outputs, DoStep returns Discard with a log message naming the
-input; the next step with finite inputs is normal.</li>
-<li>FMU state get/set and serialization, reset, several instances.</li>
+<li>A call in a state that does not allow it (a step before initialization, a fixed parameter
+set after it, a value read before initialization mode, any call after Terminate or after an
+Error but reset, free, reading values and restoring an FMU state): Error, with a log line naming
+the call and the state.</li>
+<li>A NaN or infinite input, or an output that would not be finite: DoStep returns Discard with
+a log message naming it; {discard}</li>
+<li>FMU state get/set and serialization (the whole instance), reset, any number of instances.</li>
 </ul>
 <h2>Hosts</h2>
 <p>A native C FMU: it needs no Python, no environment variables, only libm. The C sources are in
-<code>sources/</code> (compile <code>agv_tracker_native.c</code> with the FMI headers of this
-FMU's version{define}); the equations in <code>agv_tracker_law.h</code> are generated from
-agvfmu's Python law by agvfmu.fmi.native.codegen, never edited by hand.</p>
+<code>sources/</code>: compile {files} with the FMI {version} headers{link}. The equations are
+generated from agvfmu's Python core by agvfmu.fmi.native.codegen, never edited by hand.</p>
 """
+_DISCARD = {
+    "tracker": "the outputs are then zero and the next step with finite inputs is normal.",
+    "plant": "the plant is left as it was and the step can be retried.",
+    "reference": "the time stays where it was.",
+}
 
 
-def _info() -> FmuInterface:
+def _interface(short: str) -> FmuInterface:
+    native, interface = codegen.MODELS[short]
     return dataclasses.replace(
-        TRACKER,
-        model_identifier=MODEL_IDENTIFIER,
-        description=TRACKER.description + " Native C build of the same law (no Python needed).",
+        interface,
+        model_identifier=native,
+        description=interface.description + " Native C build of the same equations (no Python needed).",
     )
 
 
-def _sources() -> dict[str, str]:
-    files = {path.name: text for path, text in codegen.generated_sources().items()}
-    files[_RUNTIME.name] = _RUNTIME.read_text(encoding="utf-8")
-    return files
+def _sources(short: str, version: str, generated: dict[Path, str]) -> dict[str, bytes]:
+    """File name -> content of the FMU's ``sources/``."""
+    names = [*_LAYER[version], f"{short}_model.c", *_HEADERS]
+    files = {name: (_HERE / name).read_bytes() for name in names}
+    wanted = {f"agv_{short}_model.h"} | (
+        {"agv_tracker_law.h"} if short == "tracker" else {f"agv_{short}_equations.h"}
+    )
+    if version == "3.0":
+        wanted.add("agv_fmi3_unsupported.h")
+    for path, text in generated.items():
+        if path.name in wanted:
+            files[path.name] = text.encode("utf-8")
+    return dict(sorted(files.items()))
 
 
-def _model_description_2(info: FmuInterface, guid: str) -> bytes:
-    skeleton = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=MODEL_IDENTIFIER, guid=guid)
+def _c_files(short: str, version: str) -> list[str]:
+    return [*_LAYER[version], f"{short}_model.c"]
+
+
+def _start(spec: VariableSpec) -> str:
+    if spec.type == "Boolean":
+        return "true" if spec.start else "false"
+    if spec.type == "Integer":
+        return str(int(spec.start))
+    return repr(float(spec.start))
+
+
+def _model_description_2(short: str, info: FmuInterface, guid: str) -> bytes:
+    native = info.model_identifier
+    skeleton = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=native, guid=guid)
     ET.SubElement(
-        skeleton, "CoSimulation", modelIdentifier=MODEL_IDENTIFIER, needsExecutionTool="false",
+        skeleton, "CoSimulation", modelIdentifier=native, needsExecutionTool="false",
         canHandleVariableCommunicationStepSize="true", canInterpolateInputs="false",
         canBeInstantiatedOnlyOncePerProcess="false", canGetAndSetFMUstate="true",
         canSerializeFMUstate="true", canNotUseMemoryManagementFunctions="true",
     )  # fmt: skip
     categories = ET.SubElement(skeleton, "LogCategories")
-    for name in ("logStatusError", "logStatusDiscard", "logAll"):
+    for name in ("logStatusError", "logStatusDiscard", "logStatusFatal", "logAll"):
         ET.SubElement(categories, "Category", name=name)
     variables = ET.SubElement(skeleton, "ModelVariables")
     for vr, spec in enumerate(info.variables):
@@ -86,19 +155,24 @@ def _model_description_2(info: FmuInterface, guid: str) -> bytes:
     cosim = root.find("CoSimulation")
     assert cosim is not None
     files = ET.SubElement(cosim, "SourceFiles")
-    ET.SubElement(files, "File", name=_RUNTIME.name)
+    for name in _c_files(short, "2.0"):
+        ET.SubElement(files, "File", name=name)
     ET.indent(root)
     return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
+_FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+
+
 def _model_description_3(info: FmuInterface, guid: str) -> bytes:
+    native = info.model_identifier
     root = ET.Element(
-        "fmiModelDescription", fmiVersion="3.0", modelName=MODEL_IDENTIFIER, instantiationToken=guid,
+        "fmiModelDescription", fmiVersion="3.0", modelName=native, instantiationToken=guid,
         description=info.description, author="agvfmu", version=__version__, license="MIT",
         generationTool=f"agvfmu {__version__} (agvfmu.fmi.native)", variableNamingConvention="flat",
     )  # fmt: skip
     ET.SubElement(
-        root, "CoSimulation", modelIdentifier=MODEL_IDENTIFIER,
+        root, "CoSimulation", modelIdentifier=native,
         canHandleVariableCommunicationStepSize="true", canGetAndSetFMUState="true",
         canSerializeFMUState="true", hasEventMode="false", providesIntermediateUpdate="false",
         canReturnEarlyAfterIntermediateUpdate="false",
@@ -116,12 +190,13 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
     for name, text in (
         ("logStatusError", "errors"),
         ("logStatusDiscard", "discarded steps"),
+        ("logStatusFatal", "fatal errors"),
         ("logAll", "all"),
     ):
         ET.SubElement(categories, "Category", name=name, description=text)
     ET.SubElement(root, "DefaultExperiment", experiment_attributes(info))
     variables = ET.SubElement(root, "ModelVariables")
-    time_vr = len(info.variables)  # after every declared variable, as agv_tracker_model.h says
+    time_vr = len(info.variables)  # after every declared variable, as agv_<model>_model.h says
     vr = {spec.name: i for i, spec in enumerate(info.variables)}
     ET.SubElement(
         variables, "Float64", name="time", valueReference=str(time_vr), causality="independent",
@@ -138,10 +213,14 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
             attributes["declaredType"] = spec.declared_type
             attributes["unit"] = DECLARED_TYPES[spec.declared_type][1]
         if spec.min is not None:
-            attributes["min"] = repr(float(spec.min))
-        if spec.causality != "output":
-            attributes["start"] = repr(float(spec.start))
-        ET.SubElement(variables, "Float64" if spec.type == "Real" else spec.type, attributes)
+            attributes["min"] = str(int(spec.min)) if spec.type == "Integer" else repr(float(spec.min))
+        if spec.max is not None:
+            attributes["max"] = str(int(spec.max)) if spec.type == "Integer" else repr(float(spec.max))
+        if spec.causality != "output" and spec.type != "String":
+            attributes["start"] = _start(spec)
+        element = ET.SubElement(variables, _FMI3_TYPES[spec.type], attributes)
+        if spec.causality != "output" and spec.type == "String":
+            ET.SubElement(element, "Start", value=str(spec.start))
     structure = ET.SubElement(root, "ModelStructure")
     outputs = [s for s in info.variables if s.causality == "output"]
     for tag, field in (("Output", "depends_on"), ("InitialUnknown", "initial_depends_on")):
@@ -152,52 +231,125 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
     return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
-def _build_description() -> bytes:
+def _build_description(short: str, native: str) -> bytes:
     root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
-    configuration = ET.SubElement(root, "BuildConfiguration", modelIdentifier=MODEL_IDENTIFIER)
+    configuration = ET.SubElement(root, "BuildConfiguration", modelIdentifier=native)
     files = ET.SubElement(configuration, "SourceFileSet", language="C99")
-    ET.SubElement(files, "SourceFile", name=_RUNTIME.name)
-    ET.SubElement(files, "PreprocessorDefinition", name="AGV_FMI_VERSION", value="3")
+    for name in _c_files(short, "3.0"):
+        ET.SubElement(files, "SourceFile", name=name)
     ET.SubElement(configuration, "Library", name="m")
     ET.indent(root)
     return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
-def _compile(version: str, sources: Path, target: Path) -> None:
-    flags = [f"-DAGV_FMI_VERSION={version[0]}", f"-I{sources}"]
-    compile_c(
-        sources / _RUNTIME.name, target, flags, f"AGVTrackerNative (FMI {version})", fmi_version=version
-    )
+_EPOCH = (1980, 1, 1, 0, 0, 0)
 
 
-def build_native(out_dir: Path) -> dict[str, Path]:
-    """Build both variants into ``out_dir``; returns {"2.0": path, "3.0": path}."""
-    info = _info()
-    sources = _sources()
-    guid = codegen.guid()
+def write_reproducible_zip(target: Path, entries: dict[str, bytes]) -> Path:
+    """Write a zip whose bytes depend only on ``entries`` (archive name -> content).
+
+    Entries keep the given order, each folder gets its own entry before its first file;
+    every entry has the same fixed timestamp (1980-01-01, the earliest zip allows), files
+    mode 0644 and folders 0755 (Unix), deflated files.
+    """
+    folders: list[str] = []
+    for name in entries:
+        parts = name.split("/")[:-1]
+        for depth in range(1, len(parts) + 1):
+            folder = "/".join(parts[:depth]) + "/"
+            if folder not in folders:
+                folders.append(folder)
+    with zipfile.ZipFile(target, "w") as archive:
+        written: set[str] = set()
+        for name, data in entries.items():
+            parts = name.split("/")[:-1]
+            for depth in range(1, len(parts) + 1):
+                folder = "/".join(parts[:depth]) + "/"
+                if folder not in written:
+                    info = zipfile.ZipInfo(folder, date_time=_EPOCH)
+                    info.create_system = 3
+                    info.external_attr = (0o40755 << 16) | 0x10
+                    archive.writestr(info, b"")
+                    written.add(folder)
+            info = zipfile.ZipInfo(name, date_time=_EPOCH)
+            info.create_system = 3
+            info.external_attr = 0o100644 << 16
+            info.compress_type = zipfile.ZIP_DEFLATED
+            archive.writestr(info, data)
+    return target
+
+
+def build_native_fmu(
+    model_identifier: str, version: str, out_dir: Path, generated: dict[Path, str] | None = None
+) -> Path:
+    """Build one native FMU (``AGVPlantNative``, "3.0", ...) into ``out_dir``; returns its path."""
+    short = _SHORT[model_identifier]
+    generated = generated if generated is not None else codegen.generated_sources()
+    info = _interface(short)
+    sources = _sources(short, version, generated)
+    guid = _guid(short, generated)
     out_dir.mkdir(parents=True, exist_ok=True)
-    built = {}
     with tempfile.TemporaryDirectory(prefix="agvfmu_native_") as tmp:
         folder = Path(tmp) / "sources"
         folder.mkdir()
-        for name, text in sources.items():
-            (folder / name).write_text(text, encoding="utf-8")
-        for version, filename in FMU_FILES.items():
-            binary = Path(tmp) / f"{version}.so"
-            _compile(version, folder, binary)
-            notes = _HOST_NOTES.format(define=" and -DAGV_FMI_VERSION=3" if version == "3.0" else "")
-            documentation = render_documentation(
-                TRACKER, codegen.__doc__ or "", notes, description=info.description
-            )
-            description = (_model_description_2 if version == "2.0" else _model_description_3)(info, guid)
-            target = out_dir / filename
-            with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as fmu:
-                fmu.writestr("modelDescription.xml", description)
-                fmu.write(binary, f"binaries/{_PLATFORM[version]}/{MODEL_IDENTIFIER}.so")
-                for name in sorted(sources):
-                    fmu.write(folder / name, f"sources/{name}")
-                if version == "3.0":
-                    fmu.writestr("sources/buildDescription.xml", _build_description())
-                fmu.writestr("documentation/index.html", documentation)
-            built[version] = target
-    return built
+        for name, data in sources.items():
+            (folder / name).write_bytes(data)
+        binary = Path(tmp) / f"{model_identifier}.so"
+        first, *others = (folder / name for name in _c_files(short, version))
+        compile_c(
+            first, binary, [f"-I{folder}", "-s", *map(str, others)],
+            f"{model_identifier} (FMI {version})", fmi_version=version,
+        )  # fmt: skip
+        files = _sources_text(short, version)
+        link = (
+            " and link libm (<code>-lm</code>)" if version == "2.0" else " (buildDescription.xml lists them)"
+        )
+        notes = _HOST_NOTES.format(discard=_DISCARD[short], files=files, version=version, link=link)
+        interface = codegen.MODELS[short][1]
+        overview = codegen.__doc__ if short == "tracker" else _overview(short)
+        documentation = render_documentation(interface, overview or "", notes, description=info.description)
+        description = (
+            _model_description_2(short, info, guid) if version == "2.0" else _model_description_3(info, guid)
+        )
+        entries = {"modelDescription.xml": description}
+        entries[f"binaries/{_PLATFORM[version]}/{model_identifier}.so"] = binary.read_bytes()
+        entries["documentation/index.html"] = documentation.encode("utf-8")
+        if version == "3.0":
+            entries["sources/buildDescription.xml"] = _build_description(short, model_identifier)
+        entries.update({f"sources/{name}": data for name, data in sources.items()})
+        target = out_dir / fmu_file(model_identifier, version)
+        write_reproducible_zip(target, entries)
+    return target
+
+
+def _guid(short: str, generated: dict[Path, str]) -> str:
+    header = generated[codegen.GENERATED / f"agv_{short}_model.h"]
+    return header.split('#define AGV_GUID "', 1)[1].split('"', 1)[0]
+
+
+def _sources_text(short: str, version: str) -> str:
+    return ", ".join(f"<code>{name}</code>" for name in _c_files(short, version))
+
+
+def _overview(short: str) -> str:
+    """The model file's opening comment, as the documentation's overview."""
+    text = (_HERE / f"{short}_model.c").read_text(encoding="utf-8")
+    comment = text.split("/*", 1)[1].split("*/", 1)[0]
+    return "\n".join(line.strip().lstrip("*").strip() for line in comment.splitlines()).strip()
+
+
+def build_native(out_dir: Path) -> dict[tuple[str, str], Path]:
+    """Build all six native FMUs into ``out_dir``.
+
+    Returns
+    -------
+    dict
+        (native model identifier, FMI version) -> path, e.g.
+        ``{("AGVTrackerNative", "2.0"): out_dir / "AGVTrackerNative.fmu", ...}``.
+    """
+    generated = codegen.generated_sources()
+    return {
+        (native, version): build_native_fmu(native, version, out_dir, generated)
+        for native in NATIVE_MODELS.values()
+        for version in VERSIONS
+    }

@@ -24,15 +24,18 @@ from __future__ import annotations
 
 import math
 import re
+import types
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ...core.kinematics import saturation_equations, wheel_speeds
-from ...core.law import error_equations, law_equations
-from ..interface import TRACKER, VariableSpec
+from ...core.kinematics import body_velocity, saturation_equations, wheel_speeds
+from ...core.law import ReferenceSample, error_equations, law_equations
+from ...core.plant import DEAD_TIME_TOLERANCE, DiffDrivePlant, wheel_response
+from ...core.trajectory import Arc, ConstantCurvature, Line, Route
+from ..interface import PLANT, REFERENCE, TRACKER, FmuInterface, VariableSpec
 
 __all__ = [
     "INPUTS",
@@ -64,7 +67,10 @@ FMI3_FUNCTION_TYPES = Path(__file__).resolve().parents[1] / "include" / "fmi3" /
 """The FMI 3.0 function types, vendored from the standard (see ``agvfmu/fmi/include``)."""
 
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "gt": ">", "lt": "<", "ge": ">=", "le": "<="}
-_CALLS = {"sin": "sin", "cos": "cos", "sqrt": "sqrt", "fabs": "fabs", "wrap": "agv_wrap_angle"}
+_CALLS = {
+    "sin": "sin", "cos": "cos", "sqrt": "sqrt", "fabs": "fabs", "exp": "exp", "copysign": "copysign",
+    "wrap": "agv_wrap_angle",
+}  # fmt: skip
 _COMPARISONS = {"gt", "lt", "ge", "le"}
 
 
@@ -92,6 +98,8 @@ class _Recorder:
 
     nodes: list[Node] = field(default_factory=list)
     index: dict[Node, int] = field(default_factory=dict)
+    decide: Callable[[Traced], bool] | None = None
+    """How an ``if`` on a traced comparison goes (None: refused; see :func:`trace_kernel`)."""
 
     def record(self, node: Node) -> Traced:
         if node not in self.index:
@@ -194,11 +202,20 @@ class Traced:
     def __rand__(self, other: Traced) -> Traced:
         return self._rop("and", other)
 
+    def __abs__(self) -> Traced:
+        return self._op("fabs")
+
     def __bool__(self) -> bool:
-        raise TypeError("a traced value has no truth value: the equations must use select, not if")
+        decide = self.recorder.decide
+        if decide is None:
+            raise TypeError("a traced value has no truth value: the equations must use select, not if")
+        return decide(self)
 
     def __eq__(self, other: object) -> bool:
         raise TypeError("traced values are not compared for equality")
+
+    def __format__(self, spec: str) -> str:
+        return "<traced>"  # the text of a message the traced code raises
 
     def __ne__(self, other: object) -> bool:
         raise TypeError("traced values are not compared for equality")
@@ -353,7 +370,7 @@ def _expression(node: Node, names: list[str]) -> str:
     if node.op == "select":
         return f"{a[0]} ? {a[1]} : {a[2]}"
     if node.op in _CALLS:
-        return f"{_CALLS[node.op]}({a[0]})"
+        return f"{_CALLS[node.op]}({', '.join(a)})"
     raise ValueError(f"no C for the operation {node.op!r}")
 
 
@@ -390,8 +407,7 @@ def generate_law_header(program: Program | None = None) -> str:
 typedef struct {{
 {fields}}} AgvTrackerOutput;
 
-/* wrap to (-pi, pi]: the C twin of agvfmu.core.wrap_angle (Python's floor modulo) */
-static double agv_wrap_angle(double angle);
+#include "agv_math.h" /* agv_wrap_angle: the C twin of agvfmu.core.wrap_angle */
 
 static void agv_tracker_equations(const double in[{len(INPUTS)}], const double p[{len(PARAMETERS)}],
                                   AgvTrackerOutput *out) {{
@@ -402,14 +418,486 @@ static void agv_tracker_equations(const double in[{len(INPUTS)}], const double p
 """
 
 
-# -- the variable table, the GUID and the rest of the FMI 3.0 interface ----------------------
+# -- kernels: core functions with branches, traced on every path -----------------------------
+
+
+@dataclass(frozen=True)
+class Leaf:
+    """The end of one path: the node of each output (None: the path raised, it is unreachable)."""
+
+    outputs: tuple[int, ...] | None
+
+
+@dataclass(frozen=True)
+class Branch:
+    """An ``if`` the traced Python took on a comparison: the tree for each outcome."""
+
+    condition: int
+    if_true: Tree
+    if_false: Tree
+
+
+Tree = Leaf | Branch
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """One core function as a C function: its parameters, outputs and decision tree.
+
+    Attributes
+    ----------
+    name : str
+        The C function's name.
+    source : str
+        The core function it was traced from (for the comment in the C).
+    parameters : tuple of (str, int)
+        C parameter name and the node it stands for (an input, or a node where a loop was cut).
+    outputs : tuple of str
+        Names of the output pointers, in order.
+    tree : Leaf or Branch
+        The paths: every ``if`` of the Python on a traced comparison becomes a C ``if``.
+    nodes : tuple of Node
+        Every node recorded on any path (the tree's indices point here).
+    """
+
+    name: str
+    source: str
+    parameters: tuple[tuple[str, int], ...]
+    outputs: tuple[str, ...]
+    tree: Tree
+    nodes: tuple[Node, ...]
+
+    def canonical(self) -> str:
+        """The kernel's content as text (its nodes and tree), independent of any C printing."""
+        lines = [f"kernel {self.name} {self.parameters} {self.outputs}"]
+        lines += [f"{i} {n.op} {' '.join(str(a) for a in n.args)}" for i, n in enumerate(self.nodes)]
+        return "\n".join(lines + [repr(self.tree)])
+
+
+class _Namespace:
+    """A stand-in for ``self`` (or ``self.vehicle``): the attributes a core method reads."""
+
+    def __init__(self, **attributes: Any) -> None:
+        self.__dict__.update(attributes)
+
+    def __getattr__(self, name: str) -> Any:
+        raise AttributeError(name)
+
+
+def _traced_call(name: str, real: Callable[..., float]) -> Callable[..., Any]:
+    def function(*args: Any) -> Any:
+        traced = [a for a in args if isinstance(a, Traced)]
+        if not traced:
+            return real(*args)
+        return traced[0].recorder.apply(name, *args)
+
+    function.__name__ = name
+    return function
+
+
+_MATH = _Namespace(
+    pi=math.pi, tau=math.tau, sin=_traced_call("sin", math.sin), cos=_traced_call("cos", math.cos),
+    sqrt=_traced_call("sqrt", math.sqrt), exp=_traced_call("exp", math.exp),
+    copysign=_traced_call("copysign", math.copysign), fabs=_traced_call("fabs", math.fabs),
+)  # fmt: skip
+"""What ``math.`` means inside a traced core function: the same functions, recorded."""
+
+
+def retarget(function: Callable[..., Any], **overrides: Any) -> Callable[..., Any]:
+    """``function`` with ``math`` (and what ``overrides`` names) traced, in its own module and in
+    every core function it calls: the core's code, run as written, on tracer values."""
+    memo: dict[int, dict[str, Any]] = {}
+
+    def patched(scope: dict[str, Any]) -> dict[str, Any]:
+        if id(scope) in memo:
+            return memo[id(scope)]
+        copy = dict(scope)
+        memo[id(scope)] = copy
+        copy["math"] = _MATH
+        for name, value in scope.items():
+            if isinstance(value, types.FunctionType) and value.__module__.startswith("agvfmu.core"):
+                copy[name] = _rebind(value, patched(value.__globals__))
+        copy.update(overrides)
+        return copy
+
+    return _rebind(function, patched(function.__globals__))
+
+
+def _rebind(function: Any, scope: dict[str, Any]) -> types.FunctionType:
+    new = types.FunctionType(
+        function.__code__, scope, function.__name__, function.__defaults__, function.__closure__
+    )
+    new.__kwdefaults__ = function.__kwdefaults__
+    return new
+
+
+def trace_kernel(
+    name: str,
+    source: str,
+    inputs: tuple[str, ...],
+    outputs: tuple[str, ...],
+    run: Callable[[dict[str, Traced]], Any],
+    cut: Callable[[Any], tuple[dict[str, Any], tuple[Any, ...]]] | None = None,
+    loop_inputs: tuple[str, ...] = (),
+) -> Kernel:
+    """Trace ``run`` (which calls core code on the traced inputs) on every path it can take.
+
+    Each ``if`` on a traced comparison is a decision: the first run takes every decision as
+    True, and each later run flips the last decision not yet explored, until all paths have
+    run (a comparison met twice on one path is decided once). A path that raises ValueError
+    (the core's validation, which the C checks by hand before) is unreachable.
+
+    ``cut`` turns what ``run`` returned into (parameter name -> value, outputs): a kernel of
+    one loop iteration, whose parameters are the values the previous iteration left. Only
+    decisions on ``loop_inputs`` (that iteration's own inputs) are kept; every other one is
+    taken as on the first path that did not raise.
+    """
+    recorder = _Recorder()
+    leaves = {n: recorder.record(Node("input", (n,))) for n in inputs}
+    raw: list[tuple[tuple[tuple[int, bool], ...], Any]] = []
+    pending: list[tuple[bool, ...]] = [()]
+    while pending:
+        prefix = pending.pop()
+        taken: list[tuple[int, bool]] = []
+
+        def decide(
+            value: Traced, prefix: tuple[bool, ...] = prefix, taken: list[tuple[int, bool]] = taken
+        ) -> bool:
+            if not recorder.nodes[value.position].boolean:
+                raise TypeError("an if on a traced number (not a comparison)")
+            for position, choice in taken:
+                if position == value.position:
+                    return choice
+            i = len(taken)
+            choice = prefix[i] if i < len(prefix) else True
+            if i >= len(prefix):
+                pending.append(tuple(c for _, c in taken) + (False,))
+            taken.append((value.position, choice))
+            return choice
+
+        recorder.decide = decide
+        try:
+            result = run(leaves)
+            raw.append((tuple(taken), result))
+        except ValueError:
+            raw.append((tuple(taken), None))
+        finally:
+            recorder.decide = None
+    nodes = recorder.nodes
+    kept = [i for i, (_, result) in enumerate(raw) if result is not None]
+    if not kept:
+        raise ValueError(f"{name}: every path raised")
+    if loop_inputs:
+        own = {i for i, n in enumerate(nodes) if n.op == "input" and n.args[0] in loop_inputs}
+
+        def others(taken: tuple[tuple[int, bool], ...]) -> tuple[tuple[int, bool], ...]:
+            return tuple((c, v) for c, v in taken if not own & _needed(nodes, (c,), set()))
+
+        first = others(raw[kept[0]][0])
+        kept = [i for i in kept if others(raw[i][0]) == first]
+    parameters: tuple[tuple[str, int], ...] | None = None
+    paths: list[tuple[tuple[tuple[int, bool], ...], tuple[int, ...] | None]] = []
+    for i, (decisions, result) in enumerate(raw):
+        if i not in kept:
+            paths.append((decisions, None))
+            continue
+        named: dict[str, Any] = dict(leaves)
+        if cut is not None:
+            named, result = cut(result)
+        found = tuple((n, recorder.operand(v).position) for n, v in named.items())
+        if parameters is not None and found != parameters:
+            raise ValueError(f"{name}: the paths do not share their parameters")
+        parameters = found
+        values = tuple(recorder.operand(v).position for v in result)
+        if any(nodes[j].boolean for j in values):
+            raise TypeError(f"{name}: an output is a comparison")
+        paths.append((decisions, values))
+    assert parameters is not None
+    kernel = Kernel(name, source, parameters, outputs, _tree(paths, 0), tuple(nodes))
+    _check_closed(kernel)
+    return kernel
+
+
+def _tree(paths: list[tuple[tuple[tuple[int, bool], ...], tuple[int, ...] | None]], depth: int) -> Tree:
+    if len(paths) == 1 and len(paths[0][0]) == depth:
+        return Leaf(paths[0][1])
+    conditions = {p[0][depth][0] for p in paths}
+    if len(conditions) != 1:
+        raise ValueError("the traced function is not deterministic")
+    true = [p for p in paths if p[0][depth][1]]
+    false = [p for p in paths if not p[0][depth][1]]
+    if_true = _tree(true, depth + 1) if true else Leaf(None)
+    if_false = _tree(false, depth + 1) if false else Leaf(None)
+    if isinstance(if_true, Leaf) and if_true.outputs is None:
+        return if_false
+    if isinstance(if_false, Leaf) and if_false.outputs is None:
+        return if_true
+    return Branch(conditions.pop(), if_true, if_false)
+
+
+def _needed(nodes: Sequence[Node], roots: tuple[int, ...], stop: set[int]) -> set[int]:
+    """The nodes ``roots`` depend on (themselves included), not looking behind ``stop``."""
+    needed: set[int] = set()
+    pending = list(roots)
+    while pending:
+        i = pending.pop()
+        if i in needed or i in stop:
+            continue
+        needed.add(i)
+        node = nodes[i]
+        if node.op not in ("input", "const"):
+            pending += [int(a) for a in node.args]
+    return needed
+
+
+def _roots(tree: Tree) -> tuple[int, ...]:
+    if isinstance(tree, Leaf):
+        return tree.outputs or ()
+    return (tree.condition,) + _roots(tree.if_true) + _roots(tree.if_false)
+
+
+def _check_closed(kernel: Kernel) -> None:
+    stop = {i for _, i in kernel.parameters}
+    reached = _needed(kernel.nodes, _roots(kernel.tree), stop)
+    loose = sorted(str(kernel.nodes[i].args[0]) for i in reached if kernel.nodes[i].op == "input")
+    if loose:
+        raise ValueError(f"{kernel.name} depends on {loose}, which are not its parameters")
+
+
+def _kernel_names(kernel: Kernel) -> dict[int, str]:
+    names = {i: n for n, i in kernel.parameters}
+    for i, node in enumerate(kernel.nodes):
+        if i in names:
+            continue
+        if node.op == "const":
+            text = repr(float.fromhex(str(node.args[0])))
+            names[i] = f"({text})" if text.startswith("-") else text
+        elif node.op != "input":
+            names[i] = f"t{i}"
+    return names
+
+
+def _emit(kernel: Kernel, tree: Tree, names: dict[int, str], done: set[int], indent: str) -> list[str]:
+    stop = done | {i for _, i in kernel.parameters}
+    roots = tree.outputs or () if isinstance(tree, Leaf) else (tree.condition,)
+    lines = []
+    fresh = sorted(
+        i for i in _needed(kernel.nodes, roots, stop) if kernel.nodes[i].op not in ("input", "const")
+    )
+    for i in fresh:
+        node = kernel.nodes[i]
+        kind = "int" if node.boolean else "double"
+        lines.append(
+            f"{indent}const {kind} {names[i]} = {_expression(node, [names.get(j, '') for j in range(i)])};"
+        )
+    inner = done | set(fresh)
+    if isinstance(tree, Leaf):
+        assert tree.outputs is not None
+        lines += [f"{indent}*{o} = {names[i]};" for o, i in zip(kernel.outputs, tree.outputs, strict=True)]
+        return lines
+    lines.append(f"{indent}if ({names[tree.condition]}) {{")
+    lines += _emit(kernel, tree.if_true, names, inner, indent + "    ")
+    lines.append(f"{indent}}} else {{")
+    lines += _emit(kernel, tree.if_false, names, inner, indent + "    ")
+    lines.append(f"{indent}}}")
+    return lines
+
+
+def kernel_c(kernel: Kernel) -> str:
+    """The C text of one kernel: a static function, outputs through pointers."""
+    names = _kernel_names(kernel)
+    signature = [f"double {n}" for n, _ in kernel.parameters] + [f"double *{o}" for o in kernel.outputs]
+    body = _emit(kernel, kernel.tree, names, set(), "    ")
+    return (
+        f"/* {kernel.source} */\n"
+        f"static void {kernel.name}({', '.join(signature)}) {{\n" + "\n".join(body) + "\n}\n"
+    )
+
+
+# -- the plant's and the reference's kernels -------------------------------------------------
+
+
+def _plant_kernels() -> tuple[Kernel, ...]:
+    move = retarget(DiffDrivePlant._move)
+
+    def run_move(v: dict[str, Traced]) -> Any:
+        vehicle = _Namespace(wheel_radius=v["wheel_radius"], track_width=v["track_width"])
+        plant = _Namespace(x=v["x"], y=v["y"], theta=v["theta"], vehicle=vehicle)
+        move(plant, v["left"], v["right"], v["dt"])
+        return plant.x, plant.y, plant.theta
+
+    def run_response(v: dict[str, Traced]) -> Any:
+        exp, copysign = _MATH.exp, _MATH.copysign
+        args = (v["w"], v["target"], v["dt"], v["lag"], v["accel"])
+        return wheel_response(*args, exp, copysign, _select, some_lag=True, some_accel=True)
+
+    def vehicle(v: dict[str, Traced]) -> _Namespace:
+        return _Namespace(wheel_radius=v["wheel_radius"], track_width=v["track_width"])
+
+    geometry = ("wheel_radius", "track_width")
+    return (
+        trace_kernel(
+            "agv_plant_move", "agvfmu.core.DiffDrivePlant._move (body_velocity, arc_displacement, sinc)",
+            ("x", "y", "theta", "left", "right", "dt") + geometry, ("x_out", "y_out", "theta_out"), run_move,
+        ),
+        trace_kernel(
+            "agv_wheel_response", "agvfmu.core.plant.wheel_response (lag and limit both possible)",
+            ("w", "target", "dt", "lag", "accel"), ("w_out", "mean_out"), run_response,
+        ),
+        trace_kernel(
+            "agv_wheel_speeds", "agvfmu.core.kinematics.wheel_speeds", ("v", "omega") + geometry,
+            ("left_out", "right_out"), lambda v: wheel_speeds(v["v"], v["omega"], vehicle(v)),  # type: ignore[arg-type]
+        ),
+        trace_kernel(
+            "agv_body_velocity", "agvfmu.core.kinematics.body_velocity", ("left", "right") + geometry,
+            ("v_out", "omega_out"), lambda v: body_velocity(v["left"], v["right"], vehicle(v)),  # type: ignore[arg-type]
+        ),
+    )  # fmt: skip
+
+
+_SAMPLE = tuple(f"{n}_out" for n in ReferenceSample._fields)
+
+
+def _reference_kernels() -> tuple[Kernel, ...]:
+    constant = retarget(ConstantCurvature.sample)
+    progress = retarget(Route.progress)
+    sample = retarget(Route.sample, bisect=_Namespace(bisect_right=lambda starts, s: 1))
+    setup = retarget(Route.__post_init__, check_finite=lambda owner, name, value: value)
+
+    def run_constant(v: dict[str, Traced]) -> Any:
+        names = ("x0", "y0", "theta0", "v", "omega", "t0")
+        return tuple(constant(_Namespace(**{n: v[n] for n in names}), v["t"]))
+
+    def run_progress(v: dict[str, Traced]) -> Any:
+        names = ("cruise_speed", "ramp_time", "t0", "duration", "length")
+        return progress(_Namespace(**{n: v[n] for n in names}), v["t"])
+
+    def run_sample(v: dict[str, Traced]) -> Any:
+        route = _Namespace(
+            progress=lambda t: (v["s"], v["v"], v["dv"]), segments=(None,),
+            _starts=((v["seg_x"], v["seg_y"], v["seg_theta"], v["seg_kappa"]),), _s_starts=(v["seg_s"],),
+        )  # fmt: skip
+        return tuple(sample(route, 0.0))
+
+    def run_setup(v: dict[str, Traced]) -> Any:
+        segments = tuple(_Namespace(length=v[f"length{i}"], curvature=v[f"curvature{i}"]) for i in range(3))
+        route = _Namespace(
+            segments=segments, x0=v["x0"], y0=v["y0"], theta0=v["theta0"], t0=v["t0"],
+            cruise_speed=v["cruise_speed"], ramp_time=v["ramp_time"], length=v["total"],
+        )  # fmt: skip
+        setup(route)
+        return route
+
+    def cut(route: Any) -> tuple[dict[str, Any], tuple[Any, ...]]:
+        # one iteration of the loop over segments: from segment 1's start to segment 2's
+        x, y, theta, _ = route._starts[1]
+        before = {"x": x, "y": y, "theta": theta, "s": route._s_starts[1]}
+        before.update(length=route.segments[1].length, curvature=route.segments[1].curvature)
+        x, y, theta, _ = route._starts[2]
+        return before, (x, y, theta, route._s_starts[2])
+
+    setup_inputs = ("x0", "y0", "theta0", "t0", "cruise_speed", "ramp_time", "total") + tuple(
+        f"{kind}{i}" for i in range(3) for kind in ("length", "curvature")
+    )
+
+    def run_arc(v: dict[str, Traced]) -> Any:
+        arc = _Namespace(radius=v["radius"], angle=v["angle"])
+        return retarget(Arc.length.fget)(arc), retarget(Arc.curvature.fget)(arc)  # type: ignore[attr-defined]
+
+    return (
+        trace_kernel(
+            "agv_constant_curvature", "agvfmu.core.ConstantCurvature.sample",
+            ("t", "x0", "y0", "theta0", "v", "omega", "t0"), _SAMPLE, run_constant,
+        ),
+        trace_kernel(
+            "agv_route_progress", "agvfmu.core.Route.progress (the start and stop ramps)",
+            ("t", "cruise_speed", "ramp_time", "t0", "duration", "length"), ("s_out", "v_out", "dv_out"),
+            run_progress,
+        ),
+        trace_kernel(
+            "agv_route_sample", "agvfmu.core.Route.sample, on the segment the C found by bisection",
+            ("s", "v", "dv", "seg_x", "seg_y", "seg_theta", "seg_kappa", "seg_s"), _SAMPLE, run_sample,
+        ),
+        trace_kernel(
+            "agv_route_join", "agvfmu.core.Route.__post_init__, one iteration of its loop over segments",
+            setup_inputs, ("x_out", "y_out", "theta_out", "s_out"), run_setup, cut=cut,
+            loop_inputs=("length1", "curvature1"),
+        ),
+        trace_kernel(
+            "agv_route_duration", "agvfmu.core.Route.duration", ("length", "cruise_speed", "ramp_time"),
+            ("duration_out",), lambda v: (retarget(Route.duration.fget)(_Namespace(**v)),),  # type: ignore[attr-defined]
+        ),
+        trace_kernel(
+            "agv_arc_segment", "agvfmu.core.Arc.length and Arc.curvature", ("radius", "angle"),
+            ("length_out", "curvature_out"), run_arc,
+        ),
+        trace_kernel(
+            "agv_line_segment", "agvfmu.core.Line.length and Line.curvature", ("length",),
+            ("length_out", "curvature_out"),
+            lambda v: (v["length"], retarget(Line.curvature.fget)(_Namespace(length=v["length"]))),  # type: ignore[attr-defined]
+        ),
+    )  # fmt: skip
+
+
+def plant_kernels() -> tuple[Kernel, ...]:
+    """The plant's equations as C kernels (traced from agvfmu.core.plant and kinematics)."""
+    return _plant_kernels()
+
+
+def reference_kernels() -> tuple[Kernel, ...]:
+    """The reference's equations as C kernels (traced from agvfmu.core.trajectory)."""
+    return _reference_kernels()
+
+
+_CONSTANTS: dict[str, dict[str, tuple[str, float]]] = {
+    "plant": {"AGV_DEAD_TIME_TOLERANCE": ("agvfmu.core.plant.DEAD_TIME_TOLERANCE", DEAD_TIME_TOLERANCE)},
+    "reference": {},
+}
+"""The core's named constants the hand-written C uses, by model."""
+
+
+def generate_kernels_header(model: str, kernels: tuple[Kernel, ...]) -> str:
+    """The text of ``agv_<model>_equations.h``: the core's constants, one C function per kernel."""
+    guard = f"AGV_{model.upper()}_EQUATIONS_H"
+    sources = "".join(f" *   {k.name}: {k.source}\n" for k in kernels)
+    constants = "".join(
+        f"#define {name} {float(value)!r} /* {where} */\n"
+        for name, (where, value) in _CONSTANTS[model].items()
+    )
+    body = constants + "\n" + "\n".join(kernel_c(k) for k in kernels)
+    return f"""/* GENERATED by agvfmu.fmi.native.codegen from agvfmu.core: the {model}'s equations, each
+ * traced from the core's own code on every path it can take (an if of the Python is an if here).
+ * Do not edit: regenerate with  python -m agvfmu.fmi.native.codegen
+{sources} */
+#ifndef {guard}
+#define {guard}
+
+#include <math.h>
+
+{body}
+#endif
+"""
+
+
+# -- the variable tables, the GUIDs and the rest of the FMI 3.0 interface --------------------
+
+GENERATED = LAW_HEADER.parent
+MODELS: dict[str, tuple[str, FmuInterface]] = {
+    "tracker": ("AGVTrackerNative", TRACKER),
+    "plant": ("AGVPlantNative", PLANT),
+    "reference": ("AGVReferenceNative", REFERENCE),
+}
+"""Short name -> (native model identifier, the interface it has exactly)."""
 
 _IMPLEMENTED_FMI3 = {
     "GetVersion", "InstantiateCoSimulation", "FreeInstance", "SetDebugLogging",
     "EnterInitializationMode", "ExitInitializationMode", "Terminate", "Reset", "GetFloat64",
-    "SetFloat64", "GetBoolean", "GetFMUState", "SetFMUState", "FreeFMUState",
-    "SerializedFMUStateSize", "SerializeFMUState", "DeserializeFMUState", "EnterStepMode", "DoStep",
+    "SetFloat64", "GetBoolean", "SetBoolean", "GetInt32", "SetInt32", "GetString", "SetString",
+    "GetFMUState", "SetFMUState", "FreeFMUState", "SerializedFMUStateSize", "SerializeFMUState",
+    "DeserializeFMUState", "EnterStepMode", "DoStep",
 }  # fmt: skip
+_C_TYPES = {"Real": "AGV_REAL", "Integer": "AGV_INTEGER", "Boolean": "AGV_BOOLEAN", "String": "AGV_STRING"}
+_C_CAUSALITIES = {"input": "AGV_INPUT", "parameter": "AGV_PARAMETER", "output": "AGV_OUTPUT"}
 
 
 def tracker_variables() -> tuple[VariableSpec, ...]:
@@ -421,49 +909,68 @@ def tracker_variables() -> tuple[VariableSpec, ...]:
     return variables
 
 
+def _uuid(identifier: str, signature: str) -> str:
+    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"agvfmu:{identifier}:" + signature)) + "}"
+
+
 def guid(program: Program | None = None, variables: tuple[VariableSpec, ...] | None = None) -> str:
-    """The FMU's GUID: a hash of its variables (every declared field) and its equations.
+    """The native tracker's GUID: a hash of its variables (every declared field) and equations.
 
     It changes exactly when the interface or the traced program changes, never with the
     formatting of the C or the version of any tool.
     """
     program = program or trace_tracker()
     declared = "\n".join(repr(v) for v in (variables or tracker_variables()))
-    signature = f"{declared}\n{program.canonical()}"
-    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "agvfmu:AGVTrackerNative:" + signature)) + "}"
+    return _uuid("AGVTrackerNative", f"{declared}\n{program.canonical()}")
 
 
-def generate_model_header(fmu_guid: str | None = None) -> str:
-    """The text of ``agv_tracker_model.h``: value references, names, starts, parameter rules."""
-    variables = tracker_variables()
-    n_in, n_par, n_out = len(INPUTS), len(PARAMETERS), len(OUTPUTS) - 1
-    names = ", ".join(f'"{v.name}"' for v in variables)
-    starts = ", ".join(repr(float(v.start)) for v in variables[: n_in + n_par])
-    positive = ", ".join("1" if (v.min or 0.0) > 0.0 else "0" for v in variables[n_in : n_in + n_par])
-    return f"""/* GENERATED by agvfmu.fmi.native.codegen from agvfmu.fmi.interface.TRACKER.
+def model_guid(model: str, kernels: tuple[Kernel, ...]) -> str:
+    """The GUID of the native plant or reference: its variables, kernels and constants, hashed."""
+    identifier, interface = MODELS[model]
+    declared = "\n".join(repr(v) for v in interface.variables) + repr(_CONSTANTS[model])
+    return _uuid(identifier, declared + "\n" + "\n".join(k.canonical() for k in kernels))
+
+
+def _c_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def generate_model_header(fmu_guid: str | None = None, model: str = "tracker") -> str:
+    """The text of ``agv_<model>_model.h``: identifier, GUID and the variable table.
+
+    One row per declared variable, in the interface's order (so the index is the value
+    reference); ``AGV_VR_<name>`` names each value reference for the model's C.
+    """
+    identifier, interface = MODELS[model]
+    if fmu_guid is None:
+        fmu_guid = guid() if model == "tracker" else model_guid(model, _KERNELS[model]())
+    rows, refs = [], []
+    for vr, v in enumerate(interface.variables):
+        if v.type == "String":
+            start, text = "0.0", _c_string(str(v.start))
+        else:
+            start, text = ("0.0" if v.start is None else repr(float(v.start))), "NULL"
+        kind, causality = _C_TYPES[v.type], _C_CAUSALITIES[v.causality]
+        rows.append(f"    {{{_c_string(v.name)}, {kind}, {causality}, {start}, {text}}},")
+        refs.append(f"#define AGV_VR_{v.name} {vr}")
+    guard, declaration = f"AGV_{model.upper()}_MODEL_H", interface.model_identifier.upper()[3:]
+    return f"""/* GENERATED by agvfmu.fmi.native.codegen from agvfmu.fmi.interface.{declaration}.
  * Do not edit: regenerate with  python -m agvfmu.fmi.native.codegen
- * Value references: inputs 0..{n_in - 1}, parameters {n_in}..{n_in + n_par - 1},
- * Real outputs {n_in + n_par}..{n_in + n_par + n_out - 1}, saturated {n_in + n_par + n_out},
- * FMI 3.0 time {n_in + n_par + n_out + 1}.
+ * Value references: the index in AGV_VARIABLES; FMI 3.0 time is {len(interface.variables)}.
  */
-#ifndef AGV_TRACKER_MODEL_H
-#define AGV_TRACKER_MODEL_H
+#ifndef {guard}
+#define {guard}
 
-#define AGV_GUID "{fmu_guid or guid()}"
-#define AGV_N_INPUTS {n_in}
-#define AGV_N_PARAMETERS {n_par}
-#define AGV_FIRST_PARAMETER {n_in}
-#define AGV_N_SETTABLE {n_in + n_par}
-#define AGV_FIRST_OUTPUT {n_in + n_par}
-#define AGV_N_REAL_OUTPUTS {n_out}
-#define AGV_N_VALUES {n_in + n_par + n_out}
-#define AGV_VR_SATURATED {n_in + n_par + n_out}
-#define AGV_VR_TIME {n_in + n_par + n_out + 1}
+#include "agv_layer.h"
 
-static const char *const AGV_NAMES[{len(variables)}] = {{{names}}};
-static const double AGV_STARTS[{n_in + n_par}] = {{{starts}}};
-/* 1: must be > 0, 0: must be >= 0 (and finite), from the declared minimum */
-static const int AGV_PARAMETER_POSITIVE[{n_par}] = {{{positive}}};
+#define AGV_MODEL_IDENTIFIER "{identifier}"
+#define AGV_GUID "{fmu_guid}"
+#define AGV_N_VARIABLES {len(interface.variables)}
+{chr(10).join(refs)}
+
+static const AgvVariable AGV_VARIABLES[AGV_N_VARIABLES] = {{
+{chr(10).join(rows)}
+}};
 
 #endif
 """
@@ -474,11 +981,12 @@ def generate_fmi3_stubs(function_types: Path = FMI3_FUNCTION_TYPES) -> str:
 
     Read from the vendored ``fmi3FunctionTypes.h`` (one ``typedef ... fmi3XTYPE(...);`` per
     function), so the stubs change only when agvfmu's copy of the standard's header does.
+    ``agv_unsupported`` (in ``fmi3.c``) logs the call's name and returns fmi3Error.
     """
     header = function_types.read_text(encoding="utf-8")
     lines = [
         "/* GENERATED by agvfmu.fmi.native.codegen from the FMI 3.0 function types: the functions",
-        " * AGVTrackerNative does not offer. Do not edit. */",
+        " * the native FMUs do not offer. Do not edit. */",
         "#ifndef AGV_FMI3_UNSUPPORTED_H",
         "#define AGV_FMI3_UNSUPPORTED_H",
         "",
@@ -489,15 +997,15 @@ def generate_fmi3_stubs(function_types: Path = FMI3_FUNCTION_TYPES) -> str:
         if name in _IMPLEMENTED_FMI3:
             continue
         params = " ".join(parameters.split())
+        names = (
+            [p.split()[-1].lstrip("*").split("[")[0] for p in params.split(",")] if params != "void" else []
+        )
         lines.append(f"{returns} fmi3{name}({params}) {{")
+        lines += [f"    (void){n};" for n in names if n != "instance"]
         if returns == "fmi3Status":
-            first = params.split(",")[0].split()[-1] if params and params != "void" else ""
-            if first == "instance":
-                lines.append(
-                    f'    agv_log((Instance *)instance, AGV_ERROR, "logStatusError", '
-                    f'"AGVTrackerNative: fmi3{name} is not supported");'
-                )
-            lines.append("    return fmi3Error;")
+            first = names[0] if names else ""
+            argument = "instance" if first == "instance" else "NULL"
+            lines.append(f'    return agv_unsupported({argument}, "fmi3{name}");')
         elif returns == "fmi3Instance":
             lines.append("    return NULL;")
         lines.append("}")
@@ -505,14 +1013,30 @@ def generate_fmi3_stubs(function_types: Path = FMI3_FUNCTION_TYPES) -> str:
     return "\n".join(lines)
 
 
+_KERNELS: dict[str, Callable[[], tuple[Kernel, ...]]] = {
+    "plant": plant_kernels,
+    "reference": reference_kernels,
+}
+
+
+def generated_path(name: str) -> Path:
+    """Where a generated file lives in the package."""
+    return GENERATED / name
+
+
 def generated_sources(equations: TrackerEquations | None = None) -> dict[Path, str]:
-    """The three generated headers (path in the package -> text) for the given equations."""
+    """Every generated header (path in the package -> text); the tracker's for ``equations``."""
     program = trace_tracker(equations)
-    return {
+    files = {
         LAW_HEADER: generate_law_header(program),
         MODEL_HEADER: generate_model_header(guid(program)),
         FMI3_STUBS: generate_fmi3_stubs(),
     }
+    for model, make in _KERNELS.items():
+        kernels = make()
+        files[GENERATED / f"agv_{model}_equations.h"] = generate_kernels_header(model, kernels)
+        files[GENERATED / f"agv_{model}_model.h"] = generate_model_header(model_guid(model, kernels), model)
+    return files
 
 
 def write_generated() -> list[Path]:

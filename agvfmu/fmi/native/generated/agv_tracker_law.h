@@ -20,8 +20,7 @@ typedef struct {
     int saturated;
 } AgvTrackerOutput;
 
-/* wrap to (-pi, pi]: the C twin of agvfmu.core.wrap_angle (Python's floor modulo) */
-static double agv_wrap_angle(double angle);
+#include "agv_math.h" /* agv_wrap_angle: the C twin of agvfmu.core.wrap_angle */
 
 static void agv_tracker_equations(const double in[10], const double p[7],
                                   AgvTrackerOutput *out) {
