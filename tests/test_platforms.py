@@ -1,0 +1,569 @@
+"""Every FMI platform from one Linux build (agvfmu.fmi.toolchain, zig's C compiler), tested.
+
+The native tracker's C, taken from the ``sources/`` of a built AGVTrackerNative.fmu, is
+compiled for the three FMI 2.0 and five FMI 3.0 platforms. The Linux and Windows binaries are
+*run*: by one C host (tests/c_host/platform_host.c) compiled for the same platform, natively
+on x86_64, under qemu-user for aarch64 and under Wine for Windows, each replaying the paper
+circle's recorded inputs and matching the Python law to 1e-9 and the x86_64 Linux run
+exactly. The macOS binaries cannot be run here: their Mach-O header, architecture, exported
+FMI functions, install name and linked libraries are checked by reading the files.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import struct
+import subprocess
+import sys
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+from fmpy import read_model_description
+
+from agvfmu.errors import BuildError
+from agvfmu.fmi.interface import POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER
+from agvfmu.fmi.toolchain import FMI_PLATFORMS, PLATFORMS, build_all_platforms, compile_for, zig_available
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import COLUMNS, simulate
+
+HOST_SOURCE = Path(__file__).parent / "c_host" / "platform_host.c"
+AARCH64_SYSROOT = Path("/usr/aarch64-linux-gnu")  # Debian's libc6-arm64-cross
+TRACKER_OUTPUTS = ("x_e", "y_e", "theta_e", "v_cmd", "omega_cmd", "omega_left", "omega_right")
+IDENTIFIER = "AGVTrackerNative"
+FMU_FILE = {"2.0": f"{IDENTIFIER}.fmu", "3.0": f"{IDENTIFIER}-fmi3.fmu"}
+LOOP_MODELS = {"reference": "AGVReferenceNative", "tracker": "AGVTrackerNative", "plant": "AGVPlantNative"}
+LOOP_TWINS = {"reference": "AGVReference", "tracker": "AGVTracker", "plant": "AGVPlant"}
+RUN_PLATFORMS = ("linux64", "win64", "x86_64-linux", "aarch64-linux", "x86_64-windows")
+
+if not zig_available():
+    pytest.fail("the platform tests need zig's C compiler: pip install ziglang", pytrace=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# how a binary of each platform is run here
+
+
+@dataclass(frozen=True)
+class Runner:
+    """How to run a host executable of one platform on this machine."""
+
+    prefix: tuple[str, ...]
+    env: dict[str, str]
+    windows_paths: bool
+
+    def path(self, path: Path) -> str:
+        """A path as the host program sees it (Wine: drive Z: is the Unix root)."""
+        return "Z:" + str(path).replace("/", "\\") if self.windows_paths else str(path)
+
+
+def _wine_runner(prefix_dir: Path) -> Runner:
+    wine = shutil.which("wine64") or shutil.which("wine")
+    if wine is None:
+        pytest.skip("Wine is not installed (apt-get install wine64 wine): the Windows binaries are not run")
+    env = {
+        **os.environ,
+        "WINEPREFIX": str(prefix_dir),
+        "WINEDEBUG": "-all",
+        "WINEDLLOVERRIDES": "mscoree,mshtml=",
+    }
+    return Runner((wine,), env, True)
+
+
+def _qemu_runner() -> Runner:
+    qemu = shutil.which("qemu-aarch64")
+    if qemu is None:
+        pytest.skip(
+            "qemu-user is not installed (apt-get install qemu-user): the aarch64 binaries are not run"
+        )
+    if not (AARCH64_SYSROOT / "lib" / "ld-linux-aarch64.so.1").is_file():
+        pytest.skip(
+            f"no aarch64 glibc in {AARCH64_SYSROOT} (apt-get install libc6-arm64-cross): the aarch64 "
+            "host cannot load the FMU's binary"
+        )
+    return Runner((qemu, "-L", str(AARCH64_SYSROOT)), dict(os.environ), False)
+
+
+@pytest.fixture(scope="module")
+def runners(tmp_path_factory):
+    """Platform -> a callable giving its Runner (skipping, saying why, when the tool is missing)."""
+    wine_prefix = tmp_path_factory.mktemp("wineprefix")
+    native = Runner((), dict(os.environ), False)
+    made: dict[str, Runner] = {}
+
+    def runner(platform: str) -> Runner:
+        if platform not in made:
+            system = PLATFORMS[platform]
+            if system.os == "windows":
+                made[platform] = _wine_runner(wine_prefix)
+            elif system.arch == "aarch64":
+                made[platform] = _qemu_runner()
+            else:
+                made[platform] = native
+        return made[platform]
+
+    return runner
+
+
+# ---------------------------------------------------------------------------------------------
+# what is built once per module
+
+
+@pytest.fixture(scope="module")
+def native_fmus(tmp_path_factory):
+    """The native FMUs as agvfmu builds them (whatever of them exist), in one folder."""
+    from agvfmu.fmi.native.build import build_native
+
+    folder = tmp_path_factory.mktemp("native_fmus")
+    build_native(folder)
+    return folder
+
+
+def _sources_of(fmu: Path, into: Path) -> Path:
+    with zipfile.ZipFile(fmu) as archive:
+        for name in archive.namelist():
+            if name.startswith("sources/") and not name.endswith("/"):
+                archive.extract(name, into)
+    return into / "sources"
+
+
+def _build_recipe(sources: Path, fmu: Path) -> tuple[list[Path], list[str], list[str]]:
+    """What a tool compiles, as the FMU says: source files, flags and libraries.
+
+    FMI 2.0: the model description's ``SourceFiles``; FMI 3.0: ``sources/buildDescription.xml``
+    (its source files, preprocessor definitions, include folders and libraries). Nothing else
+    is added but the folder itself on the include path.
+    """
+    with zipfile.ZipFile(fmu) as archive:
+        description = ET.fromstring(archive.read("modelDescription.xml"))
+        if description.get("fmiVersion") == "2.0":
+            files = [f.get("name", "") for f in description.iterfind("CoSimulation/SourceFiles/File")]
+            return [sources / f for f in files], [f"-I{sources}"], ["m"]
+        build = ET.fromstring(archive.read("sources/buildDescription.xml"))
+    configuration = build.find("BuildConfiguration")
+    assert configuration is not None
+    files = [sources / f.get("name", "") for f in configuration.iterfind("SourceFileSet/SourceFile")]
+    flags = [f"-I{sources}"]
+    for definition in configuration.iterfind("SourceFileSet/PreprocessorDefinition"):
+        value = definition.get("value")
+        flags.append(f"-D{definition.get('name')}" + ("" if value is None else f"={value}"))
+    flags += [
+        f"-I{sources / d.get('name', '')}" for d in configuration.iterfind("SourceFileSet/IncludeDirectory")
+    ]
+    libraries = [library.get("name", "") for library in configuration.iterfind("Library")]
+    return files, flags, libraries
+
+
+def _build(fmu: Path, version: str, out: Path, identifier: str, platforms=None) -> dict[str, Path]:
+    sources = _sources_of(fmu, out / "unzipped")
+    files, flags, libraries = _build_recipe(sources, fmu)
+    assert files and all(f.is_file() for f in files), files
+    return build_all_platforms(
+        files, out / "binaries", identifier, flags, version, platforms=platforms, libraries=libraries
+    )
+
+
+@pytest.fixture(scope="module")
+def binaries(native_fmus, tmp_path_factory):
+    """FMI version -> platform -> the tracker's binary, compiled from the FMU's own sources/."""
+    root = tmp_path_factory.mktemp("binaries")
+    return {v: _build(native_fmus / FMU_FILE[v], v, root / v, IDENTIFIER) for v in FMI_PLATFORMS}
+
+
+@pytest.fixture(scope="module")
+def hosts(tmp_path_factory):
+    """Platform -> the C host compiled for it (and for that platform's FMI version)."""
+    root = tmp_path_factory.mktemp("hosts")
+    built = {}
+    for name in RUN_PLATFORMS:
+        platform = PLATFORMS[name]
+        target = root / name / f"platform_host{platform.executable_suffix()}"
+        flags = ["-Wextra", "-Werror", f"-DHOST_FMI={platform.fmi_version[0]}"]
+        built[name] = compile_for(name, [HOST_SOURCE], target, flags, shared=False, libraries=("dl",))
+    return built
+
+
+@pytest.fixture(scope="module")
+def circle():
+    """The paper circle (20 s at 10 ms) in Python: the tracker's inputs and what it must output.
+
+    With the wheel speed limited to 30 rad/s the law saturates at the start and then does not,
+    so both branches of the saturation are replayed.
+    """
+    scenario = load_scenario("paper-circle").replace(tracker={"wheel_speed_max": 30.0})
+    result = simulate(scenario)
+    reference = scenario.make_reference()
+    pose = result.data[:, [COLUMNS.index(n) for n in POSE_SIGNALS]]
+    inputs = np.array([tuple(reference.sample(t)) for t in result.data[:, 0]])
+    expected = result.data[:, [COLUMNS.index(n) for n in TRACKER_OUTPUTS]]
+    return scenario, np.hstack([inputs, pose]), np.column_stack([expected, result.saturated])
+
+
+# ---------------------------------------------------------------------------------------------
+# the runs
+
+
+def _run_host(host: Path, runner: Runner, config: Path, out: Path, timeout: float = 120.0):
+    done = subprocess.run(
+        [*runner.prefix, str(host), runner.path(config), runner.path(out)],
+        capture_output=True, text=True, env=runner.env, cwd=config.parent, timeout=timeout,
+    )  # fmt: skip
+    return done
+
+
+def _tracker_replay_config(folder: Path, runner: Runner, binary: Path, fmu: Path, scenario, inputs) -> Path:
+    md = read_model_description(str(fmu))
+    token = md.guid
+    variables = {v.name: v for v in md.modelVariables}
+    rows = folder / "inputs.csv"
+    np.savetxt(rows, inputs, delimiter=",", fmt="%.17g")
+    resources = "file:///nonexistent/resources" if md.fmiVersion == "2.0" else runner.path(folder)
+    lines = [f"fmu tracker {runner.path(binary)} {token} {resources}"]
+    for name, value in scenario.fmu_parameters()["AGVTracker"].items():
+        lines.append(f"real tracker {variables[name].valueReference} {float(value)!r}")
+    n = len(inputs) - 1
+    lines.append(f"grid 0.0 {scenario.step!r} {n}")
+    refs = " ".join(str(variables[name].valueReference) for name in TRACKER.inputs)
+    lines.append(f"replay tracker {runner.path(rows)} {refs}")
+    lines.append("record tracker real " + " ".join(str(variables[n].valueReference) for n in TRACKER_OUTPUTS))
+    lines.append(f"record tracker boolean {variables['saturated'].valueReference}")
+    config = folder / "replay.cfg"
+    config.write_text("\n".join(lines) + "\n")
+    return config
+
+
+@pytest.fixture(scope="module")
+def replays(binaries, hosts, runners, native_fmus, circle, tmp_path_factory):
+    """Platform -> the host's output for the paper-circle replay (run lazily, once each)."""
+    scenario, inputs, _ = circle
+    done: dict[str, np.ndarray] = {}
+
+    def replay(platform: str) -> np.ndarray:
+        if platform not in done:
+            version = PLATFORMS[platform].fmi_version
+            runner = runners(platform)
+            folder = tmp_path_factory.mktemp(f"replay_{platform}")
+            fmu = native_fmus / FMU_FILE[version]
+            config = _tracker_replay_config(
+                folder, runner, binaries[version][platform], fmu, scenario, inputs
+            )
+            out = folder / "out.csv"
+            result = _run_host(hosts[platform], runner, config, out)
+            assert result.returncode == 0, f"{platform}: {result.stderr[-3000:]}"
+            done[platform] = np.loadtxt(out, delimiter=",", ndmin=2)
+        return done[platform]
+
+    return replay
+
+
+@pytest.mark.parametrize("platform", RUN_PLATFORMS)
+def test_tracker_binary_replays_the_paper_circle_as_the_python_law(platform, replays, circle):
+    """Run natively (x86_64), under qemu-user (aarch64) or under Wine (Windows)."""
+    _, inputs, expected = circle
+    data = replays(platform)
+    assert data.shape == (len(inputs), 1 + expected.shape[1])
+    np.testing.assert_allclose(data[:, 0], np.arange(len(inputs)) * 0.01, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(data[:, 1:-1], expected[:, :-1], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(data[:, -1], expected[:, -1])
+    assert expected[:, -1].any() and not expected[:, -1].all()  # the replay saturates, then does not
+
+
+@pytest.mark.parametrize("platform", [p for p in RUN_PLATFORMS if p not in ("linux64", "x86_64-linux")])
+def test_tracker_binary_agrees_with_x86_64_linux(platform, replays):
+    """aarch64 Linux (the same glibc libm): bit for bit. Windows: to 1e-13, because MinGW's
+    sin, cos and atan2 (the Universal C runtime's) round some results differently from glibc's
+    by one unit in the last place (measured: 7.1e-15 at most, in about 1 % of the values)."""
+    linux = replays("linux64" if PLATFORMS[platform].fmi_version == "2.0" else "x86_64-linux")
+    if PLATFORMS[platform].os == "linux":
+        np.testing.assert_array_equal(replays(platform), linux)
+    else:
+        np.testing.assert_allclose(replays(platform), linux, rtol=0, atol=1e-13)
+
+
+# ---------------------------------------------------------------------------------------------
+# the closed loop of three native FMUs, once they all exist
+
+
+def _loop_fmus(native_fmus: Path, version: str) -> dict[str, Path]:
+    suffix = "" if version == "2.0" else "-fmi3"
+    found = {kind: native_fmus / f"{model}{suffix}.fmu" for kind, model in LOOP_MODELS.items()}
+    missing = [path.name for path in found.values() if not path.is_file()]
+    if missing:
+        pytest.skip(f"the all-native closed loop needs {', '.join(missing)}, which agvfmu does not build yet")
+    return found
+
+
+@pytest.mark.parametrize("platform", RUN_PLATFORMS)
+def test_all_native_paper_circle_loop_on_every_platform(platform, native_fmus, hosts, runners, tmp_path):
+    version = PLATFORMS[platform].fmi_version
+    fmus = _loop_fmus(native_fmus, version)
+    runner = runners(platform)
+    scenario = load_scenario("paper-circle").replace(tracker={"wheel_speed_max": 30.0})
+    parameters = scenario.fmu_parameters()
+    lines, refs = [], {}
+    for kind, fmu in fmus.items():
+        md = read_model_description(str(fmu))
+        identifier = md.coSimulation.modelIdentifier
+        binary = _build(fmu, version, tmp_path / kind, identifier, [platform])[platform]
+        resources = "file:///nonexistent/resources" if version == "2.0" else runner.path(tmp_path)
+        lines.append(f"fmu {kind} {runner.path(binary)} {md.guid} {resources}")
+        variables = {v.name: v for v in md.modelVariables}
+        for name, value in parameters[LOOP_TWINS[kind]].items():
+            v = variables[name]
+            word = {"Real": "real", "Float64": "real", "Boolean": "boolean", "String": "string"}.get(
+                v.type, "integer"
+            )
+            text = value if word == "string" else (repr(float(value)) if word == "real" else int(value))
+            lines.append(f"{word} {kind} {v.valueReference} {text}")
+        refs[kind] = {name: v.valueReference for name, v in variables.items()}
+
+    def vrs(kind, names):
+        return " ".join(str(refs[kind][n]) for n in names)
+
+    n = 2000
+    lines += [
+        f"grid 0.0 {scenario.step!r} {n}",
+        f"connect reference tracker {len(REFERENCE_SIGNALS)} {vrs('reference', REFERENCE_SIGNALS)} {vrs('tracker', REFERENCE_SIGNALS)}",
+        f"connect plant tracker {len(POSE_SIGNALS)} {vrs('plant', POSE_SIGNALS)} {vrs('tracker', POSE_SIGNALS)}",
+        f"record reference real {vrs('reference', REFERENCE_SIGNALS[:5])}",
+        f"record plant real {vrs('plant', POSE_SIGNALS)}",
+        f"record tracker real {vrs('tracker', TRACKER_OUTPUTS)}",
+        f"record tracker boolean {vrs('tracker', ('saturated',))}",
+        f"connect tracker plant 2 {vrs('tracker', TRACKER_OUTPUTS[5:])} {vrs('plant', TRACKER_OUTPUTS[5:])}",
+    ]
+    config = tmp_path / "loop.cfg"
+    config.write_text("\n".join(lines) + "\n")
+    done = _run_host(hosts[platform], runner, config, tmp_path / "loop.csv")
+    assert done.returncode == 0, done.stderr[-3000:]
+    data = np.loadtxt(tmp_path / "loop.csv", delimiter=",", ndmin=2)
+    expected = simulate(scenario, step=scenario.step, stop_time=n * scenario.step)
+    recorded = ("time", *REFERENCE_SIGNALS[:5], *POSE_SIGNALS, *TRACKER_OUTPUTS)
+    columns = [COLUMNS.index(name) for name in recorded]
+    np.testing.assert_allclose(data[:, :-1], expected.data[:, columns], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(data[:, -1].astype(bool), expected.saturated)
+    assert expected.saturated.any()
+
+
+# ---------------------------------------------------------------------------------------------
+# what every binary is, read from the file
+
+
+FMI2_CALLS = (
+    "fmi2GetTypesPlatform", "fmi2GetVersion", "fmi2SetDebugLogging", "fmi2Instantiate", "fmi2FreeInstance",
+    "fmi2SetupExperiment", "fmi2EnterInitializationMode", "fmi2ExitInitializationMode", "fmi2Terminate",
+    "fmi2Reset", "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString", "fmi2SetReal",
+    "fmi2SetInteger", "fmi2SetBoolean", "fmi2SetString", "fmi2GetFMUstate", "fmi2SetFMUstate",
+    "fmi2FreeFMUstate", "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate", "fmi2DeSerializeFMUstate",
+    "fmi2GetDirectionalDerivative", "fmi2SetRealInputDerivatives", "fmi2GetRealOutputDerivatives",
+    "fmi2DoStep", "fmi2CancelStep", "fmi2GetStatus", "fmi2GetRealStatus", "fmi2GetIntegerStatus",
+    "fmi2GetBooleanStatus", "fmi2GetStringStatus",
+)  # fmt: skip
+
+
+def _fmi3_calls() -> tuple[str, ...]:
+    header = Path(__file__).parents[1] / "agvfmu" / "fmi" / "include" / "fmi3" / "fmi3FunctionTypes.h"
+    return tuple(sorted(set(re.findall(r"typedef \w+\s+(fmi3\w+)TYPE", header.read_text()))))
+
+
+@dataclass(frozen=True)
+class BinaryFacts:
+    """What a shared library says about itself."""
+
+    kind: str  # "ELF", "PE" or "Mach-O"
+    machine: str  # "x86_64" or "aarch64"
+    shared: bool
+    exports: frozenset[str]
+    libraries: tuple[str, ...]
+    install_name: str = ""
+
+
+def _read_pe(data: bytes) -> BinaryFacts:
+    pe = struct.unpack_from("<I", data, 0x3C)[0]
+    assert data[pe : pe + 4] == b"PE\0\0"
+    machine, sections, _, _, _, optional_size, characteristics = struct.unpack_from("<HHIIIHH", data, pe + 4)
+    optional = pe + 24
+    assert struct.unpack_from("<H", data, optional)[0] == 0x20B  # PE32+
+    directories = optional + 112
+    table = [
+        (
+            struct.unpack_from("<I", data, s + 12)[0], struct.unpack_from("<I", data, s + 8)[0],
+            struct.unpack_from("<I", data, s + 20)[0],
+        )
+        for s in (optional + optional_size + 40 * i for i in range(sections))
+    ]  # fmt: skip
+
+    def offset(rva: int) -> int:
+        for address, size, raw in table:
+            if address <= rva < address + max(size, 1):
+                return rva - address + raw
+        raise AssertionError(f"RVA {rva:#x} is in no section")
+
+    def text(rva: int) -> str:
+        at = offset(rva)
+        return data[at : data.index(b"\0", at)].decode()
+
+    export_rva = struct.unpack_from("<I", data, directories)[0]
+    names = set()
+    if export_rva:
+        count, names_rva = (
+            struct.unpack_from("<I", data, offset(export_rva) + 24)[0],
+            struct.unpack_from("<I", data, offset(export_rva) + 32)[0],
+        )
+        names = {text(struct.unpack_from("<I", data, offset(names_rva) + 4 * i)[0]) for i in range(count)}
+    import_rva = struct.unpack_from("<I", data, directories + 8)[0]
+    libraries = []
+    at = offset(import_rva) if import_rva else None
+    while at is not None:
+        name_rva = struct.unpack_from("<I", data, at + 12)[0]
+        if name_rva == 0:
+            break
+        libraries.append(text(name_rva))
+        at += 20
+    return BinaryFacts(
+        "PE", {0x8664: "x86_64", 0xAA64: "aarch64"}.get(machine, hex(machine)), bool(characteristics & 0x2000),
+        frozenset(names), tuple(libraries),
+    )  # fmt: skip
+
+
+def _read_macho(data: bytes) -> BinaryFacts:
+    magic, cputype, _, filetype, ncmds, _, _ = struct.unpack_from("<IiiIIII", data, 0)
+    assert magic == 0xFEEDFACF, hex(magic)  # 64-bit little-endian Mach-O
+    at, libraries, install_name, exports = 32, [], "", set()
+    for _ in range(ncmds):
+        command, size = struct.unpack_from("<II", data, at)
+        if command in (0xC, 0xD, 0x80000018):  # LC_LOAD_DYLIB, LC_ID_DYLIB, LC_LOAD_WEAK_DYLIB
+            name_at = struct.unpack_from("<I", data, at + 8)[0]
+            name = data[at + name_at : data.index(b"\0", at + name_at)].decode()
+            if command == 0xD:
+                install_name = name
+            else:
+                libraries.append(name)
+        elif command == 0x2:  # LC_SYMTAB: external symbols defined in a section
+            symoff, nsyms, stroff, _ = struct.unpack_from("<IIII", data, at + 8)
+            for i in range(nsyms):
+                strx, n_type, _, _, _ = struct.unpack_from("<IBBHQ", data, symoff + 16 * i)
+                if n_type & 0x01 and n_type & 0x0E == 0x0E:
+                    exports.add(
+                        data[stroff + strx : data.index(b"\0", stroff + strx)].decode().removeprefix("_")
+                    )
+        at += size
+    return BinaryFacts(
+        "Mach-O", {0x01000007: "x86_64", 0x0100000C: "aarch64"}.get(cputype, hex(cputype)), filetype == 6,
+        frozenset(exports), tuple(libraries), install_name,
+    )  # fmt: skip
+
+
+def _read_elf(path: Path, data: bytes) -> BinaryFacts:
+    assert data[:4] == b"\x7fELF" and data[4] == 2  # 64-bit
+    elf_type, machine = struct.unpack_from("<HH", data, 16)
+    dynamic = subprocess.run(["readelf", "-d", "-W", "--dyn-syms", str(path)], capture_output=True, text=True)
+    assert dynamic.returncode == 0, dynamic.stderr
+    libraries = tuple(re.findall(r"\(NEEDED\)\s+Shared library: \[([^\]]+)\]", dynamic.stdout))
+    exports = frozenset(
+        m.group(1) for m in re.finditer(r"FUNC\s+GLOBAL\s+DEFAULT\s+\d+\s+(\w+)", dynamic.stdout)
+    )
+    return BinaryFacts(
+        "ELF", {62: "x86_64", 183: "aarch64"}.get(machine, str(machine)), elf_type == 3, exports, libraries
+    )
+
+
+def _facts(path: Path) -> BinaryFacts:
+    data = path.read_bytes()
+    if data[:2] == b"MZ":
+        return _read_pe(data)
+    if data[:4] == b"\xcf\xfa\xed\xfe":
+        return _read_macho(data)
+    return _read_elf(path, data)
+
+
+_KINDS = {"linux": "ELF", "windows": "PE", "darwin": "Mach-O"}
+_ALLOWED_LIBRARIES = {
+    "linux": {"libc.so.6", "libm.so.6"},
+    "darwin": {"/usr/lib/libSystem.B.dylib"},
+    # the Universal C runtime (in Windows 10 and later, and in every Visual C++ redistributable)
+    "windows": {"KERNEL32.dll"}
+    | {
+        f"api-ms-win-crt-{p}-l1-1-0.dll"
+        for p in (
+            "heap",
+            "runtime",
+            "string",
+            "stdio",
+            "math",
+            "convert",
+            "environment",
+            "time",
+            "utility",
+            "locale",
+            "filesystem",
+        )
+    },
+}
+
+
+@pytest.mark.parametrize("platform", list(PLATFORMS))
+def test_every_platform_binary_is_a_shared_library_exporting_every_fmi_call(platform, binaries):
+    """Read from the file: format, architecture, the FMI functions exported, what it links."""
+    system = PLATFORMS[platform]
+    path = binaries[system.fmi_version][platform]
+    assert path.name == f"{IDENTIFIER}{system.suffix}"
+    facts = _facts(path)
+    assert (facts.kind, facts.machine, facts.shared) == (_KINDS[system.os], system.arch, True)
+    calls = FMI2_CALLS if system.fmi_version == "2.0" else _fmi3_calls()
+    assert len(calls) > 30 and not set(calls) - facts.exports, sorted(set(calls) - facts.exports)
+    assert set(facts.libraries) <= _ALLOWED_LIBRARIES[system.os], facts.libraries
+    if system.os == "darwin":
+        assert facts.install_name == f"@rpath/{IDENTIFIER}.dylib"
+        assert facts.libraries == ("/usr/lib/libSystem.B.dylib",)
+    if system.os == "linux":
+        assert "libm.so.6" in facts.libraries  # the law calls sin, cos, atan2
+
+
+def _glibc_versions(path: Path) -> set[tuple[int, ...]]:
+    done = subprocess.run(["objdump", "-T", str(path)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    return {tuple(int(p) for p in v.split(".")) for v in re.findall(r"GLIBC_([0-9.]+)", done.stdout)}
+
+
+@pytest.mark.parametrize("platform", ["linux64", "x86_64-linux", "aarch64-linux"])
+def test_linux_binaries_need_no_glibc_newer_than_2_17(platform, binaries):
+    versions = _glibc_versions(binaries[PLATFORMS[platform].fmi_version][platform])
+    assert versions and max(versions) <= (2, 17), sorted(versions)
+
+
+def test_the_same_sources_give_byte_identical_binaries_wherever_they_are_built(
+    native_fmus, binaries, tmp_path
+):
+    """Another folder (another path on the command line, another object cache entry), same bytes."""
+    for version in FMI_PLATFORMS:
+        again = _build(native_fmus / FMU_FILE[version], version, tmp_path / "elsewhere" / version, IDENTIFIER)
+        for platform, path in binaries[version].items():
+            assert again[platform].read_bytes() == path.read_bytes(), platform
+            assert str(tmp_path) not in again[platform].read_bytes().decode("latin-1")
+
+
+def test_without_zig_a_build_error_names_the_package_to_install(tmp_path):
+    """The interpreter without site-packages (so without ziglang) but with agvfmu on its path."""
+    script = (
+        "import sys; from pathlib import Path\n"
+        "from agvfmu.errors import BuildError\n"
+        "from agvfmu.fmi.toolchain import compile_for\n"
+        "try:\n"
+        f"    compile_for('win64', [Path({str(HOST_SOURCE)!r})], Path({str(tmp_path / 'x.dll')!r}))\n"
+        "except BuildError as error:\n"
+        "    print(error); sys.exit(0)\n"
+        "sys.exit(1)\n"
+    )
+    root = Path(__file__).parents[1]
+    done = subprocess.run(
+        [sys.executable, "-S", "-c", script], capture_output=True, text=True, env={"PYTHONPATH": str(root)}
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "pip install ziglang" in done.stdout
+    with pytest.raises(BuildError, match="not FMI 3.0 platforms"):
+        build_all_platforms([HOST_SOURCE], tmp_path, "X", fmi_version="3.0", platforms=["win64"])
