@@ -113,8 +113,9 @@ def test_paper_circle_in_a_c_host_matches_python(host, fmu_dir, tmp_path, preloa
     assert done.returncode == 0, done.stderr[-3000:]
     data = np.loadtxt(out, delimiter=",", ndmin=2)
     expected = simulate(scenario, step=h, stop_time=n * h)
-    assert data.shape == (n + 1, len(COLUMNS) + 1)
-    np.testing.assert_allclose(data[:, :-1], expected.data, rtol=0, atol=1e-9)
+    written = COLUMNS.index("saturated")  # the host writes the columns before it, then saturated
+    assert data.shape == (n + 1, written + 1)
+    np.testing.assert_allclose(data[:, :-1], expected.data[:, :written], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(data[:, -1].astype(bool), expected.saturated)
     assert expected.saturated.any()
 

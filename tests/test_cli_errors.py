@@ -112,13 +112,18 @@ def test_a_scenario_name_cannot_write_outside_out(workdir):
 
 @pytest.mark.parametrize("in_process", [False, True])
 def test_a_diverging_run_writes_what_it_ran_and_exits_1(workdir, in_process):
-    args = ["simulate", str(ROOT / "models" / "tuning" / "laggy-circle.toml"), "--out", "o"]
-    done = _run(args + (["--in-process"] if in_process else []), workdir)
+    from agvfmu.sim.scenarios import load_scenario
+    from agvfmu.sim.simulation import simulate
+
+    laggy = ROOT / "models" / "tuning" / "laggy-circle.toml"
+    expected = simulate(load_scenario(laggy))  # the paper's gains blow up with this dead time
+    assert expected.diverged_at is not None and 1.0 < expected.diverged_at < 10.0
+    done = _run(["simulate", str(laggy), "--out", "o"] + (["--in-process"] if in_process else []), workdir)
     assert done.returncode == 1, done.stdout + done.stderr
     (line,) = [x for x in done.stderr.splitlines() if x.strip()]
-    assert line.startswith("error: laggy-circle diverged at t = 3.760 s")
+    assert line.startswith(f"error: laggy-circle diverged at t = {expected.diverged_at:.3f} s")
     rows = (workdir / "o" / "laggy-circle.csv").read_text().splitlines()
-    assert float(rows[-1].split(",")[0]) == pytest.approx(3.76) and len(rows) == 1 + 377
+    assert float(rows[-1].split(",")[0]) == expected.diverged_at and len(rows) == 1 + len(expected.data)
     assert (workdir / "o" / "laggy-circle.png").stat().st_size > 10_000
 
 

@@ -86,11 +86,13 @@ def test_a_diverging_run_stops_at_its_first_bad_row_in_process_and_through_the_f
     np.testing.assert_array_equal(alone.data, through.data)
     last = alone.data[-1]
     assert last[0] == alone.diverged_at
-    bad = ~np.isfinite(last).all() or max(abs(alone["x_e"][-1]), abs(alone["y_e"][-1])) > DIVERGENCE_BOUND
+    bad = ~np.isfinite(last).all() or np.hypot(alone["x_e"][-1], alone["y_e"][-1]) > DIVERGENCE_BOUND
     assert bad
     before = alone.data[:-1]  # every row before it was still within the bound
     assert np.isfinite(before).all()
-    assert np.max(np.abs(before[:, [COLUMNS.index("x_e"), COLUMNS.index("y_e")]])) <= DIVERGENCE_BOUND
+    assert (
+        np.max(np.hypot(before[:, COLUMNS.index("x_e")], before[:, COLUMNS.index("y_e")])) <= DIVERGENCE_BOUND
+    )
     assert simulate(scenario).diverged_at is None
 
 
@@ -129,3 +131,21 @@ def test_a_failed_run_leaves_no_half_written_csv(tmp_path):
             scenario, recorder=lambda n: Recorder(scenario.name, n, tmp_path / "run.csv", progress=interrupt)
         )
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_csv_has_the_saturation_flag_and_the_plants_actual_velocity(fmu_dir):
+    from agvfmu.core import body_velocity
+    from agvfmu.sim.cosim import cosimulate
+
+    scenario = load_scenario("paper-circle").replace(
+        tracker={"wheel_speed_max": 20.0}, plant={"wheel_lag": 0.1, "v0": 0.3, "omega0": 0.4}
+    )
+    for result in (simulate(scenario, stop_time=5.0), cosimulate(scenario, fmu_dir, stop_time=5.0)):
+        assert COLUMNS[-3:] == ("saturated", "v", "omega")
+        np.testing.assert_array_equal(result["saturated"].astype(bool), result.saturated)
+        assert result.saturated.any() and not result.saturated.all()
+        # the plant starts at its own v0, omega0 and then lags behind the commanded wheels
+        assert (result["v"][0], result["omega"][0]) == pytest.approx((0.3, 0.4), abs=1e-12)
+        applied_v, _ = body_velocity(result["omega_left"], result["omega_right"], scenario.tracker_vehicle())
+        assert np.max(np.abs(result["v"][1:] - applied_v[:-1])) > 1e-3  # lag: actual is not the command
+        assert np.max(np.abs(result["v"][-50:] - applied_v[-50:])) < 1e-3  # but follows it when settled

@@ -77,6 +77,7 @@ class FlightLog:
         numbers = (
             t, ref.x, ref.y, ref.theta, ref.v, ref.omega, p.x, p.y, p.theta,
             out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd, out.omega_left, out.omega_right,
+            float(out.saturated), _NAN, _NAN,  # the vehicle's own v, omega are not in its pose
             ref.dv, ref.domega, sp.v, sp.yaw_rate, pose_age,
         )  # fmt: skip
         self._writer.writerow([repr(float(v)) for v in numbers] + [state, repr(now)])

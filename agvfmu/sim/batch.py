@@ -40,7 +40,7 @@ from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
 from ..core.trajectory import Reference
 from .scenarios import Scenario
-from .simulation import COLUMNS, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
+from .simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
 
 __all__ = [
     "DIVERGED_ERROR",
@@ -52,8 +52,8 @@ __all__ = [
     "simulate_batch",
 ]
 
-DIVERGED_ERROR = 1e3
-"""Position error (m) beyond which a run counts as diverged."""
+DIVERGED_ERROR = DIVERGENCE_BOUND
+"""Position error (m) beyond which a run counts as diverged: the per-run loops' bound."""
 
 _OPTION_KEYS = tuple(f.name for f in dataclasses.fields(PlantOptions))
 
@@ -493,10 +493,11 @@ def simulate_batch(
             peak_omega = np.fmax(peak_omega, np.abs(out.omega_cmd))
             peak_wheel = np.fmax(peak_wheel, np.maximum(np.abs(out.omega_left), np.abs(out.omega_right)))
             if rows is not None and flags is not None:
+                v, omega = body_velocity(*plant.wheels, plant.vehicle)
                 columns = (
                     t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
                     out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd,
-                    out.omega_left, out.omega_right,
+                    out.omega_left, out.omega_right, out.saturated, v, omega,
                 )  # fmt: skip
                 for c, values in enumerate(columns):
                     rows[:, k, c] = values

@@ -33,6 +33,7 @@ FMU_NAMES = tuple(INTERFACES)
 _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
+_PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
 if not set(_TRACKER_OUT) <= set(TRACKER.names("output", "Real")):
     raise ImportError("the result row needs tracker outputs that AGVTracker's interface lacks")
 
@@ -171,7 +172,7 @@ def _run(
     ``emit`` returning False stops the run after that row, without stepping past it.
     """
     ref_out = ref.refs(REFERENCE_SIGNALS)
-    pose_out = plant.refs(POSE_SIGNALS)
+    pose_out = plant.refs(POSE_SIGNALS + _PLANT_VELOCITY)
     tracker_in = tracker.refs(TRACKER.inputs)
     tracker_out = tracker.refs(_TRACKER_OUT)
     saturated_ref = tracker.refs(("saturated",))
@@ -190,10 +191,27 @@ def _run(
             current = plant
             pose = get_pose(pose_out)
             current = tracker
-            set_tracker(tracker_in, r + pose)
+            set_tracker(tracker_in, r + pose[:3])
             x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
             flag = bool(get_saturated(saturated_ref)[0])
-            row = (t, *r[:5], *pose, x_e, y_e, theta_e, v_cmd, omega_cmd, left, right)
+            x, y, theta, v, omega = pose
+            row = (
+                t,
+                *r[:5],
+                x,
+                y,
+                theta,
+                x_e,
+                y_e,
+                theta_e,
+                v_cmd,
+                omega_cmd,
+                left,
+                right,
+                float(flag),
+                v,
+                omega,
+            )
             if not emit(row, flag) or k == k_stop:
                 break
             current = plant

@@ -46,14 +46,21 @@ COLUMNS = (
     "x_e", "y_e", "theta_e",
     "v_cmd", "omega_cmd",
     "omega_left", "omega_right",
+    "saturated",
+    "v", "omega",
 )  # fmt: skip
-"""The CSV columns, in order."""
+"""The CSV columns, in order: time, the reference, the measured pose, the errors, the command
+the law asked for (``v_cmd``, ``omega_cmd``), the wheel speeds commanded after the limit,
+whether the limit acted (1 or 0), and the plant's actual body speed and yaw rate (``v``,
+``omega``: what its wheels did at that instant; nan where it is not known, as in a gateway
+log)."""
 
 SETTLING_TOLERANCE = {"x_e": 0.02, "y_e": 0.02, "theta_e": 0.02}
 """Band (m, m, rad) the errors must stay in for a run to count as settled."""
 
 DIVERGENCE_BOUND = 100.0
-"""|x_e| or |y_e| beyond this many metres ends a run as diverged (as does any non-finite value)."""
+"""A position error hypot(x_e, y_e) beyond this many metres ends a run as diverged (as does any
+non-finite value); the batch simulator flags its runs by the same bound."""
 
 
 def step_count(stop_time: float, step: float) -> int:
@@ -167,6 +174,7 @@ class Recorder:
     _X_E, _Y_E, _TH_E = (COLUMNS.index(c) for c in ("x_e", "y_e", "theta_e"))
     _V, _W = COLUMNS.index("v_cmd"), COLUMNS.index("omega_cmd")
     _L, _R = COLUMNS.index("omega_left"), COLUMNS.index("omega_right")
+    _FINITE = COLUMNS.index("saturated")  # the columns before it must be finite
 
     def __init__(
         self,
@@ -226,11 +234,8 @@ class Recorder:
         self._peaks[2] = max(self._peaks[2], abs(row[self._L]), abs(row[self._R]))
         if self._progress is not None and (k % self._report_every == 0 or k + 1 == self.total):
             self._progress(min(1.0, (k + 1) / self.total))
-        if not (
-            math.isfinite(sum(row))
-            and abs(row[self._X_E]) <= self.bound
-            and abs(row[self._Y_E]) <= self.bound
-        ):
+        finite = math.isfinite(sum(row[: self._FINITE]))  # v, omega after it may be nan (a log)
+        if not (finite and math.hypot(row[self._X_E], row[self._Y_E]) <= self.bound):
             self.diverged_at = row[0]
             return False
         return True
@@ -314,10 +319,11 @@ def simulate(
             ref = reference.sample(t)
             x, y, theta = plant.measured_pose
             out = track(ref, x, y, theta, gains, vehicle)
+            v, omega = plant.velocity
             row = (
                 t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
                 out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd,
-                out.omega_left, out.omega_right,
+                out.omega_left, out.omega_right, float(out.saturated), v, omega,
             )  # fmt: skip
             if not record.add(row, out.saturated):
                 break
