@@ -77,6 +77,13 @@ CASES = [
      r"--scheduler tcp://127\.0\.0\.1:9: cannot reach the Dask scheduler"),
     ("bench-json-under-a-file", ["bench", "--quick", "--only", "core", "--json", "afile/b.json"], {},
      r"--json afile/b\.json: its folder afile: exists and is not a folder"),
+    ("gateway-fmu-not-a-zip", ["gateway", "--connect", "udpin:127.0.0.1:0", "--trajectory", "paper-circle",
+      "--fmu", "notazip.fmu"], {}, r"--fmu notazip\.fmu: not an FMU"),
+    ("gateway-log-under-a-file", ["gateway", "--connect", "udpin:127.0.0.1:0", "--trajectory", "paper-circle",
+      "--log", "afile/run.csv"], {}, r"--log afile/run\.csv: its folder"),
+    ("simrover-garbage", ["simrover", "--connect", "garbage"], {}, r"cannot open MAVLink connection 'garbage'"),
+    ("simrover-bad-port", ["simrover", "--connect", "tcpin:127.0.0.1:99999"], {},
+     r"cannot open MAVLink connection 'tcpin:127\.0\.0\.1:99999'"),
     ("unknown-ssp-set", ["simulate", "nope", "--ssp", "build/AGVClosedLoop.ssp", "--out", "o"], {},
      r"has no parameter set 'nope'"),
 ]  # fmt: skip
@@ -170,3 +177,12 @@ def test_read_only_output_is_refused_before_any_work(workdir):
     assert done.returncode == 1 and len(lines) == 1, done.stderr
     assert "--out" in lines[0] and "Read-only file system" in lines[0]
     assert not (workdir / "build" / "paper-circle.csv").exists()
+
+
+def test_the_library_refuses_a_broken_fmu_with_its_own_error(workdir):
+    from agvfmu.errors import CoSimulationError
+    from agvfmu.fmi.instance import FMUInstance
+
+    for name in ("truncated.fmu", "notazip.fmu"):
+        with pytest.raises(CoSimulationError, match="not an FMU"):
+            FMUInstance(workdir / name)

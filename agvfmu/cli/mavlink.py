@@ -15,7 +15,7 @@ from rich.logging import RichHandler
 from rich.text import Text
 
 from ..errors import AgvfmuError
-from .common import console, errors, fail
+from .common import console, errors, fail, fmu_file, output_file
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -102,6 +102,10 @@ def gateway(
             yaw_rate_max=yaw_rate_max, system_id=system_id, component_id=component_id,
         )  # fmt: skip
         key = load_signing_key(signing_key) if signing_key is not None else None
+        if fmu is not None:
+            fmu_file(fmu, "--fmu")
+        if log_file is not None:
+            output_file(log_file, "--log")
         law = FMULaw(fmu, plan.scenario) if fmu is not None else InProcessLaw(plan.scenario)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
@@ -156,7 +160,7 @@ def simrover(
     ),
     verbose: bool = typer.Option(False, "--verbose", help="Debug logging."),
 ) -> None:
-    """A simulated ArduPilot Rover (GUIDED semantics of DESIGN §8) on a MAVLink link, in real time."""
+    """A simulated ArduPilot Rover in GUIDED mode on a MAVLink link, in real time (see the README)."""
     from ..mavlink.link import load_signing_key
     from ..mavlink.simrover import SimRover, SimRoverOptions
 

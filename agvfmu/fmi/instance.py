@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -108,7 +109,12 @@ class FMUInstance:
         self.path = Path(path)
         if not self.path.is_file():
             raise CoSimulationError(f"FMU {self.path} not found (run 'agvfmu build' first)")
-        self.model_description = read_model_description(str(self.path))
+        try:
+            self.model_description = read_model_description(str(self.path))
+        except (zipfile.BadZipFile, OSError, KeyError) as error:  # not a zip, or no modelDescription.xml
+            raise CoSimulationError(f"{self.path}: not an FMU ({error})") from None
+        except Exception as error:  # fmpy raises bare Exceptions for an invalid model description
+            raise CoSimulationError(f"{self.path}: not a valid FMU: {error}") from None
         if self.model_description.coSimulation is None:
             raise CoSimulationError(f"{self.path} is not a co-simulation FMU")
         self.name = instance_name or self.model_description.modelName

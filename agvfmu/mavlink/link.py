@@ -135,7 +135,12 @@ class Link:
         device, baud = _split_baud(url)
         try:
             self._transport = open_transport(device, baud)
-        except TransportError as error:
+        except (
+            TransportError,
+            OSError,
+            ValueError,
+            OverflowError,
+        ) as error:  # a bad port is an OverflowError
             raise LinkError(f"cannot open MAVLink connection {url!r}: {error}") from None
         self.mav = mavlink.MAVLink(self._transport, srcSystem=system_id, srcComponent=component_id)
         if signing_key is not None:
