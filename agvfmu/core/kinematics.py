@@ -1,4 +1,4 @@
-"""Differential-drive kinematics (DESIGN section 3).
+"""Differential-drive kinematics (unicycle driven by two wheels).
 
 v = r (w_R + w_L) / 2, omega = r (w_R - w_L) / b; the inverse gives the wheel speeds. For a
 body velocity held constant over a time h the pose moves along an exact arc, computed here in

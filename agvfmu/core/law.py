@@ -1,4 +1,4 @@
-"""Tracking error, the backstepping law and its Lyapunov function (DESIGN sections 4 and 5).
+"""Tracking error, the backstepping law and its Lyapunov function (the paper's eq. 2-4 and 8-15, corrected).
 
 Every function here takes Python floats (one vehicle) or numpy arrays of one shape (a batch,
 broadcast element-wise) and returns the same kind. The equations of the law live once, in
@@ -135,7 +135,7 @@ def law_equations(
     cos: Fn,
     sqrt: Fn,
 ) -> tuple[Any, Any, Any]:
-    """The backstepping law, DESIGN section 5, in its evaluation order: the one place it lives.
+    """The backstepping law (paper eq. 4, 8-15, corrected), in evaluation order: the one place it lives.
 
     Written over the elementary functions it is given, so that ``math`` evaluates it for one
     vehicle, numpy for a batch and a symbolic package symbolically.
@@ -213,7 +213,7 @@ def lyapunov(error: TrackingError, omega: Any, gains: Gains) -> Any:
 
 
 def lyapunov_rate(error: TrackingError, omega: Any, gains: Gains) -> Any:
-    """dV/dt along the closed loop with the kinematic model (DESIGN section 5), <= 0.
+    """dV/dt along the closed loop with the kinematic model (paper eq. 8, corrected), <= 0.
 
     ``-k2 xbar_e^2 - k1 omega s(omega) y_e^2 - (k4/k3) sin^2(theta_e/2)``.
     """

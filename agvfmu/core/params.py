@@ -30,7 +30,7 @@ def _check_positive(owner: str, name: str, value: float) -> None:
 
 @dataclass(frozen=True, slots=True)
 class Gains:
-    """Gains of the backstepping law (DESIGN section 5); all strictly positive.
+    """Gains of the backstepping law (paper eq. 8-15, see agvfmu.core.law); all strictly positive.
 
     Attributes
     ----------

@@ -2,7 +2,8 @@
 
 The ideal plant (all options off) applies each wheel-speed command as a zero-order hold and
 advances the pose along the exact arc, so a step of any size is exact. The options model what
-a real vehicle shows (DESIGN section 8: about 0.25 s dead time, about 1 m/s^2, 0.1-0.3 s lags):
+a real vehicle shows (measured on ArduPilot Rover's simulator: about 0.25 s dead time, about
+1 m/s^2, 0.1-0.3 s lags):
 
 * ``wheel_speed_max``: each motor saturates on its own at +-limit (rad/s);
 * ``dead_time``: a command acts ``dead_time`` seconds after it is given; until the first one

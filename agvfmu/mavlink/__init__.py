@@ -1,5 +1,5 @@
 """The MAVLink side of agvfmu: the gateway that drives an ArduPilot Rover with the law, and a
-simulated rover that behaves like one (DESIGN section 8).
+simulated rover that behaves like one (as measured on Rover's own simulator; see the README).
 
 Modules, from the wire up: :mod:`.transport` (UDP, TCP, serial bytes), :mod:`.link` (MAVLink 2
 links, signing, receiving in one place), :mod:`.frames` (the one NED <-> tracker-frame

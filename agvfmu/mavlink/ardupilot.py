@@ -1,4 +1,4 @@
-"""ArduPilot Rover's MAVLink vocabulary the gateway and the simulated rover share (DESIGN §8)."""
+"""ArduPilot Rover's MAVLink vocabulary the gateway and the simulated rover share."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The one place MAVLink's NED frame meets the tracker's frame (DESIGN section 2).
+"""The one place MAVLink's NED frame meets the tracker's frame (x east, y north, CCW headings).
 
 MAVLink LOCAL_POSITION_NED has x north, y east, z down; ATTITUDE.yaw is clockwise from north
 and yawspeed clockwise positive. The tracker's world frame has X east, Y north and headings

@@ -1,4 +1,4 @@
-"""A MAVLink endpoint that behaves like ArduPilot Rover in GUIDED mode (DESIGN section 8).
+"""A MAVLink endpoint that behaves like ArduPilot Rover in GUIDED mode (as measured on Rover's own simulator).
 
 For tests, demos and users without a vehicle. The vehicle is the core's
 :class:`~agvfmu.core.DiffDrivePlant` (skid steering is differential drive): a velocity and
@@ -54,7 +54,7 @@ _VELOCITY_IGNORE = (
 
 @dataclass(frozen=True)
 class SimRoverOptions:
-    """How the simulated rover behaves; the defaults are DESIGN section 8's magnitudes.
+    """How the simulated rover behaves; the defaults are the magnitudes measured on Rover's own simulator.
 
     Attributes
     ----------
