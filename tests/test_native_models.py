@@ -376,3 +376,29 @@ def test_each_fmu_rebuilt_from_its_own_sources_by_fmpy_runs_the_loop(native_dir,
     scenario = _dynamic_plant()
     expected = cosimulate(scenario, fmus=_native(native_dir, version), stop_time=3.0)
     np.testing.assert_array_equal(cosimulate(scenario, fmus=fmus, stop_time=3.0).data, expected.data)
+
+
+# -- the kernels are the core's code ------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "module, changed",
+    [("agvfmu.core.plant", "plant"), ("agvfmu.core.trajectory", "reference")],
+)
+def test_the_plant_and_reference_c_follow_the_cores_functions(monkeypatch, module, changed):
+    """A mutated exact-arc step where one module calls it: that model's C (and GUID) change, only."""
+    import importlib
+
+    from agvfmu.fmi.native import codegen
+    from tests.test_native import _mutant
+
+    before = codegen.generated_sources()
+    target = importlib.import_module(module)
+    old = "return chord * math.cos(theta + half), chord * math.sin(theta + half)"
+    new = "return chord * math.sin(theta + half), chord * math.cos(theta + half)"
+    monkeypatch.setattr(target, "arc_displacement", _mutant(target.arc_displacement, old, new))
+    after = codegen.generated_sources()
+    assert {p.name for p in before if before[p] != after[p]} == {
+        f"agv_{changed}_equations.h",
+        f"agv_{changed}_model.h",
+    }
