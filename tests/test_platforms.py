@@ -567,3 +567,177 @@ def test_without_zig_a_build_error_names_the_package_to_install(tmp_path):
     assert "pip install ziglang" in done.stdout
     with pytest.raises(BuildError, match="not FMI 3.0 platforms"):
         build_all_platforms([HOST_SOURCE], tmp_path, "X", fmi_version="3.0", platforms=["win64"])
+
+
+# ---------------------------------------------------------------------------------------------
+# the pythonfmu FMUs: their guard on linux64 and win64, and what every FMU holds
+
+PYTHONFMU_MODELS = ("AGVTracker", "AGVPlant", "AGVReference")
+
+
+def _entry(fmu: Path, name: str, into: Path) -> Path:
+    with zipfile.ZipFile(fmu) as archive:
+        target = into / name.replace("/", "_")
+        target.write_bytes(archive.read(name))
+    return target
+
+
+@pytest.mark.parametrize("model", PYTHONFMU_MODELS)
+def test_pythonfmu_fmus_guard_linux64_for_glibc_2_17_and_win64(model, fmu_dir, tmp_path):
+    fmu = fmu_dir / f"{model}.fmu"
+    linux = _entry(fmu, f"binaries/linux64/{model}.so", tmp_path)
+    versions = _glibc_versions(linux)
+    assert versions and max(versions) <= (2, 17), sorted(versions)
+    facts = _facts(linux)
+    assert (facts.kind, facts.machine) == ("ELF", "x86_64") and not set(FMI2_CALLS) - facts.exports
+    assert set(facts.libraries) <= {"libc.so.6", "libdl.so.2"}  # libpython is loaded at run time
+    windows = _facts(_entry(fmu, f"binaries/win64/{model}.dll", tmp_path))
+    assert (windows.kind, windows.machine, windows.shared) == ("PE", "x86_64", True)
+    assert not set(FMI2_CALLS) - windows.exports, sorted(set(FMI2_CALLS) - windows.exports)
+    # the guard imports no Python and no Visual C++ runtime: it loads pythonfmu's DLL itself
+    assert set(windows.libraries) <= _ALLOWED_LIBRARIES["windows"] | {"api-ms-win-crt-private-l1-1-0.dll"}
+    inner = _facts(_entry(fmu, f"binaries/win64/{model}_pythonfmu.dll", tmp_path))
+    assert "python3.dll" in inner.libraries and "fmi2DoStep" in inner.exports  # pythonfmu's own
+
+
+@pytest.mark.parametrize(
+    "environment, said",
+    [
+        ({}, "agvfmu guard: cannot load libpython python3.dll (the dynamic loader's search path)"),
+        (
+            {"AGVFMU_LIBPYTHON": "Z:\\nonexistent\\python3.dll"},
+            "agvfmu guard: cannot load libpython Z:\\nonexistent\\python3.dll (AGVFMU_LIBPYTHON)",
+        ),
+    ],
+    ids=["no Python", "AGVFMU_LIBPYTHON wrong"],
+)
+def test_win64_guard_under_wine_refuses_to_instantiate_without_python_saying_why(
+    environment, said, fmu_dir, hosts, runners, tmp_path
+):
+    """Wine has no Windows CPython here: the guard's refusal is what can be run."""
+    runner = runners("win64")
+    folder = tmp_path / "AGVTracker"
+    with zipfile.ZipFile(fmu_dir / "AGVTracker.fmu") as archive:
+        archive.extractall(folder)
+    md = read_model_description(str(fmu_dir / "AGVTracker.fmu"))
+    config = tmp_path / "guard.cfg"
+    binary = runner.path(folder / "binaries" / "win64" / "AGVTracker.dll")
+    config.write_text(f"fmu tracker {binary} {md.guid} file:///resources\ngrid 0 0.01 1\n")
+    env = {k: v for k, v in runner.env.items() if k not in ("PYTHONHOME", "AGVFMU_LIBPYTHON")}
+    done = _run_host(
+        hosts["win64"], Runner(runner.prefix, {**env, **environment}, True), config, tmp_path / "x.csv"
+    )
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "host: instantiation failed: tracker" in done.stderr
+    assert f"[tracker] status 4 logStatusFatal: {said}" in done.stderr, done.stderr[-2000:]
+    assert "set AGVFMU_LIBPYTHON=C:\\path\\to\\python3.dll" in done.stderr
+
+
+def _build_machine_paths() -> list[str]:
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    found = {
+        str(root),
+        sys.prefix,
+        sys.base_prefix,
+        sys.exec_prefix,
+        str(Path.home()),
+        tempfile.gettempdir() + "/",
+    }
+    return sorted(p for p in found if len(p) > 4)
+
+
+def _all_fmus(fmu_dir: Path, native_fmus: Path) -> list[Path]:
+    fmus = sorted(fmu_dir.glob("*.fmu")) + sorted(native_fmus.glob("*.fmu"))
+    assert len(fmus) >= 5, fmus
+    return fmus
+
+
+def test_no_fmu_holds_a_path_of_the_build_machine(fmu_dir, native_fmus):
+    """The checkout, the virtual environment, the interpreter's prefix, the home and temp folders."""
+    paths = [p.encode() for p in _build_machine_paths()]
+    for fmu in _all_fmus(fmu_dir, native_fmus):
+        with zipfile.ZipFile(fmu) as archive:
+            for entry in archive.infolist():
+                data = archive.read(entry)
+                for path in paths:
+                    assert path not in data, f"{fmu.name}: {entry.filename} holds {path.decode()}"
+
+
+def test_every_fmu_entry_is_readable_by_everyone_with_a_fixed_time(fmu_dir, native_fmus):
+    for fmu in _all_fmus(fmu_dir, native_fmus):
+        with zipfile.ZipFile(fmu) as archive:
+            entries = archive.infolist()
+        names = [e.filename for e in entries]
+        assert names == sorted(names) and len(set(names)) == len(names), fmu.name
+        for entry in entries:
+            mode = entry.external_attr >> 16
+            expected = 0o040755 if entry.is_dir() else 0o100644
+            assert (fmu.name, entry.filename, oct(mode), entry.date_time) == (
+                fmu.name, entry.filename, oct(expected), (1980, 1, 1, 0, 0, 0)
+            )  # fmt: skip
+
+
+def test_pythonfmu_fmus_rebuilt_are_byte_identical(fmu_dir, tmp_path):
+    from agvfmu.fmi.build import build_fmus
+
+    again = build_fmus(tmp_path / "again")
+    for model, path in again.items():
+        assert path.read_bytes() == (fmu_dir / f"{model}.fmu").read_bytes(), model
+
+
+def test_native_fmus_rebuilt_are_byte_identical(native_fmus, tmp_path):
+    from agvfmu.fmi.native.build import build_native
+
+    build_native(tmp_path / "again")
+    for path in sorted(native_fmus.glob("*.fmu")):
+        assert (tmp_path / "again" / path.name).read_bytes() == path.read_bytes(), path.name
+
+
+@pytest.mark.parametrize("model", PYTHONFMU_MODELS)
+def test_pythonfmu_fmus_carry_no_build_tooling_and_run_without_it(model, fmu_dir, tmp_path):
+    from agvfmu.fmi.build import PYTHONFMU_BUILD_TOOLING
+
+    with zipfile.ZipFile(fmu_dir / f"{model}.fmu") as archive:
+        names = set(archive.namelist())
+        archive.extractall(tmp_path)
+    carried = {
+        n.removeprefix("resources/pythonfmu/")
+        for n in names
+        if n.startswith("resources/pythonfmu/") and not n.endswith("/")
+    }
+    assert carried == {
+        "__init__.py", "_version.py", "default_experiment.py", "enums.py", "fmi2slave.py", "logmsg.py", "variables.py",
+    }  # fmt: skip
+    assert not carried & set(PYTHONFMU_BUILD_TOOLING)
+    # the slave module imported from resources/ alone (no site-packages: -S -I), as the FMU does
+    module = (tmp_path / "resources" / "slavemodule.txt").read_text().strip()
+    script = (
+        f"import sys; sys.path.insert(0, {str(tmp_path / 'resources')!r})\n"
+        f"import {module}, pythonfmu\n"
+        "assert pythonfmu.__file__.startswith(sys.path[0]), pythonfmu.__file__\n"
+        "assert not [m for m in sys.modules if m.startswith('pythonfmu.') and m[10:] + '.py' in "
+        f"{PYTHONFMU_BUILD_TOOLING!r}]\n"
+    )
+    done = subprocess.run([sys.executable, "-I", "-S", "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_the_guid_changes_with_the_interface_only(fmu_dir):
+    from agvfmu.fmi.build import interface_guid
+
+    with zipfile.ZipFile(fmu_dir / "AGVTracker.fmu") as archive:
+        text = archive.read("modelDescription.xml")
+    root = ET.fromstring(text)
+    assert root.get("guid") == "{" + interface_guid(root) + "}"
+    guid = interface_guid(root)
+    root.set("version", "99.0")
+    root.set("generationTool", "another")
+    assert interface_guid(root) == guid  # a release or a tool is not an interface change
+    variable = root.find("ModelVariables/ScalarVariable/Real")
+    assert variable is not None
+    variable.set("start", "0.123")
+    assert interface_guid(root) != guid
+    others = {read_model_description(str(fmu_dir / f"{m}.fmu")).guid for m in PYTHONFMU_MODELS}
+    assert len(others) == 3

@@ -7,13 +7,20 @@ variables in that order, and renders each FMU's ``documentation/index.html`` fro
 declaration (:mod:`agvfmu.fmi.docs`).
 
 Each FMU carries :mod:`agvfmu.core`, :mod:`agvfmu.fmi.interface`, :mod:`agvfmu.fmi.slave` and
-pythonfmu's Python part in its resources, so it runs where agvfmu is not installed. It needs
-Python (with the standard library only: no numpy) and pythonfmu's binary, which is inside the
-FMU.
+the part of pythonfmu's Python package that runs in the FMU (not its build tooling) in its
+resources, so it runs where agvfmu is not installed. It needs Python (with the standard
+library only: no numpy) and pythonfmu's binary, which is inside the FMU, behind agvfmu's status
+guard (``guard.c``) on linux64 and win64, both cross-compiled by :mod:`agvfmu.fmi.toolchain`.
+
+The FMU is reproducible and holds nothing of the build machine: the same inputs give the same
+bytes (fixed time stamps, :mod:`agvfmu.fmi.archive`), the GUID is derived from the interface
+(it changes only when the variables, their structure or the capabilities do), and no path of
+the build machine (libpython, the checkout, the virtual environment) is in any file.
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib.util
 import os
 import shlex
@@ -22,15 +29,17 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
-import zipfile
+import uuid
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from .._version import __version__
 from ..errors import BuildError
 from ..paths import fmu_source_dir
+from .archive import entries_of, write_archive
 from .docs import number_text, render_documentation, start_text
 from .interface import DECLARED_TYPES, INTERFACES, UNITS, FmuInterface, VariableSpec
+from .toolchain import PLATFORMS, compile_for
 
 __all__ = [
     "FMU_SCRIPTS",
@@ -38,7 +47,11 @@ __all__ = [
     "build_fmu",
     "rewrite_model_description",
     "compile_c",
+    "compile_guard",
     "libpython_path",
+    "libpython_name",
+    "interface_guid",
+    "PYTHONFMU_BUILD_TOOLING",
 ]
 
 FMU_SCRIPTS: dict[str, str] = {
@@ -51,6 +64,26 @@ FMU_SCRIPTS: dict[str, str] = {
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 _GUARD_SOURCE = Path(__file__).resolve().parent / "guard.c"
 _CARRIED = ("__init__.py", "_version.py", "core", "fmi/__init__.py", "fmi/interface.py", "fmi/slave.py")
+
+PYTHONFMU_BUILD_TOOLING = ("builder.py", "deploy.py", "csvbuilder.py", "osutil.py", "__main__.py")
+"""pythonfmu's modules that only build or deploy FMUs: left out of the FMU's resources.
+
+The slave runs ``fmi2slave`` with ``variables``, ``enums``, ``logmsg``, ``default_experiment``
+and ``_version``; ``osutil`` is used only by the builder, ``__main__`` is the command line.
+"""
+
+_PYTHONFMU_INIT = b'''"""pythonfmu's runtime, as an agvfmu FMU carries it (its build tooling is left out)."""
+
+from ._version import __version__
+from .default_experiment import DefaultExperiment
+from .enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+from .fmi2slave import Fmi2Slave
+from .variables import Boolean, Integer, Real, String
+'''
+"""The FMU's ``resources/pythonfmu/__init__.py``: pythonfmu's own without ``from .builder import``."""
+
+_GUARDED = {"linux64": ".so", "win64": ".dll"}
+"""pythonfmu's platforms and their suffix: each gets the guard in front of pythonfmu's binary."""
 
 
 def load_slave(script: Path) -> tuple[FmuInterface, str]:
@@ -173,6 +206,19 @@ def _model_structure(specs: tuple[VariableSpec, ...], index: dict[str, int]) -> 
     return structure
 
 
+def libpython_name() -> str:
+    """The file name of this interpreter's shared libpython, "libpython3.X.so.1.0" (no folder).
+
+    The guard asks the dynamic loader for it when neither AGVFMU_LIBPYTHON nor PYTHONHOME
+    locates the library; it is CPython's soname, so a distribution's libpython of the same
+    version answers to it.
+    """
+    name = str(sysconfig.get_config_var("INSTSONAME") or "")
+    if not name.startswith("libpython") or ".so" not in name:
+        name = f"libpython{sys.version_info.major}.{sys.version_info.minor}.so.1.0"
+    return name
+
+
 def libpython_path() -> str:
     """The shared libpython of this interpreter, or "" when it has none (a static build)."""
     name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY") or ""
@@ -225,17 +271,72 @@ def compile_c(
     return target
 
 
-def compile_guard(model_identifier: str, out_dir: Path) -> Path:
-    """Compile the status guard (``guard.c``) that becomes the FMU's linux64 binary.
+def compile_guard(model_identifier: str, out_dir: Path, platform: str = "linux64") -> Path:
+    """Compile the status guard (``guard.c``) that becomes the FMU's binary for ``platform``.
 
-    The guard knows pythonfmu's binary beside it, the libpython of this interpreter, its
-    prefix (``sys.base_prefix``, which the guard's message names when PYTHONHOME is missing)
-    and its ``sys.platlibdir`` (where the guard looks for the standard library).
+    Parameters
+    ----------
+    model_identifier : str
+        The FMU's model identifier: the guard is ``<id>.so`` (``.dll``) and loads
+        ``<id>_pythonfmu.so`` (``.dll``) from its own folder.
+    out_dir : Path
+        Where the guard is written.
+    platform : str
+        "linux64" (built for glibc 2.17 and newer) or "win64" (MinGW-w64, the Universal C
+        runtime); both by zig (:mod:`agvfmu.fmi.toolchain`).
+
+    Notes
+    -----
+    The guard knows only file *names* (pythonfmu's binary, ``libpython3.X.so.1.0``) and
+    ``sys.platlibdir`` (where CPython keeps the standard library under its prefix), never a
+    path of this machine; see ``guard.c`` for where it looks.
     """
-    flags = ["-Wextra", f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu.so"',
-             f'-DAGV_LIBPYTHON="{libpython_path()}"', f'-DAGV_PYTHON_HOME="{sys.base_prefix}"',
-             f'-DAGV_PLATLIBDIR="{sys.platlibdir}"']  # fmt: skip
-    return compile_c(_GUARD_SOURCE, out_dir / f"{model_identifier}.so", flags, "the FMUs' status guard")
+    suffix = _GUARDED[platform]
+    flags = [
+        "-Wextra",
+        f'-DAGV_INNER_LIBRARY="{model_identifier}_pythonfmu{suffix}"',
+        f'-DAGV_LIBPYTHON_NAME="{libpython_name()}"',
+        f'-DAGV_PLATLIBDIR="{sys.platlibdir}"',
+    ]
+    target = out_dir / PLATFORMS[platform].library_name(model_identifier)
+    return compile_for(
+        platform, [_GUARD_SOURCE], target, flags, "2.0", what="the FMUs' status guard", libraries=("dl",)
+    )
+
+
+def interface_guid(description: ET.Element) -> str:
+    """The GUID of an FMU: a UUID (version 5) of what makes its interface.
+
+    The model identifier, the CoSimulation capabilities, the variables (with their types,
+    units, bounds and start values) and the model structure, as written in the model
+    description; not the version, tool, date or documentation, so a rebuild or a new release
+    with the same interface keeps the GUID.
+    """
+    cosim = description.find("CoSimulation")
+    parts = [description.get("fmiVersion", ""), cosim.get("modelIdentifier", "") if cosim is not None else ""]
+    for tag in ("CoSimulation", "UnitDefinitions", "TypeDefinitions", "ModelVariables", "ModelStructure"):
+        element = description.find(tag)
+        if element is not None:
+            parts.append(ET.canonicalize(ET.tostring(element, encoding="unicode"), strip_text=True))
+    digest = hashlib.sha256("\n".join(parts).encode()).hexdigest()
+    return str(uuid.uuid5(uuid.NAMESPACE_URL, f"urn:agvfmu:{digest}"))
+
+
+def _final_description(raw: bytes, interface: FmuInterface) -> bytes:
+    """The FMU's model description: rewritten from the interface, with a GUID from it, undated."""
+    root = ET.fromstring(rewrite_model_description(raw, interface))
+    root.attrib.pop("generationDateAndTime", None)  # the build's time: not reproducible
+    root.set("guid", "{" + interface_guid(root) + "}")
+    return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
+
+
+def _carried_package(entries: dict[str, bytes]) -> dict[str, bytes]:
+    """The entries without pythonfmu's build tooling, and its __init__ without the builder."""
+    tooling = {f"resources/pythonfmu/{name}" for name in PYTHONFMU_BUILD_TOOLING}
+    kept = {name: data for name, data in entries.items() if name not in tooling}
+    if "resources/pythonfmu/__init__.py" in kept:
+        kept["resources/pythonfmu/__init__.py"] = _PYTHONFMU_INIT
+    return kept
 
 
 def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = None) -> Path:
@@ -263,7 +364,7 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
                 shutil.copy2(item, copy)
         docs = work / "documentation"
         docs.mkdir()
-        page = render_documentation(interface, overview, libpython=libpython_path())
+        page = render_documentation(interface, overview, libpython=libpython_name())
         (docs / "index.html").write_text(page, encoding="utf-8")
         raw = FmuBuilder.build_FMU(
             script,
@@ -273,22 +374,14 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
             canGetAndSetFMUstate=True,
             canSerializeFMUstate=True,
         )
-        linux_binary = f"binaries/linux64/{model_identifier}.so"
-        guard = compile_guard(model_identifier, work) if sys.platform.startswith("linux") else None
-        target = out_dir / f"{model_identifier}.fmu"
-        with (
-            zipfile.ZipFile(raw) as source_zip,
-            zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as target_zip,
-        ):
-            for entry in source_zip.infolist():
-                name, data = entry.filename, source_zip.read(entry.filename)
-                if name == "modelDescription.xml":
-                    data = rewrite_model_description(data, interface)
-                elif name == linux_binary and guard is not None:
-                    # pythonfmu's binary goes beside the guard, which becomes the FMU's binary
-                    target_zip.write(guard, linux_binary)
-                    name = f"binaries/linux64/{model_identifier}_pythonfmu.so"
-                target_zip.writestr(name, data)
+        entries = _carried_package(entries_of(Path(raw)))
+        entries["modelDescription.xml"] = _final_description(entries["modelDescription.xml"], interface)
+        for platform, suffix in _GUARDED.items():
+            binary = f"binaries/{platform}/{model_identifier}{suffix}"
+            if binary in entries:  # pythonfmu's binary goes beside the guard, which takes its place
+                entries[f"binaries/{platform}/{model_identifier}_pythonfmu{suffix}"] = entries[binary]
+                entries[binary] = compile_guard(model_identifier, work / platform, platform).read_bytes()
+        target = write_archive(out_dir / f"{model_identifier}.fmu", entries)
     return target
 
 

@@ -101,26 +101,44 @@ complete (wheel speeds, dead-time queue, noise generator, time).</li>
 an embedded CPython. It carries the parts of agvfmu it needs (<code>agvfmu.core</code>,
 <code>agvfmu.fmi.interface</code>, <code>agvfmu.fmi.slave</code>) and pythonfmu's Python part,
 and it needs only the Python standard library (no numpy, no agvfmu installed).</p>
-<p>The FMU's linux64 binary is agvfmu's status guard, which forwards every call to pythonfmu's
-binary beside it (<code>binaries/linux64/MODEL_pythonfmu.so</code>) and maps logged errors to
-fmi2Error. A host that is not itself Python must provide the interpreter:</p>
+<p>The FMU's linux64 and win64 binaries are agvfmu's status guard, which forwards every call to
+pythonfmu's binary beside it (<code>binaries/linux64/MODEL_pythonfmu.so</code>,
+<code>binaries/win64/MODEL_pythonfmu.dll</code>) and maps logged errors to fmi2Error. The FMU
+holds no path of the machine it was built on. A host that is not itself Python must provide
+the interpreter:</p>
 <ul>
 <li><code>PYTHONHOME=/path/to/python/prefix</code> of the CPython whose libpython is loaded
-(required, and checked: before Python starts the guard looks for
+(required on Linux, and checked: before Python starts the guard looks for
 <code>$PYTHONHOME/lib/python3.X/os.py</code>; without it, or with PYTHONHOME unset, in which case
 CPython would take the standard library of whatever <code>python3</code> is first on PATH,
 <code>fmi2Instantiate</code> returns NULL with a log line saying what to set);</li>
 <li>libpython in the process: the guard loads it itself, from <code>AGVFMU_LIBPYTHON</code> if
-set, else from the path it was built against ({libpython}); or preload it with
+set, else from <code>$PYTHONHOME/lib/{libpython}</code> if that file exists, else
+<code>{libpython}</code> by name through the dynamic loader (<code>LD_LIBRARY_PATH</code>, the
+system's library folders); or preload it with
 <code>LD_PRELOAD=/path/to/libpython3.X.so.1.0</code>;</li>
 <li><code>PYTHONPATH</code> is not needed: <code>resources/</code> is put on
 <code>sys.path</code> by the FMU itself.</li>
 </ul>
-<p>Built and tested with CPython {python} on linux64, in fmpy and in a C host (dlopen,
-fmi2Instantiate with callbacks, fmi2DoStep loop, fmi2Terminate, fmi2FreeInstance).
+<p>Linux: the guard is built for glibc 2.17 and newer, but pythonfmu's own binary behind it needs
+glibc 2.32 and libstdc++ from GCC 12 (GLIBCXX_3.4.30): on an older system the guard loads and
+<code>fmi2Instantiate</code> returns NULL with the loader's message naming the missing version
+(the native FMUs, AGVTrackerNative and its siblings, need only glibc 2.17).</p>
+<p>Windows (win64): pythonfmu's DLL imports <code>python3.dll</code> (CPython's stable ABI) and
+the Visual C++ runtime (<code>MSVCP140.dll</code>, <code>VCRUNTIME140.dll</code>,
+<code>VCRUNTIME140_1.dll</code>). The guard loads <code>python3.dll</code> from
+<code>AGVFMU_LIBPYTHON</code> (a path), else <code>%PYTHONHOME%&#92;python3.dll</code>, else through
+the DLL search path (PATH); PYTHONHOME may be left unset there, since CPython then takes the
+standard library beside <code>python3X.dll</code>, which the guard checks
+(<code>Lib&#92;os.py</code>) before Python starts. Without Python, <code>fmi2Instantiate</code> returns
+NULL with a log line saying what to set.</p>
+<p>Built with CPython {python}; tested on linux64 in fmpy and in a C host (dlopen,
+fmi2Instantiate with callbacks, fmi2DoStep loop, fmi2Terminate, fmi2FreeInstance). The win64
+guard is tested under Wine as far as Wine can go without a Windows CPython: it loads, exports
+every FMI 2.0 function, and without Python refuses to instantiate with its log line; the calls
+forwarded to pythonfmu's DLL are the same C as on linux64 but have not been run on Windows.
 After an fmi2Fatal (a Python exception in the slave, a bug) the guard refuses every later call
 with a log line, and <code>fmi2FreeInstance</code> frees only the guard.
-The win64 binary is pythonfmu's own, without the guard: there a Python failure is fmi2Fatal.
 An installed agvfmu of another version on the host's <code>sys.path</code> is imported in
 preference to the carried copy: keep them the same or leave agvfmu uninstalled there.</p>
 """

@@ -1,10 +1,10 @@
 /*
- * agvfmu status guard: the binary of each agvfmu FMU (linux64).
+ * agvfmu status guard: the binary of each agvfmu FMU (linux64 and win64).
  *
  * pythonfmu's binary can only report a Python failure as fmi2Fatal, and freeing an instance
  * after that corrupts the heap. The agvfmu slaves therefore never raise: they log what went
  * wrong (with status error or discard) and return. This guard sits between the importing tool
- * and pythonfmu's binary (shipped beside it, loaded here with dlopen), forwards every FMI 2.0
+ * and pythonfmu's binary (shipped beside it, loaded here with dlopen or LoadLibrary), forwards every FMI 2.0
  * co-simulation call, and
  *
  *   - returns fmi2Error for a call during which the slave logged an error, so an invalid
@@ -16,37 +16,113 @@
  *   - after an fmi2Fatal makes no further call into the slave (FMI 2.0 allows none): every
  *     later call returns fmi2Fatal with a log line, and fmi2FreeInstance frees only the
  *     guard's own memory;
- *   - loads libpython into the process when the tool has not (AGVFMU_LIBPYTHON, else the
- *     library the FMU was built against), and, when Python is not yet initialized in the
- *     process, lets pythonfmu initialize it only if PYTHONHOME holds the standard library
- *     (CPython aborts the whole process when it cannot find it); otherwise fmi2Instantiate
- *     returns NULL with a log line that says what to set.
+ *   - loads libpython into the process when the tool has not, and, when Python is not yet
+ *     initialized in the process, lets pythonfmu initialize it only if the standard library
+ *     is where CPython will look (CPython aborts the whole process when it cannot find it);
+ *     otherwise fmi2Instantiate returns NULL with a log line that says what to set.
  *
- * Compiled by agvfmu.fmi.build with -DAGV_INNER_LIBRARY="<model>_pythonfmu.so",
- * -DAGV_LIBPYTHON="<path of libpython at build time>", -DAGV_PYTHON_HOME="<prefix of that
- * Python>" and -DAGV_PLATLIBDIR="<its sys.platlibdir>".
+ * Where libpython comes from (the FMU holds no path of the machine it was built on):
+ *   Linux:   AGVFMU_LIBPYTHON, else $PYTHONHOME/<platlibdir>/AGV_LIBPYTHON_NAME, else
+ *            AGV_LIBPYTHON_NAME through the dynamic loader (LD_LIBRARY_PATH, ld.so.cache);
+ *            PYTHONHOME is required (see python_can_start).
+ *   Windows: AGVFMU_LIBPYTHON, else %PYTHONHOME%\python3.dll, else python3.dll through the
+ *            DLL search path (the tool's folder, PATH); pythonfmu's DLL imports python3.dll,
+ *            the stable-ABI library that forwards to python3X.dll. Without PYTHONHOME, CPython
+ *            takes its standard library from beside python3X.dll, which the guard checks.
+ *
+ * Compiled by agvfmu.fmi.build (agvfmu.fmi.toolchain, zig cc: glibc 2.17 for linux64, MinGW
+ * for win64) with -DAGV_INNER_LIBRARY="<model>_pythonfmu.so|.dll",
+ * -DAGV_LIBPYTHON_NAME="libpython3.X.so.1.0" and -DAGV_PLATLIBDIR="<sys.platlibdir>".
  */
+#ifdef _WIN32
+#include <windows.h>
+#else
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <unistd.h>
+#endif
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 
 #include "fmi2Functions.h"
 
 #ifndef AGV_INNER_LIBRARY
 #error "AGV_INNER_LIBRARY must name pythonfmu's binary"
 #endif
-#ifndef AGV_LIBPYTHON
-#define AGV_LIBPYTHON ""
-#endif
-#ifndef AGV_PYTHON_HOME
-#define AGV_PYTHON_HOME ""
+#ifndef AGV_LIBPYTHON_NAME
+#define AGV_LIBPYTHON_NAME "libpython3.so"
 #endif
 #ifndef AGV_PLATLIBDIR
 #define AGV_PLATLIBDIR "lib" /* sys.platlibdir: "lib64" on some distributions */
 #endif
+
+/* the dynamic loader, the same calls on Linux (dlfcn) and Windows (kernel32) */
+#ifdef _WIN32
+#define AGV_SEPARATOR '\\'
+#define AGV_LIBPYTHON_DEFAULT "python3.dll"
+#define AGV_PRELOAD_HINT "put python3.dll's folder on PATH"
+typedef HMODULE Library;
+static char loader_message[128];
+static Library library_open(const char *path, int global) {
+    /* the library's own folder is searched for what it imports (pythonfmu: MSVCP140.dll) */
+    Library library = LoadLibraryExA(path, NULL, LOAD_WITH_ALTERED_SEARCH_PATH);
+    (void)global; /* a DLL's exports are always found by name through its handle */
+    if (library == NULL)
+        snprintf(loader_message, sizeof loader_message, "LoadLibrary error %lu",
+                 (unsigned long)GetLastError());
+    return library;
+}
+static void *library_symbol(Library library, const char *name) {
+    FARPROC f = GetProcAddress(library, name);
+    void *p;
+    memcpy(&p, &f, sizeof p);
+    return p;
+}
+static const char *library_error(void) { return loader_message; }
+/* a symbol of the Python already in the process (python3.dll loaded by the tool or by us) */
+static void *python_symbol(const char *name) {
+    Library python = GetModuleHandleA("python3.dll");
+    return python != NULL ? library_symbol(python, name) : NULL;
+}
+/* the file the guard itself was loaded from */
+static int own_path(char *path, size_t size) {
+    HMODULE self = NULL;
+    DWORD n;
+    if (!GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS |
+                                GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                            (LPCSTR)(void *)&own_path, &self))
+        return 0;
+    n = GetModuleFileNameA(self, path, (DWORD)size);
+    return n > 0 && n < size;
+}
+#else
+#define AGV_SEPARATOR '/'
+#define AGV_LIBPYTHON_DEFAULT AGV_LIBPYTHON_NAME
+#define AGV_PRELOAD_HINT "LD_PRELOAD it"
+typedef void *Library;
+static Library library_open(const char *path, int global) {
+    return dlopen(path, RTLD_NOW | (global ? RTLD_GLOBAL : RTLD_LOCAL));
+}
+static void *library_symbol(Library library, const char *name) { return dlsym(library, name); }
+static const char *library_error(void) {
+    const char *message = dlerror();
+    return message != NULL ? message : "";
+}
+static void *python_symbol(const char *name) { return dlsym(RTLD_DEFAULT, name); }
+static int own_path(char *path, size_t size) {
+    Dl_info info;
+    if (dladdr((void *)&own_path, &info) == 0 || info.dli_fname == NULL) return 0;
+    return snprintf(path, size, "%s", info.dli_fname) < (int)size;
+}
+#endif
+
+static int readable(const char *path) {
+    FILE *file = fopen(path, "rb");
+    if (file == NULL) return 0;
+    fclose(file);
+    return 1;
+}
 
 /*
  * The calls forwarded as they are: X(name, parameters, arguments) defines fmi2<name> with
@@ -135,7 +211,7 @@ static struct {
     AGV_FORWARDED(AGV_FORWARDED_POINTER)
 #undef AGV_FORWARDED_POINTER
 #undef AGV_POINTER
-    void *handle;
+    Library handle;
 } inner;
 
 typedef struct {
@@ -148,32 +224,48 @@ typedef struct {
     int fatal;
 } Guard;
 
-/* unloading the guard unloads pythonfmu's binary too, as if the tool had loaded it alone */
+#ifndef _WIN32
+/* unloading the guard unloads pythonfmu's binary too, as if the tool had loaded it alone (on
+ * Windows FreeLibrary may not be called while a DLL is being unloaded: it stays loaded) */
 __attribute__((destructor)) static void unload_inner(void) {
     if (inner.handle != NULL) dlclose(inner.handle);
     inner.handle = NULL;
 }
+#endif
 
 /* libpython in the process (loaded here if the tool has not); 0 with the reason if not */
 static int load_libpython(char *why, size_t size) {
     const char *path = getenv("AGVFMU_LIBPYTHON");
+    const char *home = getenv("PYTHONHOME");
     const char *source = "AGVFMU_LIBPYTHON";
-    if (dlsym(RTLD_DEFAULT, "Py_IsInitialized") != NULL) return 1; /* the tool has it */
+    char beside_home[4096];
+    if (python_symbol("Py_IsInitialized") != NULL) return 1; /* the tool has it */
     if (path == NULL || path[0] == '\0') {
-        path = AGV_LIBPYTHON;
-        source = "the path the FMU was built against";
+        path = AGV_LIBPYTHON_DEFAULT;
+        source = "the dynamic loader's search path";
+        if (home != NULL && home[0] != '\0') {
+#ifdef _WIN32
+            snprintf(beside_home, sizeof beside_home, "%.*s\\python3.dll", (int)strcspn(home, ";"), home);
+#else
+            snprintf(beside_home, sizeof beside_home, "%.*s/" AGV_PLATLIBDIR "/" AGV_LIBPYTHON_NAME,
+                     (int)strcspn(home, ":"), home);
+#endif
+            if (readable(beside_home)) {
+                path = beside_home;
+                source = "PYTHONHOME";
+            }
+        }
     }
-    if (path[0] == '\0') {
-        snprintf(why, size, "agvfmu guard: libpython is not in the process and the FMU knows "
-                 "no path for it: set AGVFMU_LIBPYTHON=/path/to/libpython3.X.so.1.0 (or "
-                 "LD_PRELOAD it)");
-        return 0;
-    }
-    if (dlopen(path, RTLD_NOW | RTLD_GLOBAL) == NULL ||
-        dlsym(RTLD_DEFAULT, "Py_IsInitialized") == NULL) {
+    if (library_open(path, 1) == NULL || python_symbol("Py_IsInitialized") == NULL) {
         snprintf(why, size, "agvfmu guard: cannot load libpython %s (%s): %s; set "
-                 "AGVFMU_LIBPYTHON=/path/to/libpython3.X.so.1.0 (or LD_PRELOAD it)",
-                 path, source, dlerror());
+#ifdef _WIN32
+                 "AGVFMU_LIBPYTHON=C:\\path\\to\\python3.dll, or PYTHONHOME to the folder holding "
+                 "python3.dll"
+#else
+                 "AGVFMU_LIBPYTHON=/path/to/" AGV_LIBPYTHON_NAME ", or PYTHONHOME to the prefix "
+                 "holding " AGV_PLATLIBDIR "/" AGV_LIBPYTHON_NAME
+#endif
+                 " (or " AGV_PRELOAD_HINT ")", path, source, library_error());
         return 0;
     }
     return 1;
@@ -190,8 +282,8 @@ static int load_libpython(char *why, size_t size) {
  * module), so the guard does not guess: an unset PYTHONHOME is refused as well.
  */
 static int python_can_start(char *why, size_t size) {
-    int (*initialized)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    const char *(*version)(void) = (const char *(*)(void))dlsym(RTLD_DEFAULT, "Py_GetVersion");
+    int (*initialized)(void) = (int (*)(void))python_symbol("Py_IsInitialized");
+    const char *(*version)(void) = (const char *(*)(void))python_symbol("Py_GetVersion");
     const char *home = getenv("PYTHONHOME");
     char landmark[4096];
     int major = 0, minor = 0, n;
@@ -200,10 +292,36 @@ static int python_can_start(char *why, size_t size) {
         snprintf(why, size, "agvfmu guard: the libpython in the process does not say its version");
         return 0;
     }
+#ifdef _WIN32
+    if (home != NULL && home[0] != '\0') {
+        snprintf(landmark, sizeof landmark, "%.*s\\Lib\\os.py", (int)strcspn(home, ";"), home);
+        if (readable(landmark)) return 1;
+        n = snprintf(why, size, "agvfmu guard: PYTHONHOME=%s holds no %s", home, landmark);
+    } else { /* CPython's home is then the folder of python3X.dll */
+        char dll[64];
+        HMODULE python;
+        DWORD length = 0;
+        snprintf(dll, sizeof dll, "python%d%d.dll", major, minor);
+        python = GetModuleHandleA(dll);
+        if (python != NULL) length = GetModuleFileNameA(python, landmark, (DWORD)sizeof landmark - 16);
+        if (length > 0 && length < sizeof landmark - 16) {
+            char *slash = strrchr(landmark, '\\');
+            snprintf(slash != NULL ? slash + 1 : landmark, 16, "Lib\\os.py");
+            if (readable(landmark)) return 1;
+            n = snprintf(why, size, "agvfmu guard: PYTHONHOME is not set and there is no %s beside %s",
+                         landmark, dll);
+        } else {
+            n = snprintf(why, size, "agvfmu guard: PYTHONHOME is not set and %s is not loaded", dll);
+        }
+    }
+    if (n >= 0 && (size_t)n < size)
+        snprintf(why + n, size - (size_t)n, ", so Python %d.%d cannot start: set PYTHONHOME to "
+                 "the folder of that Python holding Lib\\os.py", major, minor);
+#else
     if (home != NULL && home[0] != '\0') {
         snprintf(landmark, sizeof landmark, "%.*s/" AGV_PLATLIBDIR "/python%d.%d/os.py",
                  (int)strcspn(home, ":"), home, major, minor);
-        if (access(landmark, R_OK) == 0) return 1;
+        if (readable(landmark)) return 1;
         n = snprintf(why, size, "agvfmu guard: PYTHONHOME=%s holds no %s", home, landmark);
     } else {
         n = snprintf(why, size, "agvfmu guard: PYTHONHOME is not set (CPython would take the "
@@ -212,31 +330,29 @@ static int python_can_start(char *why, size_t size) {
     if (n >= 0 && (size_t)n < size)
         snprintf(why + n, size - (size_t)n, ", so Python %d.%d cannot start: set PYTHONHOME to "
                  "the prefix of that Python, the folder holding " AGV_PLATLIBDIR
-                 "/python%d.%d/os.py (the FMU was built with PYTHONHOME=%s)", major, minor, major,
-                 minor, AGV_PYTHON_HOME[0] != '\0' ? AGV_PYTHON_HOME : "/path/to/python/prefix");
+                 "/python%d.%d/os.py", major, minor, major, minor);
+#endif
     return 0;
 }
 
 static int load_inner(char *why, size_t size) {
-    Dl_info info;
-    char path[4096];
+    char path[4096], self[4096];
     const char *slash;
     if (inner.handle != NULL) return 1;
-    if (dladdr((void *)&load_inner, &info) == 0 || info.dli_fname == NULL) {
+    if (!own_path(self, sizeof self)) {
         snprintf(why, size, "agvfmu guard: cannot find its own location");
         return 0;
     }
     if (!load_libpython(why, size) || !python_can_start(why, size)) return 0;
-    slash = strrchr(info.dli_fname, '/');
-    snprintf(path, sizeof path, "%.*s%s", slash ? (int)(slash - info.dli_fname + 1) : 0,
-             info.dli_fname, AGV_INNER_LIBRARY);
-    inner.handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    slash = strrchr(self, AGV_SEPARATOR);
+    snprintf(path, sizeof path, "%.*s%s", slash ? (int)(slash - self + 1) : 0, self, AGV_INNER_LIBRARY);
+    inner.handle = library_open(path, 0); /* its symbols stay its own */
     if (inner.handle == NULL) {
-        snprintf(why, size, "agvfmu guard: cannot load %s: %s", path, dlerror());
+        snprintf(why, size, "agvfmu guard: cannot load %s: %s", path, library_error());
         return 0;
     }
 #define AGV_RESOLVE(name)                                                                       \
-    inner.name = (fmi2##name##TYPE *)dlsym(inner.handle, "fmi2" #name);                        \
+    inner.name = (fmi2##name##TYPE *)library_symbol(inner.handle, "fmi2" #name);                \
     if (inner.name == NULL) {                                                                   \
         snprintf(why, size, "agvfmu guard: %s lacks fmi2" #name, path);                         \
         return 0;                                                                               \
@@ -247,6 +363,14 @@ static int load_inner(char *why, size_t size) {
 #undef AGV_FORWARDED_RESOLVE
 #undef AGV_RESOLVE
     return 1;
+}
+
+/* strdup, which C99 does not have */
+static char *copy_text(const char *text) {
+    size_t length = strlen(text) + 1;
+    char *copy = (char *)malloc(length);
+    if (copy != NULL) memcpy(copy, text, length);
+    return copy;
 }
 
 /* a message to the tool's logger, every '%' doubled: text whether the tool formats it or not */
@@ -327,7 +451,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     g = (Guard *)calloc(1, sizeof *g);
     if (g == NULL) return NULL;
-    g->name = strdup(instanceName != NULL ? instanceName : "");
+    g->name = copy_text(instanceName != NULL ? instanceName : "");
     if (g->name == NULL) {
         free(g);
         return NULL;
