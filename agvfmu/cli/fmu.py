@@ -145,7 +145,7 @@ def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
     if request.plot:
         from ..tools.plotting import plot_result
 
-        console.print(f"wrote {plot_result(result, request.out / f'{scenario.slug}.png', scenario.title)}")
+        console.print(f"wrote {plot_result(result, request.out / f'{scenario.slug}.png', scenario=scenario)}")
     return scenario, result
 
 

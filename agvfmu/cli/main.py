@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from .._version import __version__
-from . import fmu, mavlink, perf
+from . import fmu, mavlink, perf, plot
 
 __all__ = ["app", "main"]
 
@@ -46,6 +46,7 @@ app.command("bench")(perf.bench)
 app.command("tune")(perf.tune)
 app.command("gateway")(mavlink.gateway)
 app.command("simrover")(mavlink.simrover)
+app.command("plot")(plot.plot)
 
 
 def main() -> None:

@@ -1,0 +1,50 @@
+"""``agvfmu plot``: the figure of a run, redrawn from any CSV the tools wrote."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ..errors import AgvfmuError
+from .common import console, fail, output_file
+
+
+def plot(
+    csv_file: Path = typer.Argument(
+        ..., metavar="CSV", help="A CSV agvfmu wrote: simulate's SCENARIO.csv or a gateway --log file."
+    ),
+    scenario: str | None = typer.Option(
+        None,
+        "--scenario",
+        help="Scenario name in models/ or a .toml file: the gains, vehicle and wheel limit to show "
+        "[default: vehicle and limit read from the rows, no gains].",
+    ),
+    out: Path | None = typer.Option(
+        None, "--out", help="The PNG to write [default: the CSV's path with .png]."
+    ),
+) -> None:
+    """Redraw the figure of a run from its CSV (simulate CSV or gateway --log CSV).
+
+    A gateway log is drawn from its tracking rows, with its stops marked.
+    """
+    from ..sim.scenarios import load_scenario
+    from ..tools.plotting import csv_kind, plot_csv, read_run_csv
+
+    try:
+        csv_kind(csv_file)  # a file that is not one of ours is refused before anything is written
+        spec = None
+        if scenario is not None:
+            try:
+                spec = load_scenario(scenario)
+            except AgvfmuError as error:
+                raise AgvfmuError(f"--scenario {scenario}: {error}") from None
+        png = out if out is not None else csv_file.with_suffix(".png")
+        if png.resolve() == csv_file.resolve():
+            raise AgvfmuError(f"--out {png}: is the CSV itself")
+        output_file(png, "--out")
+        run = read_run_csv(csv_file)
+        written = plot_csv(run, png, scenario=spec)
+    except (AgvfmuError, OSError) as error:
+        raise fail(str(error)) from None
+    console.print(f"wrote {written}")
