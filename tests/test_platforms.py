@@ -481,7 +481,17 @@ def _facts(path: Path) -> BinaryFacts:
     return _read_elf(path, data)
 
 
-_KINDS = {"linux": "ELF", "windows": "PE", "darwin": "Mach-O"}
+_EXPECTED = {
+    "linux64": ("ELF", "x86_64", ".so"),
+    "win64": ("PE", "x86_64", ".dll"),
+    "darwin64": ("Mach-O", "x86_64", ".dylib"),
+    "x86_64-linux": ("ELF", "x86_64", ".so"),
+    "aarch64-linux": ("ELF", "aarch64", ".so"),
+    "x86_64-windows": ("PE", "x86_64", ".dll"),
+    "x86_64-darwin": ("Mach-O", "x86_64", ".dylib"),
+    "aarch64-darwin": ("Mach-O", "aarch64", ".dylib"),
+}
+"""What each FMI platform's binary must be (the FMI standard's platform names)."""
 _ALLOWED_LIBRARIES = {
     "linux": {"libc.so.6", "libm.so.6"},
     "darwin": {"/usr/lib/libSystem.B.dylib"},
@@ -506,14 +516,15 @@ _ALLOWED_LIBRARIES = {
 }
 
 
-@pytest.mark.parametrize("platform", list(PLATFORMS))
+@pytest.mark.parametrize("platform", list(_EXPECTED))
 def test_every_platform_binary_is_a_shared_library_exporting_every_fmi_call(platform, binaries):
     """Read from the file: format, architecture, the FMI functions exported, what it links."""
     system = PLATFORMS[platform]
     path = binaries[system.fmi_version][platform]
-    assert path.name == f"{IDENTIFIER}{system.suffix}"
+    kind, machine, suffix = _EXPECTED[platform]  # written out here, not taken from the toolchain
+    assert path.name == f"{IDENTIFIER}{suffix}"
     facts = _facts(path)
-    assert (facts.kind, facts.machine, facts.shared) == (_KINDS[system.os], system.arch, True)
+    assert (facts.kind, facts.machine, facts.shared) == (kind, machine, True)
     calls = FMI2_CALLS if system.fmi_version == "2.0" else _fmi3_calls()
     assert len(calls) > 30 and not set(calls) - facts.exports, sorted(set(calls) - facts.exports)
     assert set(facts.libraries) <= _ALLOWED_LIBRARIES[system.os], facts.libraries
