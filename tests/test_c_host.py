@@ -159,5 +159,5 @@ def test_c_host_in_a_wrong_environment_fails_cleanly_saying_what_to_set(host, fm
     assert reason.startswith("[reference] status 4 logStatusFatal: agvfmu guard: "), reason
     for text in said:
         assert text in reason
-    if "PYTHONHOME" in case:  # the line names the folder the FMU was built with
-        assert f"holding {_STDLIB} (the FMU was built with PYTHONHOME={sys.base_prefix})" in reason
+    if "PYTHONHOME" in case:  # says what PYTHONHOME must hold, and names no path of the build machine
+        assert reason.endswith(f"the folder holding {_STDLIB}") and sys.base_prefix not in reason

@@ -48,7 +48,7 @@ def _build_all(folder: Path, native: bool = False, advance: Callable[[float], No
     from ..fmi.build import FMU_SCRIPTS, build_fmu
     from ..sim.ssp import SYSTEM_NAME, pack_ssp
 
-    parts = len(FMU_SCRIPTS) + 1 + (3 if native else 0)
+    parts = len(FMU_SCRIPTS) + 1 + (2 if native else 0)
     for done, name in enumerate(FMU_SCRIPTS, start=1):
         console.print(f"built {name}: {build_fmu(name, folder)}")
         if advance is not None:
@@ -57,30 +57,40 @@ def _build_all(folder: Path, native: bool = False, advance: Callable[[float], No
     if native:
         from ..fmi.native.build import build_native
 
-        for version, path in build_native(folder).items():
-            console.print(f"built AGVTrackerNative (FMI {version}): {path}")
-        ssp = pack_ssp(
-            folder, folder / f"{SYSTEM_NAME}Native.ssp", tracker=path.parent / "AGVTrackerNative.fmu"
-        )
-        console.print(f"built {SYSTEM_NAME}Native: {ssp}")
+        for (model, version), path in build_native(folder).items():
+            console.print(f"built {model} (FMI {version}): {path}")
+        if advance is not None:
+            advance((parts - 1) / parts)
+        ssp = pack_ssp(folder, folder / f"{SYSTEM_NAME}Native.ssp", replace=_native_fmus(folder))
+        console.print(f"built {SYSTEM_NAME}Native (all three native, FMI 2.0): {ssp}")
     if advance is not None:
         advance(1.0)
 
 
-def _ensure_fmus(fmu_dir: Path | None) -> Path:
+def _native_fmus(folder: Path, version: str = "2.0") -> dict[str, Path]:
+    """The native FMUs in ``folder`` by the model identifier whose place they take."""
+    from ..fmi.native.build import NATIVE_MODELS, fmu_file
+
+    return {model: folder / fmu_file(native, version) for model, native in NATIVE_MODELS.items()}
+
+
+def _ensure_fmus(fmu_dir: Path | None, native: bool = False) -> dict[str, Path]:
+    """The loop's FMUs by model identifier (built into build/ when missing and no --fmu-dir given)."""
     from ..sim.cosim import FMU_NAMES
 
     folder = fmu_dir or default_build_dir()
-    missing = [n for n in FMU_NAMES if not (folder / f"{n}.fmu").is_file()]
+
+    def wanted() -> dict[str, Path]:
+        return _native_fmus(folder) if native else {name: folder / f"{name}.fmu" for name in FMU_NAMES}
+
+    missing = [path.name for path in wanted().values() if not path.is_file()]
     if missing and fmu_dir is None:
         console.print(f"building the FMUs into {folder} (missing: {', '.join(missing)})")
         output_dir(folder, "the build folder")
-        _build_all(folder)
+        _build_all(folder, native)
     elif missing:
-        raise AgvfmuError(f"--fmu-dir {folder} lacks {', '.join(m + '.fmu' for m in missing)}")
-    for name in FMU_NAMES:
-        fmu_file(folder / f"{name}.fmu", "--fmu-dir")
-    return folder
+        raise AgvfmuError(f"--fmu-dir {folder} lacks {', '.join(missing)}")
+    return {model: fmu_file(path, "--fmu-dir") for model, path in wanted().items()}
 
 
 @dataclass(frozen=True)
@@ -97,6 +107,7 @@ class RunRequest:
     ssp: Path | None = None
     tracker: Path | None = None
     force: bool = False
+    native: bool = False
 
 
 def _positive(value: float | None, flag: str) -> None:
@@ -127,8 +138,7 @@ def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
                 "pass --force to run it anyway (the CSV will be large)"
             )
         if request.ssp is None and not request.in_process:
-            folder = _ensure_fmus(request.fmu_dir)
-            fmus = {name: folder / f"{name}.fmu" for name in FMU_NAMES}
+            fmus = _ensure_fmus(request.fmu_dir, request.native)
         if request.tracker is not None:
             fmus["AGVTracker"] = request.tracker
         csv_path = request.out / f"{scenario.slug}.csv"
@@ -168,12 +178,15 @@ def simulate(
     ),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Write the PNG figure."),
     force: bool = typer.Option(False, "--force", help=f"Run even more than {MAX_STEPS:,} steps."),
+    native: bool = typer.Option(
+        False, "--native", help="Run the all-native loop (AGV*Native.fmu, C, no Python in the FMUs)."
+    ),
 ) -> None:
     """Co-simulate one scenario through the FMUs; write its CSV and figure.
 
     Exits with status 1 when the run diverges (after writing what it ran).
     """
-    request = RunRequest(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker, force)
+    request = RunRequest(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker, force, native)
     try:
         output_dir(out, "--out")
         spec, result = _run_scenario(request)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import zipfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree as ET
@@ -186,10 +187,17 @@ def write_ssp_sources(folder: Path | None = None) -> Path:
     return target
 
 
-def pack_ssp(fmu_dir: Path, out: Path, sources: Path | None = None, tracker: Path | None = None) -> Path:
+def pack_ssp(
+    fmu_dir: Path,
+    out: Path,
+    sources: Path | None = None,
+    tracker: Path | None = None,
+    replace: Mapping[str, Path] | None = None,
+) -> Path:
     """Zip the package text of ``sources`` (default models/AGVClosedLoop) with the built FMUs.
 
-    ``tracker`` puts another tracker FMU (the native one) in the tracker component's place.
+    ``tracker`` puts another tracker FMU (the native one) in the tracker component's place;
+    ``replace`` does so for any component, by model identifier (``{"AGVPlant": path}``).
     """
     folder = sources or source_dir()
     if not (folder / "SystemStructure.ssd").is_file():
@@ -197,6 +205,7 @@ def pack_ssp(fmu_dir: Path, out: Path, sources: Path | None = None, tracker: Pat
     fmus = {model: fmu_dir / f"{model}.fmu" for model in COMPONENTS.values()}
     if tracker is not None:
         fmus["AGVTracker"] = tracker
+    fmus.update({model: Path(path) for model, path in (replace or {}).items()})
     out.parent.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as package:
         for path in sorted(folder.rglob("*")):

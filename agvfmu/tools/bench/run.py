@@ -222,7 +222,7 @@ def run_benchmarks(
             from .native import tracker_step_costs
 
             say("native and pythonfmu trackers, per step, in a C host and in fmpy")
-            native = build_native(Path(tmp) / "native")["2.0"]
+            native = build_native(Path(tmp) / "native")[("AGVTrackerNative", "2.0")]
             figures.update(tracker_step_costs(tracker, native, quick=quick))
         if "gateway" in chosen:
             figures.update(_gateway(tracker, sizes, say))
