@@ -11,8 +11,8 @@ from .common import console, fail, output_file
 
 
 def plot(
-    csv_file: Path = typer.Argument(
-        ..., metavar="CSV", help="A CSV agvfmu wrote: simulate's SCENARIO.csv or a gateway --log file."
+    csv: Path = typer.Argument(
+        ..., help="A CSV agvfmu wrote: simulate's SCENARIO.csv or a gateway --log file."
     ),
     scenario: str | None = typer.Option(
         None,
@@ -32,18 +32,18 @@ def plot(
     from ..tools.plotting import csv_kind, plot_csv, read_run_csv
 
     try:
-        csv_kind(csv_file)  # a file that is not one of ours is refused before anything is written
+        csv_kind(csv)  # a file that is not one of ours is refused before anything is written
         spec = None
         if scenario is not None:
             try:
                 spec = load_scenario(scenario)
             except AgvfmuError as error:
                 raise AgvfmuError(f"--scenario {scenario}: {error}") from None
-        png = out if out is not None else csv_file.with_suffix(".png")
-        if png.resolve() == csv_file.resolve():
+        png = out if out is not None else csv.with_suffix(".png")
+        if png.resolve() == csv.resolve():
             raise AgvfmuError(f"--out {png}: is the CSV itself")
         output_file(png, "--out")
-        run = read_run_csv(csv_file)
+        run = read_run_csv(csv)
         written = plot_csv(run, png, scenario=spec)
     except (AgvfmuError, OSError) as error:
         raise fail(str(error)) from None
