@@ -8,6 +8,7 @@ The outputs are states: they do not depend directly on the inputs.
 Its variables are declared in :data:`agvfmu.fmi.interface.PLANT`.
 """
 
+import math
 from dataclasses import fields
 
 from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle
@@ -55,7 +56,16 @@ class AGVPlant(AgvSlave):
         bad = self.first_non_finite(WHEEL_SIGNALS)
         if bad is not None:
             return f"input {bad} is not finite: the step was not taken"
-        self._model().step(current_time, step_size, *(self.value(k) for k in WHEEL_SIGNALS))
+        plant = self._model()
+        before = plant.get_state()
+        try:
+            plant.step(current_time, step_size, *(self.value(k) for k in WHEEL_SIGNALS))
+            finite = math.isfinite(sum(plant.measured_pose) + sum(plant.velocity))
+        except (ValueError, OverflowError):  # sin/cos of an infinite heading on the way
+            finite = False
+        if not finite:
+            plant.set_state(before)  # a non-finite output is never OK: undo the step
+            return "the pose or velocity would not be finite (wheel speeds too large): the step was not taken"
         return None
 
     def internal_state(self):

@@ -6,6 +6,7 @@ communication point are set, the outputs read at that same point are the command
 Its variables are declared in :data:`agvfmu.fmi.interface.TRACKER`.
 """
 
+import math
 from dataclasses import fields
 from operator import itemgetter
 
@@ -25,7 +26,8 @@ class AGVTracker(AgvSlave):
     """Backstepping trajectory tracker for a differential-drive AGV (agvfmu).
 
     A non-finite input gives zero wheel speeds (and zero commands and errors) for as long as
-    it lasts; the step is reported with fmi2Discard and a log line naming the input.
+    it lasts; the step is reported with fmi2Discard and a log line naming the input. So does a
+    law whose output overflows on finite inputs: a non-finite output is never reported OK.
     """
 
     interface = TRACKER
@@ -35,6 +37,7 @@ class AGVTracker(AgvSlave):
         self._output = None
         self._config = None
         self._bad_input = None
+        self._bad_output = None
         super().__init__(**kwargs)
 
     def output_getter(self, name):
@@ -43,6 +46,7 @@ class AGVTracker(AgvSlave):
 
     def on_values_set(self, names):
         self._output = None
+        self._bad_output = None
         if not CONFIGURATION.isdisjoint(names):
             self._config = None
 
@@ -62,7 +66,13 @@ class AGVTracker(AgvSlave):
             else:
                 x_r, y_r, th_r, v_r, w_r, dv_r, dw_r, x, y, th = READ_INPUTS(self._values)
                 reference = ReferenceSample(x_r, y_r, th_r, v_r, w_r, dv_r, dw_r)
-                self._output = track(reference, x, y, th, gains, vehicle)
+                output = track(reference, x, y, th, gains, vehicle)
+                if not math.isfinite(sum(output[:-1])):  # the law overflowed on finite inputs
+                    values = output._asdict()
+                    del values["saturated"]
+                    self._bad_output = ", ".join(f"{n} = {v!r}" for n, v in values.items())
+                    output = STOPPED
+                self._output = output
         return self._output
 
     def configure(self):
@@ -74,6 +84,8 @@ class AGVTracker(AgvSlave):
         self._evaluate()
         if self._bad_input is not None:
             return f"input {self._bad_input} is not finite: zero wheel speeds were commanded"
+        if self._bad_output is not None:
+            return f"the law's output is not finite ({self._bad_output}): zero wheel speeds were commanded"
         return None
 
     def restore_internal_state(self, state):

@@ -442,3 +442,32 @@ def test_fmu_instance_remembers_fmi2_fatal_and_makes_no_further_call(faulty_fmu,
     for messages in report["messages"]:
         # the fault, and no line of the guard: no call (terminate, free included) reached it
         assert len(messages) == 1 and "[fatal]" in messages[0] and FAULT in messages[0], messages
+
+
+def test_a_non_finite_output_is_never_reported_ok(fmu_dir):
+    """The law overflowing on finite inputs, and a plant driven to an infinite pose: Discard, never OK."""
+    from fmpy.fmi1 import FMICallException
+
+    from agvfmu.fmi.interface import POSE_SIGNALS, TRACKER
+
+    with FMUInstance(fmu_dir / "AGVTracker.fmu") as tracker:
+        tracker.setup({})
+        huge = dict.fromkeys(TRACKER.inputs, 0.0) | {"y_ref": 1e200, "v_ref": 1e200}
+        tracker.fmu.setReal(tracker.refs(TRACKER.inputs), [huge[n] for n in TRACKER.inputs])
+        outputs = tracker.fmu.getReal(tracker.refs(("omega_left", "omega_right", "v_cmd", "omega_cmd")))
+        assert outputs == [0.0, 0.0, 0.0, 0.0]  # stopped, not nan
+        with pytest.raises(FMICallException) as refused:
+            tracker.fmu.doStep(0.0, 0.01)
+        assert refused.value.status == 2  # fmi2Discard
+        assert any("output is not finite" in m for m in tracker.messages)
+    with FMUInstance(fmu_dir / "AGVPlant.fmu") as plant:
+        plant.setup({})
+        pose = plant.refs(POSE_SIGNALS)
+        plant.fmu.setReal(plant.refs(("omega_left", "omega_right")), [1e308, -1e308])
+        with pytest.raises(FMICallException) as refused:
+            plant.fmu.doStep(0.0, 0.01)
+        assert refused.value.status == 2
+        assert plant.fmu.getReal(pose) == [0.0, 0.0, 0.0]  # the step was undone
+        plant.fmu.setReal(plant.refs(("omega_left", "omega_right")), [1.0, 1.0])
+        plant.fmu.doStep(0.0, 0.01)  # and the plant goes on from where it was
+        assert plant.fmu.getReal(pose)[0] == pytest.approx(0.001)
