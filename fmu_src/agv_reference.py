@@ -14,6 +14,8 @@ Route selection, by the String parameter ``route``:
   speed ``v_ref0`` with half-cosine start and stop ramps of ``ramp_time`` seconds.
 """
 
+import math
+
 from agvfmu.core import make_reference
 from agvfmu.fmi.interface import REFERENCE
 from agvfmu.fmi.slave import AgvSlave
@@ -58,7 +60,12 @@ class AGVReference(AgvSlave):
         self._model()
 
     def advance(self, current_time, step_size):
-        self._sample = None  # the time moves on to current_time + step_size
+        upcoming = self._model().sample(current_time + step_size)
+        if not math.isfinite(sum(upcoming)):  # a non-finite output is never OK
+            return (
+                f"the reference at t = {current_time + step_size!r} s is not finite: the step was not taken"
+            )
+        self._sample = upcoming  # the time moves on to current_time + step_size
         return None
 
     def restore_internal_state(self, state):

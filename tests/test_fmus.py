@@ -471,3 +471,19 @@ def test_a_non_finite_output_is_never_reported_ok(fmu_dir):
         plant.fmu.setReal(plant.refs(("omega_left", "omega_right")), [1.0, 1.0])
         plant.fmu.doStep(0.0, 0.01)  # and the plant goes on from where it was
         assert plant.fmu.getReal(pose)[0] == pytest.approx(0.001)
+
+
+def test_a_reference_that_overflows_is_discarded_not_ok(fmu_dir):
+    import math
+
+    from fmpy.fmi1 import FMICallException
+
+    from agvfmu.fmi.interface import REFERENCE_SIGNALS
+
+    with FMUInstance(fmu_dir / "AGVReference.fmu") as reference:
+        reference.setup({"v_ref0": 1e308})
+        assert reference.fmu.getReal(reference.refs(("x_ref",))) == [0.0]
+        with pytest.raises(FMICallException) as refused:
+            reference.fmu.doStep(0.0, 10.0)  # x_ref = 1e308 * 10 overflows
+        assert refused.value.status == 2
+        assert all(math.isfinite(v) for v in reference.fmu.getReal(reference.refs(REFERENCE_SIGNALS)))
