@@ -151,7 +151,17 @@ def test_importing_a_module_changes_no_process_wide_state(module, check):
 
 
 def test_python_dash_m_agvfmu_cli_knows_every_command():
-    for command in ("build", "simulate", "paper", "scenarios", "bench", "tune", "gateway", "simrover"):
+    for command in (
+        "build",
+        "simulate",
+        "paper",
+        "scenarios",
+        "plot",
+        "bench",
+        "tune",
+        "gateway",
+        "simrover",
+    ):
         done = subprocess.run(
             [sys.executable, "-m", "agvfmu.cli", command, "--help"],
             capture_output=True,

@@ -33,6 +33,11 @@ def workdir(tmp_path, fmu_dir):
     (tmp_path / "escape.toml").write_text('name = "../../escape"\n[experiment]\nstop_time = 0.5\n')
     (tmp_path / "absolute.toml").write_text('name = "/tmp/agvfmu-absolute"\n[experiment]\nstop_time = 0.5\n')
     (tmp_path / "bracket[-].toml").write_text('name = "br"\n[tracker]\nk1 = -1.0\n')
+    (tmp_path / "foreign.csv").write_text("a,b,c\n1,2,3\n")
+    from agvfmu.sim.scenarios import load_scenario
+    from agvfmu.sim.simulation import simulate
+
+    simulate(load_scenario("paper-circle"), stop_time=0.5).to_csv(tmp_path / "run.csv")
     return tmp_path
 
 
@@ -84,6 +89,10 @@ CASES = [
     ("simrover-garbage", ["simrover", "--connect", "garbage"], {}, r"cannot open MAVLink connection 'garbage'"),
     ("simrover-bad-port", ["simrover", "--connect", "tcpin:127.0.0.1:99999"], {},
      r"cannot open MAVLink connection 'tcpin:127\.0\.0\.1:99999'"),
+    ("plot-not-a-csv", ["plot", "notazip.fmu"], {}, r"notazip\.fmu"),
+    ("plot-missing", ["plot", "nothere.csv"], {}, r"nothere\.csv"),
+    ("plot-foreign-csv", ["plot", "foreign.csv"], {}, r"foreign\.csv"),
+    ("plot-bad-scenario", ["plot", "run.csv", "--scenario", "nope"], {}, r"--scenario nope"),
     ("unknown-ssp-set", ["simulate", "nope", "--ssp", "build/AGVClosedLoop.ssp", "--out", "o"], {},
      r"has no parameter set 'nope'"),
 ]  # fmt: skip
