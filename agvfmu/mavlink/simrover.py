@@ -31,6 +31,8 @@ from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
 from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
 from .link import Link, mavlink
 
+_VEHICLE = Vehicle()  # the geometry every part of agvfmu defaults to
+
 __all__ = ["SimRoverOptions", "SimRover", "SetpointRecord", "MotionRecord"]
 
 log = logging.getLogger(__name__)
@@ -92,8 +94,8 @@ class SimRoverOptions:
     north: float = 0.0
     east: float = 0.0
     yaw: float = 0.0
-    wheel_radius: float = 0.1
-    track_width: float = 0.5
+    wheel_radius: float = _VEHICLE.wheel_radius
+    track_width: float = _VEHICLE.track_width
     system_id: int = 1
     component_id: int = 1
 
