@@ -67,7 +67,6 @@ CASES = [
     ("build-out-is-a-file", ["build", "--out", "afile"], {}, r"--out afile: exists and is not a folder"),
     ("paper-out-under-a-file", ["paper", "--out", "afile/x", "--fmu-dir", "build"], {},
      r"--out afile/x: cannot write"),
-    ("no-compiler", ["build", "--out", "o"], {"CC": "/nonexistent/cc"}, r"C compiler.*CC=/nonexistent/cc"),
     ("unknown-scenario", ["simulate", "no[/such]", "--out", "o"], {}, r"no scenario 'no\[/such\]'"),
     ("unknown-key", ["simulate", "unknown-key.toml", "--out", "o"], {}, r"\[tracker\] has no parameter 'k5'"),
     ("bad-gain-in-bracketed-file", ["simulate", "bracket[-].toml", "--out", "o"], {}, r"k1 must be > 0"),

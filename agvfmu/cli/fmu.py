@@ -116,7 +116,7 @@ def _positive(value: float | None, flag: str) -> None:
 
 
 def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
-    from ..sim.cosim import FMU_NAMES, cosimulate
+    from ..sim.cosim import cosimulate
     from ..sim.scenarios import load_scenario
     from ..sim.simulation import Recorder, simulate, step_count
     from ..sim.ssp import read_ssp_scenario
