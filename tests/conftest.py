@@ -19,6 +19,16 @@ def native_dir(tmp_path_factory) -> Path:
     from agvfmu.fmi.native.build import build_native
 
     folder = tmp_path_factory.mktemp("native")
+    build_native(folder, platforms="host")  # this machine's binaries only: every platform is slow
+    return folder
+
+
+@pytest.fixture(scope="session")
+def native_all_dir(tmp_path_factory) -> Path:
+    """The six native FMUs as ``agvfmu build --native`` writes them: binaries for every platform."""
+    from agvfmu.fmi.native.build import build_native
+
+    folder = tmp_path_factory.mktemp("native_all")
     build_native(folder)
     return folder
 

@@ -79,7 +79,7 @@ def test_all_six_validate_and_have_their_twins_variables(fmu_dir, native_dir):
 
 def test_archives_are_reproducible_readable_by_all_and_carry_their_build(native_dir, tmp_path):
     for (native, version), name in NATIVE_FMUS.items():
-        again = build_native_fmu(native, version, tmp_path)
+        again = build_native_fmu(native, version, tmp_path, platforms="host")
         assert again.read_bytes() == (native_dir / name).read_bytes(), name
         with zipfile.ZipFile(again) as z:
             infos = z.infolist()
@@ -356,19 +356,30 @@ def test_the_fmu_state_of_the_all_native_loop_is_complete(native_dir, version, s
 @pytest.mark.skipif(shutil.which("cmake") is None, reason="fmpy's build_platform_binary needs cmake")
 @pytest.mark.parametrize("version", VERSIONS)
 def test_each_fmu_rebuilt_from_its_own_sources_by_fmpy_runs_the_loop(native_dir, tmp_path, version):
+    """fmpy's compile step (CMake and the system's C compiler) on each FMU's sources/, with what
+    the FMU's documentation says a tool must pass; the rebuilt binaries link libm themselves
+    (they run the loop in a C host that has no libm, with an empty environment) and in fmpy."""
     from fmpy.build import build_platform_binary
 
-    fmus = {}
+    from agvfmu.fmi.toolchain import HOST_PLATFORM
+    from agvfmu.sim.simulation import COLUMNS
+    from agvfmu.tools.bench.native import LOOP_RECORDED, compile_loop_host, loop_host_config, run_loop_host
+
+    options = {"CMAKE_C_STANDARD_LIBRARIES": "-lm"}
+    fmus, binaries = {}, {}
     for model, path in _native(native_dir, version).items():
         unzipped = Path(extract(str(path), unzipdir=str(tmp_path / path.stem)))
-        binaries = unzipped / "binaries"
-        shutil.rmtree(binaries)
+        documentation = (unzipped / "documentation" / "index.html").read_text()
+        assert f"cmake_options={options}" in documentation and "<code>-lm</code>" in documentation
+        shutil.rmtree(unzipped / "binaries")
         build = tmp_path / f"build-{path.stem}"
         build.mkdir()
-        # fmpy's CMake build links neither FMI 2.0's sources nor, ignoring buildDescription's
-        # <Library name="m"/>, FMI 3.0's with libm: in Python libm is loaded already
-        build_platform_binary(unzipped, build_dir=build)
-        assert len(list(binaries.glob("*/*.so"))) == 1
+        build_platform_binary(unzipped, build_dir=build, cmake_options=dict(options))  # fmpy adds to it
+        (binary,) = (unzipped / "binaries").glob("*/*.so")
+        assert binary.parent.name == HOST_PLATFORM[version]
+        needed = subprocess.run(["readelf", "-d", str(binary)], capture_output=True, text=True).stdout
+        assert "[libm.so.6]" in needed, model
+        binaries[model] = binary
         rebuilt = tmp_path / path.name
         shutil.make_archive(str(rebuilt.with_suffix("")), "zip", unzipped)
         rebuilt.with_suffix(".zip").rename(rebuilt)
@@ -376,6 +387,19 @@ def test_each_fmu_rebuilt_from_its_own_sources_by_fmpy_runs_the_loop(native_dir,
     scenario = _dynamic_plant()
     expected = cosimulate(scenario, fmus=_native(native_dir, version), stop_time=3.0)
     np.testing.assert_array_equal(cosimulate(scenario, fmus=fmus, stop_time=3.0).data, expected.data)
+    host = compile_loop_host(HOST_PLATFORM[version], tmp_path / "loop_host")
+    needed = subprocess.run(["readelf", "-d", str(host)], capture_output=True, text=True).stdout
+    assert "libm.so" not in needed  # so a rebuilt binary without libm could not load here
+    steps = len(expected.data) - 1
+    resources = "file:///nonexistent" if version == "2.0" else str(tmp_path)
+    config = tmp_path / "loop.cfg"
+    config.write_text(
+        loop_host_config(fmus, binaries, scenario.fmu_parameters(), scenario.step, steps, resources=resources)
+    )
+    run = run_loop_host(host, config, tmp_path / "loop.csv", env={})
+    columns = [COLUMNS.index(name) for name in LOOP_RECORDED[:-1]]
+    np.testing.assert_allclose(run.data[:, :-1], expected.data[:, columns], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(run.data[:, -1].astype(bool), expected.saturated)
 
 
 # -- the kernels are the core's code ------------------------------------------------------------

@@ -1,12 +1,14 @@
 """Every FMI platform from one Linux build (agvfmu.fmi.toolchain, zig's C compiler), tested.
 
-The native tracker's C, taken from the ``sources/`` of a built AGVTrackerNative.fmu, is
-compiled for the three FMI 2.0 and five FMI 3.0 platforms. The Linux and Windows binaries are
-*run*: by one C host (tests/c_host/platform_host.c) compiled for the same platform, natively
-on x86_64, under qemu-user for aarch64 and under Wine for Windows, each replaying the paper
-circle's recorded inputs and matching the Python law to 1e-9 and the x86_64 Linux run
-exactly. The macOS binaries cannot be run here: their Mach-O header, architecture, exported
-FMI functions, install name and linked libraries are checked by reading the files.
+Each native FMU as ``agvfmu build --native`` writes it carries a binary for each of the three
+FMI 2.0 or five FMI 3.0 platforms, and rebuilding it from its own ``sources/`` as its recipe
+says gives the same bytes on every platform. The Linux and Windows binaries the FMUs carry are
+*run*: by one C host (agvfmu/tools/bench/loop_host.c) compiled for the same platform, natively
+on x86_64 (with an empty environment), under qemu-user for aarch64 and under Wine for Windows:
+the tracker replaying the paper circle's recorded inputs (the Python law to 1e-9, the x86_64
+Linux run exactly) and the all-native closed loop (``simulate`` to 1e-9). The macOS binaries
+cannot be run here: their Mach-O header, architecture, exported FMI functions, install name
+and linked libraries are checked by reading the files.
 """
 
 from __future__ import annotations
@@ -27,12 +29,13 @@ import pytest
 from fmpy import read_model_description
 
 from agvfmu.errors import BuildError
-from agvfmu.fmi.interface import POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER
+from agvfmu.fmi.interface import POSE_SIGNALS, TRACKER
 from agvfmu.fmi.toolchain import FMI_PLATFORMS, PLATFORMS, build_all_platforms, compile_for, zig_available
 from agvfmu.sim.scenarios import load_scenario
 from agvfmu.sim.simulation import COLUMNS, simulate
+from agvfmu.tools.bench.native import LOOP_HOST_SOURCE, LOOP_RECORDED, loop_host_config, run_loop_host
 
-HOST_SOURCE = Path(__file__).parent / "c_host" / "platform_host.c"
+HOST_SOURCE = LOOP_HOST_SOURCE  # the portable C host the bench's all-native loop runs in too
 AARCH64_SYSROOT = Path("/usr/aarch64-linux-gnu")  # Debian's libc6-arm64-cross
 TRACKER_OUTPUTS = ("x_e", "y_e", "theta_e", "v_cmd", "omega_cmd", "omega_left", "omega_right")
 IDENTIFIER = "AGVTrackerNative"
@@ -93,7 +96,7 @@ def _qemu_runner() -> Runner:
 def runners(tmp_path_factory):
     """Platform -> a callable giving its Runner (skipping, saying why, when the tool is missing)."""
     wine_prefix = tmp_path_factory.mktemp("wineprefix")
-    native = Runner((), dict(os.environ), False)
+    native = Runner((), {}, False)  # no PATH, no PYTHONHOME, no LD_LIBRARY_PATH: nothing
     made: dict[str, Runner] = {}
 
     def runner(platform: str) -> Runner:
@@ -115,13 +118,23 @@ def runners(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def native_fmus(tmp_path_factory):
-    """The native FMUs as agvfmu builds them (whatever of them exist), in one folder."""
-    from agvfmu.fmi.native.build import build_native
+def native_fmus(native_all_dir):
+    """The six native FMUs as ``agvfmu build --native`` writes them (every platform)."""
+    return native_all_dir
 
-    folder = tmp_path_factory.mktemp("native_fmus")
-    build_native(folder)
-    return folder
+
+def _shipped(fmu: Path, into: Path) -> dict[str, Path]:
+    """Platform -> the binary the FMU carries, unpacked into ``into``."""
+    found = {}
+    with zipfile.ZipFile(fmu) as archive:
+        for name in archive.namelist():
+            parts = name.split("/")
+            if parts[0] == "binaries" and len(parts) == 3 and parts[2]:
+                target = into / parts[1] / parts[2]
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(archive.read(name))
+                found[parts[1]] = target
+    return found
 
 
 def _sources_of(fmu: Path, into: Path) -> Path:
@@ -169,10 +182,60 @@ def _build(fmu: Path, version: str, out: Path, identifier: str, platforms=None) 
 
 
 @pytest.fixture(scope="module")
-def binaries(native_fmus, tmp_path_factory):
-    """FMI version -> platform -> the tracker's binary, compiled from the FMU's own sources/."""
-    root = tmp_path_factory.mktemp("binaries")
-    return {v: _build(native_fmus / FMU_FILE[v], v, root / v, IDENTIFIER) for v in FMI_PLATFORMS}
+def shipped(native_fmus, tmp_path_factory):
+    """(model identifier, FMI version) -> platform -> the binary that native FMU carries."""
+    root = tmp_path_factory.mktemp("shipped")
+    return {
+        (model, version): _shipped(native_fmus / _fmu_name(model, version), root / model / version)
+        for model in LOOP_MODELS.values()
+        for version in FMI_PLATFORMS
+    }
+
+
+@pytest.fixture(scope="module")
+def binaries(shipped):
+    """FMI version -> platform -> the tracker's binary, as the FMU carries it."""
+    return {version: shipped[(IDENTIFIER, version)] for version in FMI_PLATFORMS}
+
+
+def _fmu_name(model: str, version: str) -> str:
+    return f"{model}.fmu" if version == "2.0" else f"{model}-fmi3.fmu"
+
+
+@pytest.mark.parametrize("version", list(FMI_PLATFORMS))
+@pytest.mark.parametrize("model", list(LOOP_MODELS.values()))
+def test_every_native_fmu_carries_a_binary_for_every_platform_of_its_version(model, version, shipped):
+    wanted = {
+        "2.0": {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"},
+        "3.0": {
+            "x86_64-linux": ".so",
+            "aarch64-linux": ".so",
+            "x86_64-windows": ".dll",
+            "x86_64-darwin": ".dylib",
+            "aarch64-darwin": ".dylib",
+        },
+    }[version]  # written out here (the FMI standard's names), not taken from the toolchain
+    found = shipped[(model, version)]
+    assert {p: b.name for p, b in found.items()} == {p: model + suffix for p, suffix in wanted.items()}
+    for platform, binary in found.items():
+        kind, machine, _ = _EXPECTED[platform]
+        facts = _facts(binary)
+        assert (facts.kind, facts.machine, facts.shared) == (kind, machine, True), (model, platform)
+
+
+@pytest.mark.parametrize("version", list(FMI_PLATFORMS))
+def test_each_fmu_rebuilt_from_its_sources_for_every_platform_is_what_it_carries(
+    version, native_fmus, shipped, tmp_path
+):
+    """The recipe the FMU states (its source files, include folder, libm), in another folder:
+    the same bytes on every platform, so a tool building from sources/ gets the shipped FMU."""
+    for model in LOOP_MODELS.values():
+        again = _build(native_fmus / _fmu_name(model, version), version, tmp_path / model, model)
+        carried = shipped[(model, version)]
+        assert sorted(again) == sorted(carried)
+        for platform, path in again.items():
+            assert path.read_bytes() == carried[platform].read_bytes(), (model, platform)
+            assert str(tmp_path).encode() not in path.read_bytes()
 
 
 @pytest.fixture(scope="module")
@@ -299,54 +362,46 @@ def _loop_fmus(native_fmus: Path, version: str) -> dict[str, Path]:
 
 
 @pytest.mark.parametrize("platform", RUN_PLATFORMS)
-def test_all_native_paper_circle_loop_on_every_platform(platform, native_fmus, hosts, runners, tmp_path):
+def test_all_native_paper_circle_loop_on_every_platform(
+    platform, native_fmus, shipped, hosts, runners, tmp_path
+):
+    """The binaries the three FMUs carry; on x86_64 Linux the host has an empty environment."""
     version = PLATFORMS[platform].fmi_version
     fmus = _loop_fmus(native_fmus, version)
     runner = runners(platform)
     scenario = load_scenario("paper-circle").replace(tracker={"wheel_speed_max": 30.0})
-    parameters = scenario.fmu_parameters()
-    lines, refs = [], {}
-    for kind, fmu in fmus.items():
-        md = read_model_description(str(fmu))
-        identifier = md.coSimulation.modelIdentifier
-        binary = _build(fmu, version, tmp_path / kind, identifier, [platform])[platform]
-        resources = "file:///nonexistent/resources" if version == "2.0" else runner.path(tmp_path)
-        lines.append(f"fmu {kind} {runner.path(binary)} {md.guid} {resources}")
-        variables = {v.name: v for v in md.modelVariables}
-        for name, value in parameters[LOOP_TWINS[kind]].items():
-            v = variables[name]
-            word = {"Real": "real", "Float64": "real", "Boolean": "boolean", "String": "string"}.get(
-                v.type, "integer"
-            )
-            text = value if word == "string" else (repr(float(value)) if word == "real" else int(value))
-            lines.append(f"{word} {kind} {v.valueReference} {text}")
-        refs[kind] = {name: v.valueReference for name, v in variables.items()}
-
-    def vrs(kind, names):
-        return " ".join(str(refs[kind][n]) for n in names)
-
+    models = {LOOP_TWINS[kind]: fmu for kind, fmu in fmus.items()}
+    binaries = {
+        model: shipped[(read_model_description(str(fmu)).coSimulation.modelIdentifier, version)][platform]
+        for model, fmu in models.items()
+    }
+    resources = "file:///nonexistent/resources" if version == "2.0" else runner.path(tmp_path)
     n = 2000
-    lines += [
-        f"grid 0.0 {scenario.step!r} {n}",
-        f"connect reference tracker {len(REFERENCE_SIGNALS)} {vrs('reference', REFERENCE_SIGNALS)} {vrs('tracker', REFERENCE_SIGNALS)}",
-        f"connect plant tracker {len(POSE_SIGNALS)} {vrs('plant', POSE_SIGNALS)} {vrs('tracker', POSE_SIGNALS)}",
-        f"record reference real {vrs('reference', REFERENCE_SIGNALS[:5])}",
-        f"record plant real {vrs('plant', POSE_SIGNALS)}",
-        f"record tracker real {vrs('tracker', TRACKER_OUTPUTS)}",
-        f"record tracker boolean {vrs('tracker', ('saturated',))}",
-        f"connect tracker plant 2 {vrs('tracker', TRACKER_OUTPUTS[5:])} {vrs('plant', TRACKER_OUTPUTS[5:])}",
-    ]
+    text = loop_host_config(
+        models,
+        binaries,
+        scenario.fmu_parameters(),
+        scenario.step,
+        n,
+        resources=resources,
+        path_of=runner.path,
+    )
     config = tmp_path / "loop.cfg"
-    config.write_text("\n".join(lines) + "\n")
+    config.write_text(text)
     done = _run_host(hosts[platform], runner, config, tmp_path / "loop.csv")
     assert done.returncode == 0, done.stderr[-3000:]
     data = np.loadtxt(tmp_path / "loop.csv", delimiter=",", ndmin=2)
     expected = simulate(scenario, step=scenario.step, stop_time=n * scenario.step)
-    recorded = ("time", *REFERENCE_SIGNALS[:5], *POSE_SIGNALS, *TRACKER_OUTPUTS)
-    columns = [COLUMNS.index(name) for name in recorded]
+    columns = [COLUMNS.index(name) for name in LOOP_RECORDED[:-1]]
+    assert LOOP_RECORDED[-1] == "saturated" and len(LOOP_RECORDED) == 1 + 5 + 3 + 7 + 1
     np.testing.assert_allclose(data[:, :-1], expected.data[:, columns], rtol=0, atol=1e-9)
     np.testing.assert_array_equal(data[:, -1].astype(bool), expected.saturated)
     assert expected.saturated.any()
+    if platform == "linux64":  # the bench's timed run: the same loop, the last row only, and its cost
+        (tmp_path / "timed.cfg").write_text(text + "timed\n")
+        timed = run_loop_host(hosts[platform], tmp_path / "timed.cfg", tmp_path / "timed.csv", env={})
+        np.testing.assert_array_equal(timed.data, data[-1:])
+        assert timed.step_ns is not None and timed.step_ns > 0.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -511,28 +566,30 @@ _ALLOWED_LIBRARIES = {
             "utility",
             "locale",
             "filesystem",
+            "private",  # the UCRT's home of strchr, strstr, memcmp ... (the route parser's strchr)
         )
     },
 }
 
 
 @pytest.mark.parametrize("platform", list(_EXPECTED))
-def test_every_platform_binary_is_a_shared_library_exporting_every_fmi_call(platform, binaries):
+@pytest.mark.parametrize("model", list(LOOP_MODELS.values()))
+def test_every_platform_binary_is_a_shared_library_exporting_every_fmi_call(platform, model, shipped):
     """Read from the file: format, architecture, the FMI functions exported, what it links."""
     system = PLATFORMS[platform]
-    path = binaries[system.fmi_version][platform]
+    path = shipped[(model, system.fmi_version)][platform]
     kind, machine, suffix = _EXPECTED[platform]  # written out here, not taken from the toolchain
-    assert path.name == f"{IDENTIFIER}{suffix}"
+    assert path.name == f"{model}{suffix}"
     facts = _facts(path)
     assert (facts.kind, facts.machine, facts.shared) == (kind, machine, True)
     calls = FMI2_CALLS if system.fmi_version == "2.0" else _fmi3_calls()
     assert len(calls) > 30 and not set(calls) - facts.exports, sorted(set(calls) - facts.exports)
     assert set(facts.libraries) <= _ALLOWED_LIBRARIES[system.os], facts.libraries
     if system.os == "darwin":
-        assert facts.install_name == f"@rpath/{IDENTIFIER}.dylib"
+        assert facts.install_name == f"@rpath/{model}.dylib"
         assert facts.libraries == ("/usr/lib/libSystem.B.dylib",)
     if system.os == "linux":
-        assert "libm.so.6" in facts.libraries  # the law calls sin, cos, atan2
+        assert "libm.so.6" in facts.libraries  # every model calls sin and cos
 
 
 def _glibc_versions(path: Path) -> set[tuple[int, ...]]:
@@ -542,20 +599,10 @@ def _glibc_versions(path: Path) -> set[tuple[int, ...]]:
 
 
 @pytest.mark.parametrize("platform", ["linux64", "x86_64-linux", "aarch64-linux"])
-def test_linux_binaries_need_no_glibc_newer_than_2_17(platform, binaries):
-    versions = _glibc_versions(binaries[PLATFORMS[platform].fmi_version][platform])
+@pytest.mark.parametrize("model", list(LOOP_MODELS.values()))
+def test_linux_binaries_need_no_glibc_newer_than_2_17(platform, model, shipped):
+    versions = _glibc_versions(shipped[(model, PLATFORMS[platform].fmi_version)][platform])
     assert versions and max(versions) <= (2, 17), sorted(versions)
-
-
-def test_the_same_sources_give_byte_identical_binaries_wherever_they_are_built(
-    native_fmus, binaries, tmp_path
-):
-    """Another folder (another path on the command line, another object cache entry), same bytes."""
-    for version in FMI_PLATFORMS:
-        again = _build(native_fmus / FMU_FILE[version], version, tmp_path / "elsewhere" / version, IDENTIFIER)
-        for platform, path in binaries[version].items():
-            assert again[platform].read_bytes() == path.read_bytes(), platform
-            assert str(tmp_path) not in again[platform].read_bytes().decode("latin-1")
 
 
 def test_without_zig_a_build_error_names_the_package_to_install(tmp_path):
@@ -606,7 +653,7 @@ def test_pythonfmu_fmus_guard_linux64_for_glibc_2_17_and_win64(model, fmu_dir, t
     assert (windows.kind, windows.machine, windows.shared) == ("PE", "x86_64", True)
     assert not set(FMI2_CALLS) - windows.exports, sorted(set(FMI2_CALLS) - windows.exports)
     # the guard imports no Python and no Visual C++ runtime: it loads pythonfmu's DLL itself
-    assert set(windows.libraries) <= _ALLOWED_LIBRARIES["windows"] | {"api-ms-win-crt-private-l1-1-0.dll"}
+    assert set(windows.libraries) <= _ALLOWED_LIBRARIES["windows"]
     inner = _facts(_entry(fmu, f"binaries/win64/{model}_pythonfmu.dll", tmp_path))
     assert "python3.dll" in inner.libraries and "fmi2DoStep" in inner.exports  # pythonfmu's own
 

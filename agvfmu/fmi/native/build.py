@@ -3,36 +3,45 @@
 The C of each FMU is the shared FMI layer (``fmi2.c`` or ``fmi3.c`` over the one state
 machine in ``agv_instance.c``), the model's own file (``tracker_model.c``, ``plant_model.c``,
 ``reference_model.c``: the model only) and the headers :mod:`agvfmu.fmi.native.codegen`
-generates from the core and from :mod:`agvfmu.fmi.interface`; compiled with the FMI headers
-vendored in ``agvfmu/fmi/include`` through :func:`agvfmu.fmi.build.compile_c`. The model
-descriptions are written from the same declarations as the pythonfmu FMUs', so each native
-FMU has its twin's variables, value references, units, bounds and dependencies.
+generates from the core and from :mod:`agvfmu.fmi.interface`. The model descriptions are
+written from the same declarations as the pythonfmu FMUs', so each native FMU has its twin's
+variables, value references, units, bounds and dependencies.
 
 Files, for each model identifier M (``AGVTrackerNative``, ``AGVPlantNative``,
 ``AGVReferenceNative``):
 
-* ``M.fmu``: FMI 2.0, ``binaries/linux64``, sources listed in the model description's
-  ``SourceFiles`` (link with ``-lm``: FMI 2.0 has no place to say so);
-* ``M-fmi3.fmu``: FMI 3.0, ``binaries/x86_64-linux``, ``sources/buildDescription.xml``
-  (which names libm).
+* ``M.fmu``: FMI 2.0, binaries for ``linux64``, ``win64`` and ``darwin64``; sources listed in
+  the model description's ``SourceFiles``. FMI 2.0 has no place to name a library, so the
+  documentation says what a tool must pass: ``-lm`` when linking on Linux;
+* ``M-fmi3.fmu``: FMI 3.0, binaries for ``x86_64-linux``, ``aarch64-linux``,
+  ``x86_64-windows``, ``x86_64-darwin`` and ``aarch64-darwin``;
+  ``sources/buildDescription.xml`` (which names libm).
 
-Every FMU carries its C in ``sources/`` and needs no Python at all. The archives are
-reproducible: fixed timestamps, files 0644 and folders 0755, entries in a fixed order, the
-binary stripped of its symbol table (so no build path is in it).
+Every binary is cross-compiled on this Linux machine by :mod:`agvfmu.fmi.toolchain` (zig's C
+compiler; Linux for glibc 2.17 and newer) from exactly what the FMU's ``sources/`` holds, as
+its recipe says (the listed files, ``sources/`` on the include path, libm), so a tool that
+rebuilds an FMU from its sources gets the same binary. ``platforms="host"`` builds only this
+machine's platform (fast: for tests). Every FMU carries its C in ``sources/`` and needs no
+Python at all. The archives are written by :func:`agvfmu.fmi.archive.write_archive`
+(reproducible: fixed timestamps, files 0644 and folders 0755, sorted entries), the binaries
+are reproducible and stripped (no build path in them).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import tempfile
-import zipfile
 from pathlib import Path
+from typing import Literal
 from xml.etree import ElementTree as ET
 
 from ..._version import __version__
-from ..build import compile_c, experiment_attributes, rewrite_model_description
+from ...errors import BuildError
+from ..archive import write_archive
+from ..build import experiment_attributes, rewrite_model_description
 from ..docs import render_documentation
 from ..interface import DECLARED_TYPES, UNITS, FmuInterface, VariableSpec
+from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, build_all_platforms
 from . import codegen
 
 __all__ = [
@@ -44,7 +53,8 @@ __all__ = [
     "fmu_file",
     "build_native",
     "build_native_fmu",
-    "write_reproducible_zip",
+    "Platforms",
+    "LINK_LIBRARIES",
 ]
 
 NATIVE_MODELS: dict[str, str] = {
@@ -55,7 +65,11 @@ NATIVE_MODELS: dict[str, str] = {
 """The pythonfmu FMU's model identifier -> its native twin's."""
 VERSIONS = ("2.0", "3.0")
 _SHORT = {native: short for short, (native, _) in codegen.MODELS.items()}
-_PLATFORM = {"2.0": "linux64", "3.0": "x86_64-linux"}
+Platforms = Literal["all", "host"]
+"""Which FMI platforms a build gives binaries for: every one of the FMU's FMI version, or this
+machine's only (:data:`agvfmu.fmi.toolchain.HOST_PLATFORM`)."""
+LINK_LIBRARIES = ("m",)
+"""What the binaries link beyond the C library (where it is separate: Linux)."""
 _HERE = Path(__file__).resolve().parent
 _LAYER = {"2.0": ("fmi2.c", "agv_instance.c"), "3.0": ("fmi3.c", "agv_instance.c")}
 _HEADERS = ("agv_layer.h", "agv_math.h")
@@ -88,10 +102,31 @@ a log message naming it; {discard}</li>
 <li>FMU state get/set and serialization (the whole instance), reset, any number of instances.</li>
 </ul>
 <h2>Hosts</h2>
-<p>A native C FMU: it needs no Python, no environment variables, only libm. The C sources are in
-<code>sources/</code>: compile {files} with the FMI {version} headers{link}. The equations are
-generated from agvfmu's Python core by agvfmu.fmi.native.codegen, never edited by hand.</p>
+<p>A native C FMU: it needs no Python, no environment variables, only the C library and libm.
+Binaries: {platforms} (cross-compiled on Linux; the Linux ones load on glibc 2.17 and newer).
+The macOS binaries are checked from the file only (Mach-O, architecture, exported FMI
+functions, linked libraries: libSystem alone); they have not been run.</p>
+<h2>Building from the sources</h2>
+<p>The C sources are in <code>sources/</code>: compile {files} with <code>sources/</code> and
+the FMI {version} headers on the include path, into a shared library named after the model
+identifier. {link} The equations are generated from agvfmu's Python core by
+agvfmu.fmi.native.codegen, never edited by hand.</p>
 """
+_LINK = {
+    "2.0": (
+        "On Linux, link libm: pass <code>-lm</code> to the linker (FMI 2.0 has no place to name a "
+        "library; on Windows and macOS the C runtime holds the maths functions). Without it the "
+        "library loads only into a process that has libm already (a missing <code>sin</code> or "
+        "<code>sincos</code> elsewhere). With fmpy: <code>build_platform_binary(folder, "
+        "cmake_options={'CMAKE_C_STANDARD_LIBRARIES': '-lm'})</code>."
+    ),
+    "3.0": (
+        "<code>sources/buildDescription.xml</code> lists the files and the library, libm "
+        "(<code>-lm</code> on Linux). A tool that ignores its <code>Library</code> element must pass "
+        "<code>-lm</code> itself; fmpy 0.3 does: <code>build_platform_binary(folder, "
+        "cmake_options={'CMAKE_C_STANDARD_LIBRARIES': '-lm'})</code>."
+    ),
+}
 _DISCARD = {
     "tracker": "the outputs are then zero and the next step with finite inputs is normal.",
     "plant": "the plant is left as it was and the step can be retried.",
@@ -242,48 +277,48 @@ def _build_description(short: str, native: str) -> bytes:
     return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
 
 
-_EPOCH = (1980, 1, 1, 0, 0, 0)
-
-
-def write_reproducible_zip(target: Path, entries: dict[str, bytes]) -> Path:
-    """Write a zip whose bytes depend only on ``entries`` (archive name -> content).
-
-    Entries keep the given order, each folder gets its own entry before its first file;
-    every entry has the same fixed timestamp (1980-01-01, the earliest zip allows), files
-    mode 0644 and folders 0755 (Unix), deflated files.
-    """
-    folders: list[str] = []
-    for name in entries:
-        parts = name.split("/")[:-1]
-        for depth in range(1, len(parts) + 1):
-            folder = "/".join(parts[:depth]) + "/"
-            if folder not in folders:
-                folders.append(folder)
-    with zipfile.ZipFile(target, "w") as archive:
-        written: set[str] = set()
-        for name, data in entries.items():
-            parts = name.split("/")[:-1]
-            for depth in range(1, len(parts) + 1):
-                folder = "/".join(parts[:depth]) + "/"
-                if folder not in written:
-                    info = zipfile.ZipInfo(folder, date_time=_EPOCH)
-                    info.create_system = 3
-                    info.external_attr = (0o40755 << 16) | 0x10
-                    archive.writestr(info, b"")
-                    written.add(folder)
-            info = zipfile.ZipInfo(name, date_time=_EPOCH)
-            info.create_system = 3
-            info.external_attr = 0o100644 << 16
-            info.compress_type = zipfile.ZIP_DEFLATED
-            archive.writestr(info, data)
-    return target
+def _platform_names(version: str, platforms: Platforms) -> tuple[str, ...]:
+    if platforms == "all":
+        return FMI_PLATFORMS[version]
+    if platforms == "host":
+        return (HOST_PLATFORM[version],)
+    raise BuildError(f"platforms must be 'all' or 'host', not {platforms!r}")
 
 
 def build_native_fmu(
-    model_identifier: str, version: str, out_dir: Path, generated: dict[Path, str] | None = None
+    model_identifier: str,
+    version: str,
+    out_dir: Path,
+    generated: dict[Path, str] | None = None,
+    platforms: Platforms = "all",
 ) -> Path:
-    """Build one native FMU (``AGVPlantNative``, "3.0", ...) into ``out_dir``; returns its path."""
+    """Build one native FMU into ``out_dir``.
+
+    Parameters
+    ----------
+    model_identifier : str
+        ``AGVTrackerNative``, ``AGVPlantNative`` or ``AGVReferenceNative``.
+    version : str
+        "2.0" or "3.0".
+    out_dir : Path
+        The folder the FMU is written to (created).
+    generated : dict, optional
+        :func:`agvfmu.fmi.native.codegen.generated_sources` (computed when not given).
+    platforms : {"all", "host"}
+        Binaries for every FMI platform of ``version`` (default) or for this machine's only.
+
+    Returns
+    -------
+    Path
+        The FMU (``M.fmu`` or ``M-fmi3.fmu``).
+
+    Raises
+    ------
+    BuildError
+        When zig is missing, a compilation fails or ``platforms`` is neither value.
+    """
     short = _SHORT[model_identifier]
+    names = _platform_names(version, platforms)
     generated = generated if generated is not None else codegen.generated_sources()
     info = _interface(short)
     sources = _sources(short, version, generated)
@@ -294,32 +329,28 @@ def build_native_fmu(
         folder.mkdir()
         for name, data in sources.items():
             (folder / name).write_bytes(data)
-        binary = Path(tmp) / f"{model_identifier}.so"
-        first, *others = (folder / name for name in _c_files(short, version))
-        compile_c(
-            first, binary, [f"-I{folder}", "-s", *map(str, others)],
-            f"{model_identifier} (FMI {version})", fmi_version=version,
+        # what a tool does from the FMU's recipe: the listed files, sources/ on the include path, libm
+        binaries = build_all_platforms(
+            [folder / name for name in _c_files(short, version)], Path(tmp) / "binaries", model_identifier,
+            [f"-I{folder}"], version, platforms=names, libraries=LINK_LIBRARIES,
         )  # fmt: skip
-        files = _sources_text(short, version)
-        link = (
-            " and link libm (<code>-lm</code>)" if version == "2.0" else " (buildDescription.xml lists them)"
-        )
-        notes = _HOST_NOTES.format(discard=_DISCARD[short], files=files, version=version, link=link)
+        notes = _HOST_NOTES.format(
+            discard=_DISCARD[short], files=_sources_text(short, version), version=version,
+            link=_LINK[version], platforms=", ".join(f"<code>{name}</code>" for name in names),
+        )  # fmt: skip
         interface = codegen.MODELS[short][1]
         overview = codegen.__doc__ if short == "tracker" else _overview(short)
         documentation = render_documentation(interface, overview or "", notes, description=info.description)
         description = (
             _model_description_2(short, info, guid) if version == "2.0" else _model_description_3(info, guid)
         )
-        entries = {"modelDescription.xml": description}
-        entries[f"binaries/{_PLATFORM[version]}/{model_identifier}.so"] = binary.read_bytes()
-        entries["documentation/index.html"] = documentation.encode("utf-8")
+        entries = {"modelDescription.xml": description, "documentation/index.html": documentation.encode()}
+        for name, binary in binaries.items():
+            entries[f"binaries/{name}/{binary.name}"] = binary.read_bytes()
         if version == "3.0":
             entries["sources/buildDescription.xml"] = _build_description(short, model_identifier)
         entries.update({f"sources/{name}": data for name, data in sources.items()})
-        target = out_dir / fmu_file(model_identifier, version)
-        write_reproducible_zip(target, entries)
-    return target
+        return write_archive(out_dir / fmu_file(model_identifier, version), entries)
 
 
 def _guid(short: str, generated: dict[Path, str]) -> str:
@@ -338,8 +369,16 @@ def _overview(short: str) -> str:
     return "\n".join(line.strip().lstrip("*").strip() for line in comment.splitlines()).strip()
 
 
-def build_native(out_dir: Path) -> dict[tuple[str, str], Path]:
+def build_native(out_dir: Path, platforms: Platforms = "all") -> dict[tuple[str, str], Path]:
     """Build all six native FMUs into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The folder the FMUs are written to (created).
+    platforms : {"all", "host"}
+        Binaries for every FMI platform (default: what ``agvfmu build --native`` ships) or for
+        this machine's only (linux64, x86_64-linux).
 
     Returns
     -------
@@ -347,9 +386,11 @@ def build_native(out_dir: Path) -> dict[tuple[str, str], Path]:
         (native model identifier, FMI version) -> path, e.g.
         ``{("AGVTrackerNative", "2.0"): out_dir / "AGVTrackerNative.fmu", ...}``.
     """
+    for version in VERSIONS:
+        _platform_names(version, platforms)  # a wrong value refused before any work
     generated = codegen.generated_sources()
     return {
-        (native, version): build_native_fmu(native, version, out_dir, generated)
+        (native, version): build_native_fmu(native, version, out_dir, generated, platforms)
         for native in NATIVE_MODELS.values()
         for version in VERSIONS
     }

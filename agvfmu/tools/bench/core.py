@@ -22,7 +22,7 @@ from __future__ import annotations
 import statistics
 import time
 import timeit
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +35,7 @@ __all__ = [
     "cosim_step_us",
     "cosim_floor_step_us",
     "cosim_pair_us",
+    "master_step_us",
     "build_floor_fmus",
     "core_step_us",
     "batch_sim_s",
@@ -76,8 +77,13 @@ def law_batch_meval_s(size: int, repeats: int = 7) -> float:
     return _median(measure, repeats)
 
 
-def _time_master(fmu_paths: dict[str, Path], step: float, stop_time: float) -> float:
-    """Microseconds per macro step of the master's loop (:class:`agvfmu.sim.cosim.ClosedLoop`)."""
+def master_step_us(fmu_paths: Mapping[str, Path], step: float, stop_time: float) -> float:
+    """Microseconds per macro step of the master's loop (:class:`agvfmu.sim.cosim.ClosedLoop`).
+
+    ``fmu_paths``: the three FMUs by the pythonfmu model identifier (``AGVTracker`` ...), any
+    FMI 2.0 FMUs with those variables (pythonfmu, native, floor); paper circle, one run of
+    ``stop_time`` s at ``step`` s, timed from the first step to the last (not instantiation).
+    """
     from ...sim.cosim import ClosedLoop
     from ...sim.scenarios import load_scenario
     from ...sim.simulation import step_count
@@ -95,7 +101,7 @@ def cosim_step_us(fmu_dir: Path, step: float = 1e-3, stop_time: float = 20.0, re
     from ...sim.cosim import FMU_NAMES
 
     paths = {name: Path(fmu_dir) / f"{name}.fmu" for name in FMU_NAMES}
-    return _median(lambda: _time_master(paths, step, stop_time), repeats)
+    return _median(lambda: master_step_us(paths, step, stop_time), repeats)
 
 
 def cosim_floor_step_us(

@@ -1,27 +1,64 @@
-"""Per-step cost of the native and the pythonfmu trackers, side by side in one run.
+"""The native group of ``agvfmu bench``: the native FMUs against the pythonfmu ones, in one run.
 
-In a C host (``tracker_host.c``, loaded by dlopen as a tool loads an FMU) and in fmpy. One
-step is what a master does each communication step: set the 10 inputs, read the 7 Real
-outputs and ``saturated``, and ``doStep``. Figures are medians over repeats, in microseconds.
+- :func:`tracker_step_costs`: one tracker step in a C host (``tracker_host.c``, loaded by
+  dlopen as a tool loads an FMU) and in fmpy, native and pythonfmu. One step is what a master
+  does each communication step: set the 10 inputs, read the 7 Real outputs and ``saturated``,
+  and ``doStep``.
+- :func:`native_loop_costs`: one macro step of the whole closed loop (reference, tracker,
+  plant; paper circle): the three native FMUs through :class:`agvfmu.sim.cosim.ClosedLoop`
+  (fmpy), the same master over three trivial native C FMUs with the same variables
+  (``floor_fmu.c``: set stores, get returns, doStep returns at once), the three pythonfmu
+  FMUs through the same master, and the three native FMUs in the portable C host
+  ``loop_host.c`` (the one the platform tests run on every platform).
+
+Figures are medians over repeats, in microseconds.
 """
 
 from __future__ import annotations
 
+import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+import zipfile
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree as ET
 
 import numpy as np
 
+from ...fmi.archive import write_archive
 from ...fmi.build import compile_c
+from ...fmi.interface import POSE_SIGNALS, REFERENCE_SIGNALS
 from ...fmi.native.codegen import INPUTS, OUTPUTS
+from ...fmi.toolchain import HOST_PLATFORM, PLATFORMS, compile_for
 
-__all__ = ["HOST_SOURCE", "compile_tracker_host", "run_tracker_host", "native_sizes", "tracker_step_costs"]
+__all__ = [
+    "HOST_SOURCE",
+    "LOOP_HOST_SOURCE",
+    "FLOOR_SOURCE",
+    "LOOP_RECORDED",
+    "LoopRun",
+    "LoopCosts",
+    "compile_tracker_host",
+    "run_tracker_host",
+    "native_sizes",
+    "tracker_step_costs",
+    "compile_loop_host",
+    "loop_host_config",
+    "run_loop_host",
+    "fmu_binaries",
+    "build_floor_native_fmus",
+    "native_loop_costs",
+]
 
 HOST_SOURCE = Path(__file__).resolve().parent / "tracker_host.c"
+LOOP_HOST_SOURCE = Path(__file__).resolve().parent / "loop_host.c"
+FLOOR_SOURCE = Path(__file__).resolve().parent / "floor_fmu.c"
 REAL_OUTPUTS = OUTPUTS[:-1]
 
 
@@ -84,8 +121,8 @@ def _fmpy_step_us(fmu: Path, inputs: np.ndarray, steps: int) -> float:
         return (time.perf_counter() - start) / steps * 1e6
 
 
-def native_sizes(quick: bool = False) -> dict[str, int]:
-    """The sizes :func:`tracker_step_costs` measures at (keys of the bench JSON's ``sizes``)."""
+def native_sizes(quick: bool = False) -> dict[str, Any]:
+    """The sizes the native group measures at (keys of the bench JSON's ``sizes``)."""
     rows = len(_inputs())
     native_repeat, python_repeat, fmpy_steps = (2000, 20, 2000) if quick else (20000, 200, 20000)
     return {
@@ -94,6 +131,9 @@ def native_sizes(quick: bool = False) -> dict[str, int]:
         "native_chost_pythonfmu_steps": rows * python_repeat,
         "native_fmpy_native_steps": fmpy_steps,
         "native_fmpy_pythonfmu_steps": fmpy_steps // 10,
+        "native_loop_step_s": 1e-3,
+        "native_loop_stop_time_s": 2.0 if quick else 20.0,
+        "native_loop_repeats": 1 if quick else 3,
     }
 
 
@@ -164,3 +204,276 @@ def _ns(cost: float | None) -> float:
     if cost is None:
         raise RuntimeError("the C tracker host printed no cost")
     return cost
+
+
+# -- the whole loop --------------------------------------------------------------------------
+
+LOOP_KINDS: dict[str, str] = {"AGVReference": "reference", "AGVTracker": "tracker", "AGVPlant": "plant"}
+"""The loop's FMUs (by the pythonfmu model identifier, as :class:`~agvfmu.sim.cosim.ClosedLoop`
+takes them) -> their name in the C host's config."""
+LOOP_RECORDED = ("time", *REFERENCE_SIGNALS[:5], *POSE_SIGNALS, *REAL_OUTPUTS, "saturated")
+"""The columns of each row the C host writes for :func:`loop_host_config`'s loop."""
+
+
+def compile_loop_host(platform: str, out: Path) -> Path:
+    """Compile ``loop_host.c`` for one FMI platform (its FMI version) with zig; returns ``out``."""
+    chosen = PLATFORMS[platform]
+    flags = ["-Wextra", "-Werror", f"-DHOST_FMI={chosen.fmi_version[0]}"]
+    return compile_for(platform, [LOOP_HOST_SOURCE], out, flags, what="the C loop host", shared=False,
+                       libraries=("dl",))  # fmt: skip
+
+
+def fmu_binaries(fmu: Path, into: Path) -> dict[str, Path]:
+    """Unpack the binaries an FMU carries into ``into/<platform>/``; platform -> binary."""
+    found = {}
+    with zipfile.ZipFile(fmu) as archive:
+        for name in archive.namelist():
+            parts = name.split("/")
+            if len(parts) == 3 and parts[0] == "binaries" and parts[2]:
+                target = into / parts[1] / parts[2]
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(archive.read(name))
+                found[parts[1]] = target
+    return found
+
+
+_WORDS = {"Real": "real", "Float64": "real", "Boolean": "boolean", "String": "string"}
+
+
+def loop_host_config(
+    fmus: Mapping[str, Path],
+    binaries: Mapping[str, Path],
+    parameters: Mapping[str, Mapping[str, Any]],
+    step: float,
+    steps: int,
+    *,
+    resources: str,
+    path_of: Callable[[Path], str] = str,
+    timed: bool = False,
+) -> str:
+    """The C host's config for the closed loop (reference -> tracker <- plant, tracker -> plant).
+
+    Parameters
+    ----------
+    fmus : mapping of str to Path
+        The loop's FMUs by the pythonfmu model identifier (``AGVReference``, ``AGVTracker``,
+        ``AGVPlant``): their model descriptions give the value references and the token.
+    binaries : mapping of str to Path
+        The same keys -> the binary the host loads (of one platform, the host's).
+    parameters : mapping
+        :meth:`agvfmu.sim.scenarios.Scenario.fmu_parameters`: set in initialization mode.
+    step : float
+        The communication step, s.
+    steps : int
+        How many steps (``steps + 1`` rows, at ``k * step``).
+    resources : str
+        The resource location given to each instantiation (FMI 2.0 a URI, FMI 3.0 a path).
+    path_of : callable
+        How the host sees a path (Wine: ``Z:\\...``).
+    timed : bool
+        Ask the host for the cost of one macro step (it then writes the last row only).
+
+    Returns
+    -------
+    str
+        The config's text: each row the host writes holds :data:`LOOP_RECORDED`.
+    """
+    from fmpy import read_model_description
+
+    lines, refs = [], {}
+    for model, kind in LOOP_KINDS.items():
+        md = read_model_description(str(fmus[model]))
+        lines.append(f"fmu {kind} {path_of(binaries[model])} {md.guid} {resources}")
+        variables = {v.name: v for v in md.modelVariables}
+        for name, value in parameters[model].items():
+            variable = variables[name]
+            word = _WORDS.get(variable.type, "integer")
+            text = value if word == "string" else (repr(float(value)) if word == "real" else int(value))
+            lines.append(f"{word} {kind} {variable.valueReference} {text}")
+        refs[kind] = {name: v.valueReference for name, v in variables.items()}
+
+    def vrs(kind: str, names: Sequence[str]) -> str:
+        return " ".join(str(refs[kind][n]) for n in names)
+
+    wheels = ("omega_left", "omega_right")  # the tracker's outputs, the plant's inputs
+    lines += [
+        f"grid 0.0 {step!r} {steps}",
+        f"connect reference tracker {len(REFERENCE_SIGNALS)} {vrs('reference', REFERENCE_SIGNALS)} "
+        f"{vrs('tracker', REFERENCE_SIGNALS)}",
+        f"connect plant tracker {len(POSE_SIGNALS)} {vrs('plant', POSE_SIGNALS)} "
+        f"{vrs('tracker', POSE_SIGNALS)}",
+        f"record reference real {vrs('reference', REFERENCE_SIGNALS[:5])}",
+        f"record plant real {vrs('plant', POSE_SIGNALS)}",
+        f"record tracker real {vrs('tracker', REAL_OUTPUTS)}",
+        f"record tracker boolean {vrs('tracker', ('saturated',))}",
+        f"connect tracker plant {len(wheels)} {vrs('tracker', wheels)} {vrs('plant', wheels)}",
+    ]
+    if timed:
+        lines.append("timed")
+    return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class LoopRun:
+    """What the C loop host gave.
+
+    Attributes
+    ----------
+    data : numpy.ndarray
+        The rows written (all of them, or the last one only when timed), columns
+        :data:`LOOP_RECORDED`.
+    step_ns : float or None
+        The mean wall time of one macro step, ns (timed runs only).
+    """
+
+    data: np.ndarray
+    step_ns: float | None
+
+
+def run_loop_host(
+    host: Path,
+    config: Path,
+    out: Path,
+    prefix: Sequence[str] = (),
+    env: Mapping[str, str] | None = None,
+    timeout: float = 300.0,
+) -> LoopRun:
+    """Run the C loop host on ``config``, writing ``out``.
+
+    ``prefix`` runs it through another program (``qemu-aarch64 -L ...``, ``wine``); ``env`` is
+    its whole environment (default: empty). A failure is a RuntimeError with the host's stderr.
+    """
+    done = subprocess.run(
+        [*prefix, str(host), *(_host_path(prefix, p) for p in (config, out))],
+        capture_output=True, text=True, env=dict(env or {}), cwd=config.parent, timeout=timeout,
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise RuntimeError(f"the C loop host failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    words = done.stdout.split()
+    return LoopRun(np.loadtxt(out, delimiter=",", ndmin=2), float(words[-1]) if words else None)
+
+
+def _host_path(prefix: Sequence[str], path: Path) -> str:
+    wine = bool(prefix) and Path(prefix[0]).name.startswith("wine")
+    return "Z:" + str(path).replace("/", "\\") if wine else str(path)
+
+
+def build_floor_native_fmus(native_fmus: Mapping[str, Path], out_dir: Path) -> dict[str, Path]:
+    """Trivial native C FMUs (``floor_fmu.c``) with the model descriptions of ``native_fmus``.
+
+    Parameters
+    ----------
+    native_fmus : mapping of str to Path
+        FMI 2.0 native FMUs by the pythonfmu model identifier.
+    out_dir : Path
+        Where the floor FMUs are written (same file names).
+
+    Returns
+    -------
+    dict
+        The same keys -> the floor FMU: the same variables, value references and token, a
+        binary for this machine whose calls only store and return values.
+    """
+    platform = HOST_PLATFORM["2.0"]
+    built = {}
+    for model, fmu in native_fmus.items():
+        with zipfile.ZipFile(fmu) as archive:
+            root = ET.fromstring(archive.read("modelDescription.xml"))
+        identifier = root.get("modelName", "")
+        root.set("description", "benchmark floor: the variables of " + identifier + ", no behaviour")
+        cosim = root.find("CoSimulation")
+        if cosim is None:
+            raise RuntimeError(f"{fmu.name} is not a co-simulation FMU")
+        identifier = cosim.get("modelIdentifier", identifier)
+        for flag in ("canGetAndSetFMUstate", "canSerializeFMUstate"):
+            cosim.set(flag, "false")
+        for files in cosim.findall("SourceFiles"):
+            cosim.remove(files)
+        with tempfile.TemporaryDirectory(prefix="agvfmu_floor_") as tmp:
+            library = Path(tmp) / PLATFORMS[platform].library_name(identifier)
+            compile_for(platform, [FLOOR_SOURCE], library, what="the floor FMU")
+            entries = {
+                "modelDescription.xml": ET.tostring(root, encoding="UTF-8", xml_declaration=True),
+                f"binaries/{platform}/{library.name}": library.read_bytes(),
+            }
+        built[model] = write_archive(out_dir / fmu.name, entries)
+    return built
+
+
+@dataclass(frozen=True)
+class LoopCosts:
+    """Per macro step of the closed loop, microseconds, medians over the repeats (interleaved).
+
+    Attributes
+    ----------
+    native_fmpy_step_us : float
+        The three native FMUs through :class:`~agvfmu.sim.cosim.ClosedLoop`.
+    floor_fmpy_step_us : float
+        The same master over the trivial native FMUs of :func:`build_floor_native_fmus`.
+    pythonfmu_fmpy_step_us : float
+        The three pythonfmu FMUs through the same master (what ``cosim_step_us`` measures).
+    native_chost_step_us : float
+        The three native FMUs in the C loop host.
+    """
+
+    native_fmpy_step_us: float
+    floor_fmpy_step_us: float
+    pythonfmu_fmpy_step_us: float
+    native_chost_step_us: float
+
+
+def native_loop_costs(
+    fmu_dir: Path, native_dir: Path, step: float = 1e-3, stop_time: float = 20.0, repeats: int = 3
+) -> LoopCosts:
+    """One macro step of the paper circle's loop, four ways, measured in one run.
+
+    Parameters
+    ----------
+    fmu_dir : Path
+        The pythonfmu FMUs (``AGVTracker.fmu``, ...).
+    native_dir : Path
+        The native FMUs (``agvfmu.fmi.native.build.build_native``; FMI 2.0 used).
+    step, stop_time : float
+        The communication step and the simulated time, s.
+    repeats : int
+        Each figure is the median over this many runs; the four take turns in each repeat.
+    """
+    from ...fmi.native.build import NATIVE_MODELS, fmu_file
+    from ...sim.scenarios import load_scenario
+    from ...sim.simulation import step_count
+    from .core import master_step_us
+
+    native = {model: native_dir / fmu_file(identifier, "2.0") for model, identifier in NATIVE_MODELS.items()}
+    pythonfmu = {model: fmu_dir / f"{model}.fmu" for model in NATIVE_MODELS}
+    scenario = load_scenario("paper-circle")
+    n = step_count(stop_time, step)
+    figures: dict[str, list[float]] = {name: [] for name in LoopCosts.__dataclass_fields__}
+    with tempfile.TemporaryDirectory(prefix="agvfmu_bench_loop_") as tmp:
+        folder = Path(tmp)
+        floor = build_floor_native_fmus(native, folder / "floor")
+        host = compile_loop_host(HOST_PLATFORM["2.0"], folder / "loop_host")
+        binaries = {
+            m: fmu_binaries(f, folder / "binaries" / m)[HOST_PLATFORM["2.0"]] for m, f in native.items()
+        }
+        config = folder / "loop.cfg"
+        config.write_text(
+            loop_host_config(
+                native,
+                binaries,
+                scenario.fmu_parameters(),
+                step,
+                n,
+                resources="file:///nonexistent",
+                timed=True,
+            )  # fmt: skip
+        )
+        for _ in range(max(1, repeats)):
+            figures["native_fmpy_step_us"].append(master_step_us(native, step, stop_time))
+            figures["floor_fmpy_step_us"].append(master_step_us(floor, step, stop_time))
+            figures["pythonfmu_fmpy_step_us"].append(master_step_us(pythonfmu, step, stop_time))
+            run = run_loop_host(host, config, folder / "loop.csv")
+            if run.step_ns is None:
+                raise RuntimeError("the C loop host printed no cost")
+            figures["native_chost_step_us"].append(run.step_ns / 1e3)
+        shutil.rmtree(folder / "binaries", ignore_errors=True)
+    return LoopCosts(**{name: statistics.median(values) for name, values in figures.items()})

@@ -1,7 +1,8 @@
 /*
- * A portable C co-simulation host for the platform tests: the same source is compiled for
- * x86_64 Linux, aarch64 Linux (run under qemu-user) and x86_64 Windows (run under Wine), for
- * FMI 2.0 (default) or FMI 3.0 (-DHOST_FMI=3). It loads each FMU's binary as a tool does
+ * A portable C co-simulation host, for the platform tests and for the benchmark of the
+ * all-native loop (agvfmu.tools.bench.native): the same source is compiled for x86_64 Linux,
+ * aarch64 Linux (run under qemu-user) and x86_64 Windows (run under Wine), for FMI 2.0
+ * (default) or FMI 3.0 (-DHOST_FMI=3). It loads each FMU's binary as a tool does
  * (dlopen or LoadLibrary), instantiates with callbacks, initializes, runs a fixed-step loop,
  * terminates and frees. What the loop exchanges is read from a config, so one host serves a
  * single FMU replaying recorded inputs and a closed loop of several FMUs.
@@ -13,6 +14,10 @@
  *   real NAME VR VALUE | integer NAME VR VALUE | boolean NAME VR 0|1 | string NAME VR TEXT
  *                                          start values, set in initialization mode
  *   grid T0 H N                            N steps of H from T0 (N + 1 rows)
+ *   timed                                  write the last row only, and print on stdout the
+ *                                          wall time of one macro step (the loop's work at a
+ *                                          communication point and every FMU's doStep) in ns,
+ *                                          the mean over the N steps
  * and the work of each communication point, done in the order written:
  *   replay NAME FILE VR...                 set these Real inputs from the next row of FILE
  *                                          (comma-separated, one row per point)
@@ -25,6 +30,9 @@
  * Exit status: 0 done, 2 a setup failure (load, symbol, instantiate), 3 a call that did not
  * return OK (the call, the FMU and the status on stderr).
  */
+#ifndef _WIN32
+#define _POSIX_C_SOURCE 200809L /* clock_gettime (in glibc's libc from 2.17 on) */
+#endif
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -35,6 +43,7 @@
 typedef HMODULE Library;
 #else
 #include <dlfcn.h>
+#include <time.h>
 typedef void *Library;
 #endif
 
@@ -55,6 +64,19 @@ typedef void *Library;
 static void fail(const char *what, const char *detail) {
     fprintf(stderr, "host: %s%s%s\n", what, detail ? ": " : "", detail ? detail : "");
     exit(2);
+}
+
+static double now_ns(void) {
+#ifdef _WIN32
+    LARGE_INTEGER frequency, count;
+    QueryPerformanceFrequency(&frequency);
+    QueryPerformanceCounter(&count);
+    return (double)count.QuadPart * 1e9 / (double)frequency.QuadPart;
+#else
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (double)now.tv_sec * 1e9 + (double)now.tv_nsec;
+#endif
 }
 
 static Library open_library(const char *path) {
@@ -361,6 +383,8 @@ int main(int argc, char **argv) {
     double t0 = 0.0, h = 0.0, row[MAX_COLUMNS];
     int is_boolean[MAX_COLUMNS];
     long n = -1;
+    int timed = 0;
+    double started;
     FILE *config, *out;
     if (argc != 3) fail("usage", "platform_host CONFIG OUT.csv");
     config = fopen(argv[1], "r");
@@ -397,22 +421,27 @@ int main(int argc, char **argv) {
         else if (strncmp(line, "replay ", 7) == 0 || strncmp(line, "connect ", 8) == 0 ||
                  strncmp(line, "record ", 7) == 0)
             add_op(line);
+        else if (strncmp(line, "timed", 5) == 0)
+            timed = 1;
     }
     fclose(config);
     for (int i = 0; i < fmu_count; ++i) check(fmus[i].exit_init(fmus[i].c), "ExitInitializationMode", &fmus[i]);
 
     out = fopen(argv[2], "w");
     if (out == NULL) fail("cannot write", argv[2]);
+    started = now_ns();
     for (long k = 0; k <= n; ++k) {
         double t = t0 + (double)k * h;
         size_t columns = 0;
         run_ops(row, &columns, is_boolean);
-        fprintf(out, "%.17g", t);
-        for (size_t j = 0; j < columns; ++j) {
-            if (is_boolean[j]) fprintf(out, ",%d", (int)row[j]);
-            else fprintf(out, ",%.17g", row[j]);
+        if (!timed || k == n) { /* timed: the values are got all the same, only not written */
+            fprintf(out, "%.17g", t);
+            for (size_t j = 0; j < columns; ++j) {
+                if (is_boolean[j]) fprintf(out, ",%d", (int)row[j]);
+                else fprintf(out, ",%.17g", row[j]);
+            }
+            fputc('\n', out);
         }
-        fputc('\n', out);
         if (k == n) break;
         for (int i = 0; i < fmu_count; ++i) {
             Fmu *f = &fmus[i];
@@ -425,6 +454,7 @@ int main(int argc, char **argv) {
 #endif
         }
     }
+    if (timed) printf("%.3f\n", n > 0 ? (now_ns() - started) / (double)n : 0.0);
     fclose(out);
     for (int i = 0; i < fmu_count; ++i) {
         check(fmus[i].terminate(fmus[i].c), "Terminate", &fmus[i]);
