@@ -350,6 +350,58 @@ def test_the_fmu_state_of_the_all_native_loop_is_complete(native_dir, version, s
     assert np.array_equal(np.array(first), np.array(again)) and len(first) == 401
 
 
+# -- the all-native SSP package -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def ssp_packages(fmu_dir, native_dir, tmp_path_factory):
+    """The pythonfmu package and the all-native one (FMI 2.0), packed from the same sources."""
+    from agvfmu.sim.ssp import pack_ssp
+
+    folder = tmp_path_factory.mktemp("ssp")
+    native = pack_ssp(fmu_dir, folder / "AGVClosedLoopNative.ssp", replace=_native(native_dir, "2.0"))
+    return pack_ssp(fmu_dir, folder / "AGVClosedLoop.ssp"), native
+
+
+@pytest.mark.parametrize("name", ["paper-circle", "paper-linear"])
+def test_the_all_native_ssp_package_in_agvfmus_master_and_in_fmpys(ssp_packages, name, tmp_path):
+    """Through agvfmu's master: ``simulate`` to 1e-9. Through fmpy's SSP master (Jacobi, no
+    String parameters: the route stays at its default), as tests/test_ssp.py runs the pythonfmu
+    package: the errors converge, the pose follows ours but one step late, and the two packages
+    give the same run to 1e-9."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssd, read_ssv
+
+    from agvfmu.sim.simulation import simulate
+    from agvfmu.sim.ssp import read_ssp_scenario
+
+    pythonfmu, native = ssp_packages
+    read_ssd(str(native), validate=True)
+    scenario, fmus = read_ssp_scenario(native, name, tmp_path / "unzipped")
+    assert {model: path.name for model, path in fmus.items()} == {
+        "AGVReference": "AGVReferenceNative.fmu", "AGVTracker": "AGVTrackerNative.fmu",
+        "AGVPlant": "AGVPlantNative.fmu",
+    }  # fmt: skip
+    ours = simulate(scenario)
+    np.testing.assert_allclose(cosimulate(scenario, fmus=fmus).data, ours.data, rtol=0, atol=1e-9)
+
+    runs = {}
+    for label, package in (("pythonfmu", pythonfmu), ("native", native)):
+        parameters = read_ssv(str(package), resource=f"resources/{name}.ssv")
+        parameters.parameters = [p for p in parameters.parameters if p.type != "String"]
+        runs[label] = simulate_ssp(str(package), stop_time=20.0, step_size=0.01, parameter_set=parameters)
+    result = runs["native"]
+    for error in ("tracker.x_e", "tracker.y_e", "tracker.theta_e"):
+        assert abs(result[error][-1]) < 1e-6, error
+    assert result["tracker.omega_left"][0] != pytest.approx(ours["omega_left"][0])  # Jacobi: a step late
+    assert np.max(np.abs(result["plant.x"][-100:] - ours["x"][-100:])) < 1e-4
+    assert result.dtype.names == runs["pythonfmu"].dtype.names and len(result) == len(runs["pythonfmu"])
+    for column in result.dtype.names:
+        np.testing.assert_allclose(
+            result[column], runs["pythonfmu"][column], rtol=0, atol=1e-9, err_msg=column
+        )
+
+
 # -- the sources build as they are -------------------------------------------------------------
 
 
