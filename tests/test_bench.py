@@ -10,6 +10,7 @@ import math
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +25,7 @@ from agvfmu.tools.bench.run import planned_sizes, select_groups
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# the targets as issues 5 and 6 state them, written out here (not read from the product)
+# the targets as issues 5, 6 and 11 state them, written out here (not read from the product)
 ISSUE_TARGETS = {
     "law_scalar_us": ("<=", 1.5),
     "law_batch_meval_s_1e4": (">=", 10.0),
@@ -32,9 +33,12 @@ ISSUE_TARGETS = {
     "batch_sim_s": ("<=", 5.0),
     "native_chost_step_us": ("<=", 0.1),
     "native_chost_speedup": (">=", 200.0),
+    "native_loop_ratio": ("<=", 1.2),
+    "native_loop_chost_step_us": ("<=", 1.0),
 }
-# the sizes the issues define the targets at: cosim over 20 s at 1 ms, batch of 10,000 x 20 s at 10 ms
-TARGETED_AT_FULL_SIZE_ONLY = {"cosim_ratio", "batch_sim_s"}
+# the sizes the issues define the targets at: cosim over 20 s at 1 ms, batch of 10,000 x 20 s at 10 ms,
+# the all-native loop (paper circle) over 20 s at 1 ms
+TARGETED_AT_FULL_SIZE_ONLY = {"cosim_ratio", "batch_sim_s", "native_loop_ratio", "native_loop_chost_step_us"}
 ISSUE_5_KEYS = {
     "law_scalar_us",
     "law_batch_meval_s",
@@ -46,6 +50,12 @@ ISSUE_5_KEYS = {
     "batch_sim_s",
 }
 ISSUE_6_KEYS = {"native_chost_step_us", "pythonfmu_chost_step_us", "native_fmpy_step_us"}
+ISSUE_11_KEYS = {
+    "native_loop_fmpy_step_us",
+    "native_loop_floor_step_us",
+    "native_loop_ratio",
+    "native_loop_chost_step_us",
+}
 
 
 def _bench(tmp_path, *options):
@@ -89,7 +99,7 @@ def test_the_json_holds_exactly_the_documented_keys(quick):
     result, _ = quick
     figure_keys = set(FIGURES)
     assert set(result) == {"run", "machine", "sizes", "judgements"} | figure_keys
-    assert ISSUE_5_KEYS | ISSUE_6_KEYS <= figure_keys
+    assert ISSUE_5_KEYS | ISSUE_6_KEYS | ISSUE_11_KEYS <= figure_keys
     assert set(result["sizes"]) == set(SIZES)
     assert set(result["judgements"]) == set(ISSUE_TARGETS)
     assert set(result["run"]) == {
@@ -141,6 +151,8 @@ def test_derived_figures_are_computed_from_their_parts(quick):
     assert r["cosim_ratio"] == r["cosim_step_us"] / r["cosim_floor_step_us"]
     assert r["cosim_adapter_us"] == r["cosim_step_us"] - r["cosim_floor_step_us"] - r["core_step_us"]
     assert r["native_chost_speedup"] == r["pythonfmu_chost_step_us"] / r["native_chost_step_us"]
+    assert r["native_loop_ratio"] == r["native_loop_fmpy_step_us"] / r["native_loop_floor_step_us"]
+    assert r["native_loop_gain"] == r["native_loop_pythonfmu_step_us"] / r["native_loop_fmpy_step_us"]
     assert r["law_batch_meval_s"] == r["law_batch_meval_s_1e4"]
     assert r["law_batch_meval_s_1e4"] != r["law_batch_meval_s_1e6"]  # two measurements, not one copied
 
@@ -155,6 +167,11 @@ def test_the_sizes_are_those_of_a_quick_run(quick):
         0.01,
     )
     assert sizes["gateway_seconds"] == 1.0 and sizes["gateway_rates_hz"] == [25, 100]
+    assert (sizes["native_loop_step_s"], sizes["native_loop_stop_time_s"], sizes["native_loop_repeats"]) == (
+        1e-3,
+        2.0,
+        1,
+    )
     assert sizes == planned_sizes(GROUPS, quick=True)
 
 
@@ -209,6 +226,13 @@ FULL = planned_sizes(GROUPS, quick=False)
         ("native_chost_speedup", 250.0, FULL, "met"),
         ("native_chost_speedup", 150.0, FULL, "missed by 25 %"),
         ("cosim_step_us", 1e9, FULL, ""),
+        ("native_loop_ratio", 1.19, FULL, "met"),
+        ("native_loop_ratio", 1.44, FULL, "missed by 20 %"),
+        ("native_loop_ratio", 1.0, {**FULL, "native_loop_stop_time_s": 2.0}, NOT_JUDGED),
+        ("native_loop_chost_step_us", 0.9, FULL, "met"),
+        ("native_loop_chost_step_us", 1.5, FULL, "missed by 50 %"),
+        ("native_loop_chost_step_us", 0.5, {**FULL, "native_loop_step_s": 0.01}, NOT_JUDGED),
+        ("native_loop_fmpy_step_us", 1e9, FULL, ""),
     ],
 )
 def test_judge_compares_with_the_right_target_at_its_size(key, value, sizes, expected):
@@ -221,6 +245,7 @@ def test_a_full_run_judges_every_target():
         for value in (bound * 0.5, bound * 2.0):
             assert judge(key, value, FULL) == _expected_judgement(key, value, full_size=True), (key, value)
     assert (FULL["batch_sim_runs"], FULL["cosim_stop_time_s"], FULL["cosim_step_s"]) == (10_000, 20.0, 1e-3)
+    assert (FULL["native_loop_stop_time_s"], FULL["native_loop_step_s"]) == (20.0, 1e-3)
 
 
 def test_groups_are_chosen_by_name_and_a_wrong_name_is_refused():
@@ -305,6 +330,56 @@ def test_the_master_drives_the_floor_fmus(floor):
     with ClosedLoop(load_scenario("paper-circle"), step=0.01, fmus=floor) as loop:
         rows, _ = loop.run(3)
     assert len(rows) == 4 and all(row[1:].tolist() == [0.0] * (len(row) - 1) for row in np.asarray(rows))
+
+
+# -- the native floor FMUs ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def native_floor(native_dir, tmp_path_factory):
+    from agvfmu.fmi.native.build import NATIVE_MODELS, fmu_file
+    from agvfmu.tools.bench.native import build_floor_native_fmus
+
+    native = {model: native_dir / fmu_file(identifier, "2.0") for model, identifier in NATIVE_MODELS.items()}
+    return native, build_floor_native_fmus(native, tmp_path_factory.mktemp("native_floor"))
+
+
+def test_native_floor_fmus_have_the_variables_of_the_native_ones_and_do_nothing(native_floor):
+    from fmpy.validation import validate_fmu
+
+    native, floor = native_floor
+    assert set(floor) == {"AGVReference", "AGVTracker", "AGVPlant"}
+    for name, path in floor.items():
+        ours, theirs = read_model_description(str(native[name])), read_model_description(str(path))
+        assert [
+            (v.name, v.type, v.causality, v.variability, v.valueReference) for v in theirs.modelVariables
+        ] == [(v.name, v.type, v.causality, v.variability, v.valueReference) for v in ours.modelVariables], (
+            name
+        )
+        assert theirs.guid == ours.guid and validate_fmu(str(path)) == [], name
+        with zipfile.ZipFile(path) as archive:
+            assert [n for n in archive.namelist() if not n.endswith("/")] == [
+                f"binaries/linux64/{ours.coSimulation.modelIdentifier}.so",
+                "modelDescription.xml",
+            ]
+        seen = _drive(path)
+        start = {k: (False if isinstance(v, bool) else 0.0) for k, v in seen[0].items()}
+        assert all(outputs == start for outputs in seen), (name, seen)
+        real = _drive(native[name])  # the same drive moves the native FMU's outputs
+        assert any(outputs != real[0] for outputs in real[1:]), name
+
+
+def test_the_master_drives_the_native_floor_fmus_and_the_bench_times_the_loops(native_floor, fmu_dir):
+    from agvfmu.sim.cosim import ClosedLoop
+    from agvfmu.sim.scenarios import load_scenario
+    from agvfmu.tools.bench.native import native_loop_costs
+
+    native, floor = native_floor
+    with ClosedLoop(load_scenario("paper-circle"), step=0.01, fmus=floor) as loop:
+        rows, _ = loop.run(3)
+    assert len(rows) == 4 and all(row[1:].tolist() == [0.0] * (len(row) - 1) for row in np.asarray(rows))
+    costs = native_loop_costs(fmu_dir, native["AGVTracker"].parent, step=0.01, stop_time=0.2, repeats=1)
+    assert all(math.isfinite(v) and v > 0.0 for v in vars(costs).values()), costs
 
 
 # -- the README block: generated from the committed results file -------------------------------

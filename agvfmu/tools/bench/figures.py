@@ -94,6 +94,7 @@ def gateway_key(law: str, rate_hz: int, measure: str) -> str:
 
 _COSIM = "h = {cosim_step_s:g} s, {cosim_stop_time_s:g} s simulated"
 _NATIVE = "{native_chost_native_steps:,} steps per repeat"
+_LOOP = "h = {native_loop_step_s:g} s, {native_loop_stop_time_s:g} s simulated"
 
 
 def _figures() -> dict[str, Figure]:
@@ -190,6 +191,46 @@ def _figures() -> dict[str, Figure]:
             "native_repeats",
             "{native_fmpy_pythonfmu_steps:,} steps per repeat",
         ),
+        "native_loop_fmpy_step_us": Figure(
+            "native",
+            "us",
+            "one macro step of the three native FMUs (FMI 2.0) through `ClosedLoop` (paper circle)",
+            "native_loop_repeats",
+            _LOOP,
+        ),
+        "native_loop_floor_step_us": Figure(
+            "native",
+            "us",
+            "the same master over three trivial native C FMUs with the same variables (no behaviour)",
+            "native_loop_repeats",
+            _LOOP,
+        ),
+        "native_loop_ratio": Figure(
+            "native",
+            "",
+            "`native_loop_fmpy_step_us / native_loop_floor_step_us`",
+            parts=("native_loop_fmpy_step_us", "native_loop_floor_step_us"),
+        ),
+        "native_loop_pythonfmu_step_us": Figure(
+            "native",
+            "us",
+            "the three pythonfmu FMUs through the same master in the same run (as `cosim_step_us`)",
+            "native_loop_repeats",
+            _LOOP,
+        ),
+        "native_loop_gain": Figure(
+            "native",
+            "x",
+            "`native_loop_pythonfmu_step_us / native_loop_fmpy_step_us`",
+            parts=("native_loop_pythonfmu_step_us", "native_loop_fmpy_step_us"),
+        ),
+        "native_loop_chost_step_us": Figure(
+            "native",
+            "us",
+            "one macro step of the three native FMUs in a C host (exchange, record, three doSteps)",
+            "native_loop_repeats",
+            _LOOP,
+        ),
     }
     for law_name in GATEWAY_LAWS:
         label = "in-process law" if law_name == "inprocess" else "AGVTracker.fmu"
@@ -233,6 +274,9 @@ SIZES: dict[str, tuple[str, str]] = {
     "native_chost_pythonfmu_steps": ("native", "steps timed per repeat, pythonfmu tracker in the C host"),
     "native_fmpy_native_steps": ("native", "steps timed per repeat, native tracker in fmpy"),
     "native_fmpy_pythonfmu_steps": ("native", "steps timed per repeat, pythonfmu tracker in fmpy"),
+    "native_loop_step_s": ("native", "communication step of the native group's closed loops, s"),
+    "native_loop_stop_time_s": ("native", "simulated time of each of those closed loops, s"),
+    "native_loop_repeats": ("native", "repeats of each closed loop (the four interleaved)"),
     "gateway_seconds": ("gateway", "tracking time of each gateway measurement, s"),
     "gateway_repeats": ("gateway", "measurements per gateway figure"),
     "gateway_rates_hz": ("gateway", "pose rates of the latency figures, Hz"),
@@ -264,6 +308,9 @@ class Target:
     source: str = ""
 
 
+_FULL_LOOP = {"native_loop_step_s": 1e-3, "native_loop_stop_time_s": 20.0}
+"""The closed loop issue 11's targets are defined for: the paper circle at 1 ms for 20 s."""
+
 TARGETS: dict[str, Target] = {
     "law_scalar_us": Target("<=", 1.5, {}, "issue 5"),
     "law_batch_meval_s_1e4": Target(">=", 10.0, {}, "issue 5"),
@@ -276,8 +323,10 @@ TARGETS: dict[str, Target] = {
     ),
     "native_chost_step_us": Target("<=", 0.1, {}, "issue 6"),
     "native_chost_speedup": Target(">=", 200.0, {}, "issue 6"),
+    "native_loop_ratio": Target("<=", 1.2, _FULL_LOOP, "issue 11"),
+    "native_loop_chost_step_us": Target("<=", 1.0, _FULL_LOOP, "issue 11"),
 }
-"""Figure key -> its target (issues 5 and 6)."""
+"""Figure key -> its target (issues 5, 6 and 11)."""
 
 
 def derive(measured: Mapping[str, float]) -> dict[str, float]:
@@ -292,13 +341,16 @@ def derive(measured: Mapping[str, float]) -> dict[str, float]:
     -------
     dict
         ``law_batch_meval_s`` (= ``law_batch_meval_s_1e4``), ``cosim_ratio``,
-        ``cosim_adapter_us`` (us), ``native_chost_speedup``: each present when its parts are.
+        ``cosim_adapter_us`` (us), ``native_chost_speedup``, ``native_loop_ratio``,
+        ``native_loop_gain``: each present when its parts are.
     """
     rules = {
         "law_batch_meval_s": lambda m: m["law_batch_meval_s_1e4"],
         "cosim_ratio": lambda m: m["cosim_step_us"] / m["cosim_floor_step_us"],
         "cosim_adapter_us": lambda m: m["cosim_step_us"] - m["cosim_floor_step_us"] - m["core_step_us"],
         "native_chost_speedup": lambda m: m["pythonfmu_chost_step_us"] / m["native_chost_step_us"],
+        "native_loop_ratio": lambda m: m["native_loop_fmpy_step_us"] / m["native_loop_floor_step_us"],
+        "native_loop_gain": lambda m: m["native_loop_pythonfmu_step_us"] / m["native_loop_fmpy_step_us"],
     }
     return {
         key: float(rule(measured))

@@ -219,11 +219,22 @@ def run_benchmarks(
             figures.update(_core(fmu_dir, floor_dir, sizes, say))
         if "native" in chosen:
             from ...fmi.native.build import build_native
-            from .native import tracker_step_costs
+            from .native import native_loop_costs, tracker_step_costs
 
+            say("building the native FMUs (this machine's binaries)")
+            native_dir = Path(tmp) / "native"
+            native = build_native(native_dir, platforms="host")[("AGVTrackerNative", "2.0")]
             say("native and pythonfmu trackers, per step, in a C host and in fmpy")
-            native = build_native(Path(tmp) / "native")[("AGVTrackerNative", "2.0")]
             figures.update(tracker_step_costs(tracker, native, quick=quick))
+            step, stop = sizes["native_loop_step_s"], sizes["native_loop_stop_time_s"]
+            say(f"all-native loop, its native floor, pythonfmu loop: h = {step * 1e3:g} ms over {stop:g} s")
+            loop = native_loop_costs(fmu_dir, native_dir, step, stop, sizes["native_loop_repeats"])
+            figures.update(
+                native_loop_fmpy_step_us=loop.native_fmpy_step_us,
+                native_loop_floor_step_us=loop.floor_fmpy_step_us,
+                native_loop_pythonfmu_step_us=loop.pythonfmu_fmpy_step_us,
+                native_loop_chost_step_us=loop.native_chost_step_us,
+            )
         if "gateway" in chosen:
             figures.update(_gateway(tracker, sizes, say))
     figures.update(derive(figures))
