@@ -27,6 +27,7 @@ from xml.etree import ElementTree as ET
 import numpy as np
 import pytest
 from fmpy import read_model_description
+from fmpy.validation import validate_fmu
 
 from agvfmu.errors import BuildError
 from agvfmu.fmi.interface import POSE_SIGNALS, TRACKER
@@ -204,7 +205,9 @@ def _fmu_name(model: str, version: str) -> str:
 
 @pytest.mark.parametrize("version", list(FMI_PLATFORMS))
 @pytest.mark.parametrize("model", list(LOOP_MODELS.values()))
-def test_every_native_fmu_carries_a_binary_for_every_platform_of_its_version(model, version, shipped):
+def test_every_native_fmu_carries_a_binary_for_every_platform_of_its_version(
+    model, version, shipped, native_fmus
+):
     wanted = {
         "2.0": {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"},
         "3.0": {
@@ -217,6 +220,7 @@ def test_every_native_fmu_carries_a_binary_for_every_platform_of_its_version(mod
     }[version]  # written out here (the FMI standard's names), not taken from the toolchain
     found = shipped[(model, version)]
     assert {p: b.name for p, b in found.items()} == {p: model + suffix for p, suffix in wanted.items()}
+    assert validate_fmu(str(native_fmus / _fmu_name(model, version))) == []
     for platform, binary in found.items():
         kind, machine, _ = _EXPECTED[platform]
         facts = _facts(binary)
