@@ -75,3 +75,15 @@ def test_fmpys_jacobi_master_still_converges_on_the_package(package, name):
     assert result["tracker.omega_left"][0] != pytest.approx(ours["omega_left"][0])
     # fmpy records the outputs after each step: its row k holds the pose at t_(k+1)
     assert np.max(np.abs(result["plant.x"][-100:] - ours["x"][-100:])) < 1e-4
+
+
+def test_packing_is_reproducible_and_readable_by_everyone(fmu_dir, tmp_path):
+    import zipfile
+
+    first = pack_ssp(fmu_dir, tmp_path / "a" / "AGVClosedLoop.ssp")
+    second = pack_ssp(fmu_dir, tmp_path / "b" / "AGVClosedLoop.ssp")
+    assert first.read_bytes() == second.read_bytes()
+    with zipfile.ZipFile(first) as package:
+        for entry in package.infolist():
+            mode = (entry.external_attr >> 16) & 0o777
+            assert mode in (0o644, 0o755) and entry.date_time == (1980, 1, 1, 0, 0, 0), entry.filename

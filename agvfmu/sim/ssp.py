@@ -27,6 +27,7 @@ from typing import Any
 from xml.etree import ElementTree as ET
 
 from ..errors import ScenarioError
+from ..fmi.archive import write_archive
 from ..fmi.interface import CONNECTIONS as INTERFACE_CONNECTIONS
 from ..fmi.interface import DEFAULT_EXPERIMENT, INTERFACES, UNITS
 from ..paths import models_dir
@@ -207,17 +208,18 @@ def pack_ssp(
         fmus["AGVTracker"] = tracker
     fmus.update({model: Path(path) for model, path in (replace or {}).items()})
     out.parent.mkdir(parents=True, exist_ok=True)
-    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as package:
-        for path in sorted(folder.rglob("*")):
-            if path.is_file() and path.name != "SystemStructure.ssd":
-                package.write(path, path.relative_to(folder).as_posix())
-        ssd = ET.fromstring((folder / "SystemStructure.ssd").read_text(encoding="utf-8"))
-        for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
-            model = COMPONENTS[component.get("name", "")]
-            component.set("source", f"resources/{fmus[model].name}")
-        package.writestr("SystemStructure.ssd", _xml(ssd))
-        for path in fmus.values():
-            package.write(path, f"resources/{path.name}")
+    entries = {
+        path.relative_to(folder).as_posix(): path.read_bytes()
+        for path in sorted(folder.rglob("*"))
+        if path.is_file() and path.name != "SystemStructure.ssd"
+    }
+    ssd = ET.fromstring((folder / "SystemStructure.ssd").read_text(encoding="utf-8"))
+    for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+        model = COMPONENTS[component.get("name", "")]
+        component.set("source", f"resources/{fmus[model].name}")
+    entries["SystemStructure.ssd"] = _xml(ssd).encode("utf-8")
+    entries.update({f"resources/{path.name}": path.read_bytes() for path in fmus.values()})
+    write_archive(out, entries)  # reproducible: sorted, 0644, fixed time stamps
     return out
 
 
