@@ -20,6 +20,8 @@ GEOMETRY = ("wheel_radius", "track_width")
 OPTIONS = tuple(f.name for f in fields(PlantOptions))
 WHEEL_INPUTS = frozenset(WHEEL_SIGNALS)
 OUTPUTS = {"x": 0, "y": 1, "theta": 2, "v": 0, "omega": 1}
+REACH_LIMIT = 1e100
+"""Largest distance (m) or turn (rad) one step may command; far beyond any vehicle, far below overflow."""
 
 
 class AGVPlant(AgvSlave):
@@ -57,15 +59,19 @@ class AGVPlant(AgvSlave):
         if bad is not None:
             return f"input {bad} is not finite: the step was not taken"
         plant = self._model()
-        before = plant.get_state()
-        try:
-            plant.step(current_time, step_size, *(self.value(k) for k in WHEEL_SIGNALS))
-            finite = math.isfinite(sum(plant.measured_pose) + sum(plant.velocity))
-        except (ValueError, OverflowError):  # sin/cos of an infinite heading on the way
-            finite = False
-        if not finite:
-            plant.set_state(before)  # a non-finite output is never OK: undo the step
-            return "the pose or velocity would not be finite (wheel speeds too large): the step was not taken"
+        left, right = (self.value(k) for k in WHEEL_SIGNALS)
+        vehicle = plant.vehicle
+        # how far (m, rad) the commanded wheels could take the pose in this step: beyond any
+        # sane bound the result would overflow, so the step is refused before it is taken
+        reach = max(abs(left), abs(right)) * vehicle.wheel_radius * max(1.0, 2.0 / vehicle.track_width)
+        if not reach * step_size <= REACH_LIMIT:
+            return (
+                f"wheel speeds {left!r}, {right!r} rad/s would carry the pose beyond {REACH_LIMIT:g} "
+                "in one step (its outputs would not be finite): the step was not taken"
+            )
+        plant.step(current_time, step_size, left, right)
+        if not math.isfinite(sum(plant.measured_pose) + sum(plant.velocity)):  # never reported OK
+            raise ArithmeticError(f"the pose {plant.measured_pose} is no longer finite")
         return None
 
     def internal_state(self):
