@@ -42,18 +42,8 @@ typedef struct {
 enum { REFERENCE, TRACKER, PLANT, KINDS };
 static const char *KIND_NAMES[KINDS] = {"reference", "tracker", "plant"};
 
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
-                   fmi2String category, fmi2String message, ...) {
-    va_list args;
-    (void)env;
-    fprintf(stderr, "[%s] status %d %s: ", name, (int)status, category ? category : "");
-    va_start(args, message);
-    vfprintf(stderr, message, args);
-    va_end(args);
-    fputc('\n', stderr);
-}
-
-static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
+#define HOST_FMI 2
+#include "../../agvfmu/tools/bench/host_log.h"
 
 static void fail(const char *what) {
     fprintf(stderr, "host: %s\n", what);

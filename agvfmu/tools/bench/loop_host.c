@@ -157,25 +157,7 @@ static int fmu_count;
 static Op ops[MAX_OPS];
 static int op_count;
 
-#if HOST_FMI == 2
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
-                   fmi2String category, fmi2String message, ...) {
-    va_list args;
-    (void)env;
-    fprintf(stderr, "[%s] status %d %s: ", name, (int)status, category ? category : "");
-    va_start(args, message);
-    vfprintf(stderr, message, args);
-    va_end(args);
-    fputc('\n', stderr);
-}
-static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
-#else
-static void log_message(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
-                        fmi3String message) {
-    fprintf(stderr, "[%s] status %d %s: %s\n", (const char *)env, (int)status,
-            category ? category : "", message ? message : "");
-}
-#endif
+#include "host_log.h"
 
 static void check(int status, const char *call, const Fmu *f) {
     if (status != 0) {

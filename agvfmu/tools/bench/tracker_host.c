@@ -36,24 +36,7 @@ static void *sym(void *lib, const char *name) {
     return p;
 }
 
-#if HOST_FMI == 2
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
-                   fmi2String message, ...) {
-    va_list args;
-    (void)env;
-    fprintf(stderr, "[%s] %d %s: ", name, (int)status, category ? category : "");
-    va_start(args, message);
-    vfprintf(stderr, message, args);
-    va_end(args);
-    fputc('\n', stderr);
-}
-static const fmi2CallbackFunctions CALLBACKS = {logger, calloc, free, NULL, NULL};
-#else
-static void log_message(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category, fmi3String message) {
-    (void)env;
-    fprintf(stderr, "%d %s: %s\n", (int)status, category ? category : "", message);
-}
-#endif
+#include "host_log.h"
 
 static double now_ns(void) {
     struct timespec ts;
