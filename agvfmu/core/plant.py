@@ -295,14 +295,8 @@ class DiffDrivePlant:
         if limit > 0.0:
             left = min(max(left, -limit), limit)
             right = min(max(right, -limit), limit)
-        if o.dead_time == 0.0 and not self._pending:
-            # nothing delayed: what follow_dead_time would do (promote, one segment to t + h)
-            self._target = (left, right)
-            self._advance((t + h) - t)
-        else:
-            self._pending.append((t + o.dead_time, left, right))
-            schedule = (self._next_due, self._promote, self._advance)
-            follow_dead_time(t, t + h, h, *schedule, bool, min, select_scalar)
+        self._pending.append((t + o.dead_time, left, right))
+        follow_dead_time(t, t + h, h, self._next_due, self._promote, self._advance, bool, min, select_scalar)
         self._sample_noise()
 
     def _next_due(self) -> float:
