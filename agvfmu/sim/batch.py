@@ -21,8 +21,9 @@ has the same distribution (Gaussian, the same standard deviations, a new sample 
 step), not the same sample values, and a run's noise depends on the batch it is in.
 
 A run that diverges (a non-finite command or pose, or a pose error beyond
-:data:`DIVERGED_ERROR`) is flagged in :attr:`BatchResult.diverged`; from then on its wheel
-commands are held at zero so the other runs are not disturbed, and its metrics mean nothing.
+:data:`agvfmu.sim.simulation.DIVERGENCE_BOUND`, the per-run loops' bound) is flagged in
+:attr:`BatchResult.diverged`; from then on its wheel commands are held at zero so the other
+runs are not disturbed, and its metrics mean nothing.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ from .scenarios import Scenario
 from .simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
 
 __all__ = [
-    "DIVERGED_ERROR",
     "BatchGains",
     "BatchVehicle",
     "BatchRuns",
@@ -51,9 +51,6 @@ __all__ = [
     "BatchResult",
     "simulate_batch",
 ]
-
-DIVERGED_ERROR = DIVERGENCE_BOUND
-"""Position error (m) beyond which a run counts as diverged: the per-run loops' bound."""
 
 _OPTION_KEYS = tuple(f.name for f in dataclasses.fields(PlantOptions))
 
@@ -503,7 +500,7 @@ def simulate_batch(
                     rows[:, k, c] = values
                 flags[:, k] = out.saturated
             finite = np.isfinite(out.omega_left) & np.isfinite(out.omega_right)
-            diverged |= ~finite | (np.hypot(errors[0], errors[1]) > DIVERGED_ERROR)
+            diverged |= ~finite | (np.hypot(errors[0], errors[1]) > DIVERGENCE_BOUND)
             if k < n:
                 saturated_steps += out.saturated
                 left = np.where(diverged, 0.0, out.omega_left)
