@@ -15,7 +15,12 @@ from rich.logging import RichHandler
 from rich.text import Text
 
 from ..errors import AgvfmuError
+from ..mavlink.gateway import GatewayConfig
+from ..mavlink.simrover import SimRoverOptions
 from .common import console, errors, fail, fmu_file, output_file
+
+_GATEWAY = GatewayConfig()  # the options' defaults are the configurations' own
+_ROVER = SimRoverOptions()
 
 
 def _setup_logging(verbose: bool) -> None:
@@ -54,9 +59,9 @@ def gateway(
         "--duration",
         help="Reference time to track, s [default: the scenario's stop time; 0 = until stopped].",
     ),
-    rate: float = typer.Option(25.0, "--rate", help="Control rate, Hz."),
+    rate: float = typer.Option(_GATEWAY.rate, "--rate", help="Control rate, Hz."),
     pose_rate: float = typer.Option(
-        0.0, "--pose-rate", help="Pose stream rate to ask for, Hz [default: --rate]."
+        _GATEWAY.pose_rate, "--pose-rate", help="Pose stream rate to ask for, Hz [default: --rate]."
     ),
     arm: bool = typer.Option(False, "--arm", help="Set GUIDED and arm the vehicle (else wait for a person)."),
     absolute: bool = typer.Option(False, "--absolute", help="Reference in local NED as given, not relative."),
@@ -68,20 +73,26 @@ def gateway(
         False, "--allow-unsigned", help="With a key, still accept unsigned input."
     ),
     speed_max: float = typer.Option(
-        0.0, "--speed-max", help="Speed limit, m/s [default: the vehicle's WP_SPEED]."
+        _GATEWAY.speed_max, "--speed-max", help="Speed limit, m/s [default: the vehicle's WP_SPEED]."
     ),
-    yaw_rate_max: float = typer.Option(0.0, "--yaw-rate-max", help="Yaw-rate limit, rad/s (0 = none)."),
-    pose_stale: float = typer.Option(0.5, "--pose-stale", help="Stop when the pose is older than this, s."),
+    yaw_rate_max: float = typer.Option(
+        _GATEWAY.yaw_rate_max, "--yaw-rate-max", help="Yaw-rate limit, rad/s (0 = none)."
+    ),
+    pose_stale: float = typer.Option(
+        _GATEWAY.pose_stale, "--pose-stale", help="Stop when the pose is older than this, s."
+    ),
     heartbeat_timeout: float = typer.Option(
-        2.0, "--heartbeat-timeout", help="Stop when heartbeat lost for, s."
+        _GATEWAY.heartbeat_timeout, "--heartbeat-timeout", help="Stop when heartbeat lost for, s."
     ),
     connect_timeout: float = typer.Option(
-        10.0, "--connect-timeout", help="Wait for the vehicle's HEARTBEAT, s."
+        _GATEWAY.connect_timeout, "--connect-timeout", help="Wait for the vehicle's HEARTBEAT, s."
     ),
-    arm_timeout: float = typer.Option(90.0, "--arm-timeout", help="With --arm: give up after, s."),
-    system_id: int = typer.Option(1, "--system-id", help="The gateway's MAVLink system id."),
+    arm_timeout: float = typer.Option(
+        _GATEWAY.arm_timeout, "--arm-timeout", help="With --arm: give up after, s."
+    ),
+    system_id: int = typer.Option(_GATEWAY.system_id, "--system-id", help="The gateway's MAVLink system id."),
     component_id: int = typer.Option(
-        191, "--component-id", help="The gateway's component id (onboard computer)."
+        _GATEWAY.component_id, "--component-id", help="The gateway's component id (onboard computer)."
     ),
     verbose: bool = typer.Option(False, "--verbose", help="Debug logging."),
 ) -> None:
@@ -144,16 +155,20 @@ def simrover(
     ),
     duration: float = typer.Option(0.0, "--duration", help="Run for this long, s (0 = until interrupted)."),
     ready_delay: float = typer.Option(
-        5.0, "--ready-delay", help="Arming refused for this long after start, s."
+        _ROVER.ready_delay, "--ready-delay", help="Arming refused for this long after start, s."
     ),
-    max_rate: float = typer.Option(40.0, "--max-rate", help="Stream rates above this are DENIED, Hz."),
-    wp_speed: float = typer.Option(2.0, "--wp-speed", help="WP_SPEED: the speed cap, m/s."),
-    dead_time: float = typer.Option(0.25, "--dead-time", help="Vehicle dead time, s."),
-    lag: float = typer.Option(0.1, "--lag", help="Wheel-speed lag time constant, s."),
-    accel: float = typer.Option(1.0, "--accel", help="Acceleration limit, m/s^2 (0 = none)."),
-    north: float = typer.Option(0.0, "--north", help="Start position north, m."),
-    east: float = typer.Option(0.0, "--east", help="Start position east, m."),
-    yaw_deg: float = typer.Option(0.0, "--yaw-deg", help="Start yaw, degrees clockwise from north."),
+    max_rate: float = typer.Option(
+        _ROVER.max_message_rate, "--max-rate", help="Stream rates above this are DENIED, Hz."
+    ),
+    wp_speed: float = typer.Option(_ROVER.wp_speed, "--wp-speed", help="WP_SPEED: the speed cap, m/s."),
+    dead_time: float = typer.Option(_ROVER.dead_time, "--dead-time", help="Vehicle dead time, s."),
+    lag: float = typer.Option(_ROVER.wheel_lag, "--lag", help="Wheel-speed lag time constant, s."),
+    accel: float = typer.Option(_ROVER.accel_max, "--accel", help="Acceleration limit, m/s^2 (0 = none)."),
+    north: float = typer.Option(_ROVER.north, "--north", help="Start position north, m."),
+    east: float = typer.Option(_ROVER.east, "--east", help="Start position east, m."),
+    yaw_deg: float = typer.Option(
+        math.degrees(_ROVER.yaw), "--yaw-deg", help="Start yaw, degrees clockwise from north."
+    ),
     signing_key: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file."),
     allow_unsigned: bool = typer.Option(
         False, "--allow-unsigned", help="With a key, still accept unsigned input."
