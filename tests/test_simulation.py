@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from agvfmu.sim.scenarios import load_scenario
-from agvfmu.sim.simulation import COLUMNS, read_csv, settling_time, simulate, step_count
+from agvfmu.sim.simulation import COLUMNS, SimulationResult, read_csv, simulate, step_count
 
 
 @pytest.mark.parametrize("name", ["paper-linear", "paper-circle", "straight-line"])
@@ -55,11 +55,19 @@ def test_a_heading_error_across_pi_is_closed_the_short_way():
     assert turned == pytest.approx(math.radians(-2.0), abs=1e-6)
 
 
+def _settling_of(x_e):
+    """Settling time of x_e in a run of rows that are zero but for x_e and the time."""
+    data = np.zeros((len(x_e), len(COLUMNS)))
+    data[:, COLUMNS.index("time")] = np.arange(len(x_e), dtype=float)
+    data[:, COLUMNS.index("x_e")] = x_e
+    return SimulationResult("rows", data, np.zeros(len(x_e), dtype=bool)).metrics().settling_x
+
+
 def test_settling_time_is_the_last_exit_from_the_band():
-    t = np.arange(6.0)
-    assert settling_time(t, np.array([1, 0.01, 1, 0.01, 0.0, 0.0]), 0.02) == 3.0
-    assert settling_time(t, np.zeros(6), 0.02) == 0.0
-    assert settling_time(t, np.ones(6), 0.02) == math.inf
+    assert _settling_of([1, 0.01, 1, 0.01, 0.0, 0.0]) == 3.0
+    assert _settling_of([0.0] * 6) == 0.0
+    assert _settling_of([1.0] * 6) == math.inf
+    assert _settling_of([0.0, float("nan"), 0.0, 0.0]) == 2.0  # a non-finite error is outside the band
 
 
 @pytest.mark.parametrize("stop, step", [(20.0, 0.03), (0.0, 0.01), (20.0, -0.01), (20.0, float("nan"))])

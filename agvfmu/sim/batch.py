@@ -362,8 +362,8 @@ class BatchResult:
     time : numpy.ndarray, shape (n + 1,)
         The communication points t_k, s.
     settling_x, settling_y, settling_theta : numpy.ndarray
-        As :func:`agvfmu.simulation.settling_time` with :data:`~agvfmu.simulation.SETTLING_TOLERANCE`
-        (a non-finite error counts as outside the band), s; inf if never settled.
+        As :meth:`agvfmu.sim.simulation.Recorder.metrics` (the last return into the band of
+        ``SETTLING_TOLERANCE``; a non-finite error counts as outside it), s; inf if never settled.
     iae_x, iae_y, iae_theta : numpy.ndarray
         Integrals of |x_e| (m s), |y_e| (m s), |theta_e| (rad s) over the run, trapezoidal rule
         over the communication points.

@@ -35,7 +35,6 @@ __all__ = [
     "Recorder",
     "step_count",
     "simulate",
-    "settling_time",
     "read_csv",
 ]
 
@@ -75,15 +74,6 @@ def step_count(stop_time: float, step: float) -> int:
     return n
 
 
-def settling_time(time: np.ndarray, error: np.ndarray, tolerance: float) -> float:
-    """First time after which |error| stays within ``tolerance``; inf if it never does."""
-    outside = np.flatnonzero(np.abs(error) > tolerance)
-    if outside.size == 0:
-        return float(time[0])
-    last = outside[-1]
-    return float(time[last + 1]) if last + 1 < time.size else math.inf
-
-
 @dataclass(frozen=True)
 class Metrics:
     """What the paper's table compares, measured on one run."""
@@ -120,20 +110,13 @@ class SimulationResult:
         return self.data[:, COLUMNS.index(column)]
 
     def metrics(self) -> Metrics:
+        """The run's metrics: the Recorder's, over every row (replayed when they were not kept)."""
         if self.exact_metrics is not None:
             return self.exact_metrics
-        t = self["time"]
-        return Metrics(
-            settling_x=settling_time(t, self["x_e"], SETTLING_TOLERANCE["x_e"]),
-            settling_y=settling_time(t, self["y_e"], SETTLING_TOLERANCE["y_e"]),
-            settling_theta=settling_time(t, self["theta_e"], SETTLING_TOLERANCE["theta_e"]),
-            peak_v=float(np.max(np.abs(self["v_cmd"]))),
-            peak_omega=float(np.max(np.abs(self["omega_cmd"]))),
-            peak_wheel=float(np.max(np.maximum(np.abs(self["omega_left"]), np.abs(self["omega_right"])))),
-            final_x_e=float(self["x_e"][-1]),
-            final_y_e=float(self["y_e"][-1]),
-            final_theta_e=float(self["theta_e"][-1]),
-        )
+        replay = Recorder(self.scenario, len(self.data), keep=2, bound=math.inf)
+        for row, flag in zip(self.data.tolist(), self.saturated.tolist(), strict=True):
+            replay.add(tuple(row), flag)
+        return replay.metrics()
 
     def to_csv(self, path: Path) -> Path:
         """Write the run as CSV with a header of :data:`COLUMNS`, 17 significant digits."""
@@ -240,7 +223,9 @@ class Recorder:
             return False
         return True
 
-    def _metrics(self) -> Metrics:
+    def metrics(self) -> Metrics:
+        """Settling times (the last return into the band; a non-finite error is outside it),
+        peaks and final errors over every row added so far."""
         last = self._last
         if last is None:
             raise ValueError(f"{self.scenario}: the run has no rows")
@@ -266,7 +251,7 @@ class Recorder:
             self._part.replace(self._path)
         return SimulationResult(
             self.scenario, np.asarray(self._rows, dtype=float), np.asarray(self._saturated, dtype=bool),
-            self.diverged_at, self._metrics(),
+            self.diverged_at, self.metrics(),
         )  # fmt: skip
 
     def abort(self) -> None:
