@@ -186,7 +186,10 @@ def simulate(
 
     Exits with status 1 when the run diverges (after writing what it ran).
     """
-    request = RunRequest(scenario, out, fmu_dir, step, stop, in_process, plot, ssp, tracker, force, native)
+    request = RunRequest(
+        scenario, out, fmu_dir=fmu_dir, step=step, stop=stop, in_process=in_process, plot=plot,
+        ssp=ssp, tracker=tracker, force=force, native=native,
+    )  # fmt: skip
     try:
         output_dir(out, "--out")
         spec, result = _run_scenario(request)

@@ -34,8 +34,6 @@ _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
 _PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
-if not set(_TRACKER_OUT) <= set(TRACKER.names("output", "Real")):
-    raise ImportError("the result row needs tracker outputs that AGVTracker's interface lacks")
 
 
 def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
