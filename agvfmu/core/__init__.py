@@ -20,6 +20,7 @@ from .law import (
 )
 from .params import DEFAULT_GAINS, PAPER_CIRCLE_GAINS, PAPER_LINEAR_GAINS, Gains, Vehicle
 from .plant import DiffDrivePlant, PlantOptions
+from .response import DelayPredictor, Response, RoverModel
 from .trajectory import (
     Arc,
     ConstantCurvature,
@@ -55,6 +56,9 @@ __all__ = [
     "Vehicle",
     "DiffDrivePlant",
     "PlantOptions",
+    "DelayPredictor",
+    "Response",
+    "RoverModel",
     "Arc",
     "ConstantCurvature",
     "Line",

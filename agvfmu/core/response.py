@@ -1,0 +1,411 @@
+"""A vehicle's response to body setpoints, channel by channel, and the dead-time predictor over it.
+
+:class:`~.plant.DiffDrivePlant` (the AGVPlant FMU) models the vehicle at its wheels: one dead
+time and one lag for both. A rover driven through its autopilot answers a (speed, yaw rate)
+setpoint instead, and its two channels differ (DESIGN section 8, ArduPilot Rover's simulator:
+about 0.25 s dead time on speed and a 1 m/s^2 limit, the yaw rate at 90 % in 0.17 s; the car-
+like frame delivers only part of the yaw rate at low speed and cannot turn in place).
+:class:`Response` holds such a response, :class:`RoverModel` simulates it, and
+:class:`DelayPredictor` uses it to predict the pose at the instant a setpoint sent now acts.
+
+Each channel is the plant's own :func:`~.plant.wheel_response` (a first-order lag and a rate
+limit) behind its own dead time, scheduled by :func:`~.plant.follow_dead_time`; the pose
+moves along the exact arc of :func:`~.kinematics.arc_displacement` over each internal
+sub-step. :func:`delivered_yaw_rate` is what the car-like frame lets through. The functions
+are written over the operations they are handed, so the batch simulator runs the same
+equations on arrays of runs.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
+from typing import Any, NamedTuple
+
+from .kinematics import arc_displacement, select_scalar
+from .params import check_finite
+from .plant import PlantOptions, follow_dead_time, wheel_response
+
+__all__ = [
+    "Response",
+    "RoverModel",
+    "RoverPose",
+    "DelayPredictor",
+    "delivered_yaw_rate",
+    "compose_pose",
+    "relative_pose",
+]
+
+_GAINS = ("speed_gain", "yaw_gain")
+
+
+@dataclass(frozen=True, slots=True)
+class Response:
+    """How a vehicle answers a (speed, yaw rate) setpoint; the defaults give the ideal vehicle.
+
+    Attributes
+    ----------
+    speed_dead_time, yaw_dead_time : float
+        Delay from a setpoint to the start of its action on speed / on yaw rate, s.
+    speed_lag, yaw_lag : float
+        First-order time constants of the two channels, s (0 = none).
+    accel_max : float
+        Limit on the forward acceleration, m/s^2 (0 = none).
+    yaw_accel_max : float
+        Limit on the yaw acceleration, rad/s^2 (0 = none).
+    speed_gain, yaw_gain : float
+        Steady-state delivery: speed (yaw rate) reached per unit asked, > 0.
+    yaw_full_speed : float
+        Car-like delivery: below this speed (m/s) the yaw rate delivered falls in proportion
+        to the speed, so at rest the vehicle cannot turn (0 = turns in place).
+    turn_radius_min : float
+        Tightest turn the vehicle can drive, m: |yaw rate| <= |speed| / turn_radius_min
+        (0 = none).
+    pose_delay : float
+        Age of a pose when it arrives (its transport delay), s.
+    pose_rate : float
+        Rate the poses arrive at, Hz (0 = unknown); informative, the model does not sample.
+    internal_step : float
+        Largest internal integration step while a channel is moving, s.
+    """
+
+    speed_dead_time: float = 0.0
+    speed_lag: float = 0.0
+    accel_max: float = 0.0
+    speed_gain: float = 1.0
+    yaw_dead_time: float = 0.0
+    yaw_lag: float = 0.0
+    yaw_accel_max: float = 0.0
+    yaw_gain: float = 1.0
+    yaw_full_speed: float = 0.0
+    turn_radius_min: float = 0.0
+    pose_delay: float = 0.0
+    pose_rate: float = 0.0
+    internal_step: float = 1e-3
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = check_finite("Response", f.name, getattr(self, f.name))
+            object.__setattr__(self, f.name, value)
+            if value < 0.0:
+                raise ValueError(f"Response.{f.name} must be >= 0, got {value!r}")
+        for name in (*_GAINS, "internal_step"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"Response.{name} must be > 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_plant(cls, options: PlantOptions, wheel_radius: float) -> Response:
+        """The channel response of a :class:`~.plant.DiffDrivePlant`'s options, as near as it goes.
+
+        Dead time and lag carry over to both channels exactly (the wheel equations are
+        linear in the body velocity); the wheels' own acceleration limit becomes a forward
+        one of ``wheel_accel_max * wheel_radius`` (exact on a straight line only).
+        """
+        return cls(
+            speed_dead_time=options.dead_time,
+            yaw_dead_time=options.dead_time,
+            speed_lag=options.wheel_lag,
+            yaw_lag=options.wheel_lag,
+            accel_max=options.wheel_accel_max * wheel_radius,
+        )
+
+    @property
+    def car_like(self) -> bool:
+        """True when the vehicle cannot turn in place."""
+        return self.yaw_full_speed > 0.0 or self.turn_radius_min > 0.0
+
+    @property
+    def has_dynamics(self) -> bool:
+        return any(getattr(self, n) > 0.0 for n in ("speed_lag", "accel_max", "yaw_lag", "yaw_accel_max"))
+
+    @property
+    def prediction_horizon(self) -> float:
+        """How far past a measured pose a setpoint sent now first acts: pose delay + shorter dead time, s."""
+        return self.pose_delay + min(self.speed_dead_time, self.yaw_dead_time)
+
+    def plant_options(self, wheel_radius: float) -> PlantOptions:
+        """The nearest :class:`~.plant.DiffDrivePlant` options (for the AGVPlant FMU).
+
+        One dead time and one lag for both wheels: the speed channel's (the one that sets the
+        loop's delay); the forward acceleration limit as a wheel's. What the wheel model cannot
+        hold (a second dead time, gains, car-like steering) is dropped: use the response model
+        itself where it matters.
+        """
+        return PlantOptions(
+            dead_time=self.speed_dead_time,
+            wheel_lag=self.speed_lag,
+            wheel_accel_max=self.accel_max / wheel_radius,
+        )
+
+
+def delivered_yaw_rate(
+    channel: Any,
+    speed: Any,
+    response: Response,
+    absolute: Callable[[Any], Any],
+    minimum: Callable[[Any, Any], Any],
+    copysign: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> Any:
+    """The yaw rate (rad/s) a vehicle turns at, from its yaw channel's value and its speed (m/s).
+
+    ``yaw_gain`` times the channel, scaled down in proportion to the speed below
+    ``yaw_full_speed``, and bounded by ``|speed| / turn_radius_min``. Written over the
+    operations it is handed (floats: ``abs``, ``min``, ``math.copysign``, a scalar select).
+    """
+    omega = response.yaw_gain * channel
+    if response.yaw_full_speed > 0.0:
+        omega = omega * minimum(absolute(speed) / response.yaw_full_speed, 1.0)
+    if response.turn_radius_min > 0.0:
+        bound = absolute(speed) / response.turn_radius_min
+        omega = select(absolute(omega) > bound, copysign(bound, omega), omega)
+    return omega
+
+
+class RoverPose(NamedTuple):
+    """A pose and the body velocity the vehicle has there: m, m, rad, m/s, rad/s."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+
+def compose_pose(
+    base: tuple[float, float, float], relative: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """``base`` followed by the motion ``relative`` (given in ``base``'s body frame): x, y, theta."""
+    x, y, theta = base
+    dx, dy, dtheta = relative
+    c, s = math.cos(theta), math.sin(theta)
+    return x + c * dx - s * dy, y + s * dx + c * dy, theta + dtheta
+
+
+def relative_pose(
+    start: tuple[float, float, float], end: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The motion from ``start`` to ``end`` in ``start``'s body frame (inverse of compose_pose)."""
+    x, y, theta = start
+    ex, ey = end[0] - x, end[1] - y
+    c, s = math.cos(theta), math.sin(theta)
+    return c * ex + s * ey, -s * ex + c * ey, end[2] - theta
+
+
+class _Segment(NamedTuple):
+    """One internal sub-step of a :class:`RoverModel`: start time, pose, the sub-step's mean velocity."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+
+
+class RoverModel:
+    """A vehicle that answers (speed, yaw rate) setpoints with a :class:`Response`.
+
+    Parameters
+    ----------
+    x0, y0, theta0 : float
+        Initial pose, m, m, rad.
+    response : Response
+    v0, omega0 : float
+        Initial speed (m/s) and yaw-rate channel (rad/s); also the targets until the first
+        setpoint acts.
+    t0 : float
+        The model's time at the initial pose, s.
+
+    Notes
+    -----
+    :meth:`command` gives a setpoint at a time; :meth:`advance` moves the model to a later
+    time under the setpoints given so far, each acting after its channel's dead time (the
+    switching instants are hit exactly). ``record`` keeps the sub-steps for :meth:`pose_at`.
+    """
+
+    def __init__(
+        self,
+        x0: float,
+        y0: float,
+        theta0: float,
+        response: Response | None = None,
+        v0: float = 0.0,
+        omega0: float = 0.0,
+        t0: float = 0.0,
+        record: float = 0.0,
+    ) -> None:
+        self.response = response if response is not None else Response()
+        self.x = check_finite("RoverModel", "x0", x0)
+        self.y = check_finite("RoverModel", "y0", y0)
+        self.theta = check_finite("RoverModel", "theta0", theta0)
+        self.t = check_finite("RoverModel", "t0", t0)
+        self.v = check_finite("RoverModel", "v0", v0)
+        self.w = check_finite("RoverModel", "omega0", omega0)
+        self._targets = [self.v, self.w]  # speed, yaw channel
+        self._queues: tuple[deque[tuple[float, float]], deque[tuple[float, float]]] = (deque(), deque())
+        self._keep = record
+        self._history: deque[_Segment] = deque()
+        self._segment_start = self.t
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return self.x, self.y, self.theta
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """Speed (m/s) and yaw rate delivered (rad/s) now."""
+        return self.v, self._deliver(self.w, self.v)
+
+    @property
+    def state(self) -> RoverPose:
+        v, omega = self.velocity
+        return RoverPose(self.x, self.y, self.theta, v, omega)
+
+    def command(self, t: float, v: float, omega: float) -> None:
+        """Give the setpoint (v m/s, omega rad/s CCW) at time t, after advancing the model to t."""
+        check_finite("RoverModel.command", "v", v)
+        check_finite("RoverModel.command", "omega", omega)
+        self.advance(t)
+        r = self.response
+        self._queues[0].append((t + r.speed_dead_time, r.speed_gain * v))
+        self._queues[1].append((t + r.yaw_dead_time, omega))
+
+    def step(self, t: float, h: float, v: float, omega: float) -> None:
+        """Give the setpoint at t and advance to t + h (the plant's calling convention)."""
+        self.command(t, v, omega)
+        self.advance(t + h)
+
+    def advance(self, t: float) -> None:
+        """Move the model to time t (s) under the setpoints given so far (a past time: nothing)."""
+        check_finite("RoverModel.advance", "t", t)
+        if t <= self.t:
+            return
+        h = t - self.t
+        self._segment_start = self.t
+        follow_dead_time(self.t, t, h, self._next_due, self._promote, self._advance, bool, min, select_scalar)
+        self.t = t
+        if self._keep > 0.0:
+            horizon = t - self._keep
+            while len(self._history) > 1 and self._history[1].t <= horizon:
+                self._history.popleft()
+
+    def pose_at(self, t: float) -> tuple[float, float, float]:
+        """The model's pose at a past time t (s), from the recorded sub-steps (exact arcs).
+
+        Before the first recorded sub-step the model is taken to have moved as in it (it is
+        extended back); at or after the model's time, the current pose. Needs ``record`` > 0
+        (the seconds of history kept) at construction.
+        """
+        history = self._history
+        if not history:
+            return self.pose
+        if t >= self.t:
+            return self.pose
+        i = max(0, bisect.bisect_right(history, t, key=lambda s: s.t) - 1)
+        seg = history[i]
+        dt = t - seg.t
+        dx, dy = arc_displacement(seg.theta, seg.v * dt, seg.omega * dt)
+        return seg.x + dx, seg.y + dy, seg.theta + seg.omega * dt
+
+    # -- follow_dead_time's callbacks -------------------------------------------------
+
+    def _next_due(self) -> float:
+        speed, yaw = self._queues
+        return min(speed[0][0] if speed else math.inf, yaw[0][0] if yaw else math.inf)
+
+    def _promote(self, due: bool) -> None:
+        speed, yaw = self._queues
+        channel = 0 if speed and (not yaw or speed[0][0] <= yaw[0][0]) else 1
+        self._targets[channel] = self._queues[channel].popleft()[1]
+
+    def _advance(self, dt: float, moving: bool = True) -> None:
+        r = self.response
+        vt, wt = self._targets
+        if not r.has_dynamics:
+            self.v, self.w = vt, wt
+            self._move(self._segment_start, vt, self._deliver(wt, vt), dt)
+            self._segment_start += dt
+            return
+        n = max(1, math.ceil(dt / r.internal_step - 1e-9))
+        sub = dt / n
+        v, w = self.v, self.w
+        for i in range(n):
+            v_new, v_mean = _channel(v, vt, sub, r.speed_lag, r.accel_max)
+            w_new, w_mean = _channel(w, wt, sub, r.yaw_lag, r.yaw_accel_max)
+            self._move(self._segment_start + i * sub, v_mean, self._deliver(w_mean, v_mean), sub)
+            v, w = v_new, w_new
+        self.v, self.w = v, w
+        self._segment_start += dt
+
+    def _move(self, t: float, v: float, omega: float, dt: float) -> None:
+        if self._keep > 0.0:
+            self._history.append(_Segment(t, self.x, self.y, self.theta, v, omega))
+        dx, dy = arc_displacement(self.theta, v * dt, omega * dt)
+        self.x += dx
+        self.y += dy
+        self.theta += omega * dt
+
+    def _deliver(self, channel: float, speed: float) -> float:
+        return float(
+            delivered_yaw_rate(channel, speed, self.response, abs, min, math.copysign, select_scalar)
+        )
+
+
+def _channel(value: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
+    return wheel_response(
+        value, target, dt, lag, accel, math.exp, math.copysign, select_scalar, lag > 0.0, accel > 0.0
+    )
+
+
+class DelayPredictor:
+    """Where the vehicle will be when a setpoint sent now starts to act: dead-time compensation.
+
+    The classic Smith predictor, on poses. A :class:`RoverModel` of the vehicle's response with
+    the shorter dead time taken out of both channels (the *lead* model) is driven by every
+    setpoint sent; it is then the vehicle's own model shifted ahead in time by that dead
+    time. The vehicle's motion from a pose measured at ``t_m`` to the instant ``now + D``
+    (D the shorter dead time) is the lead model's motion from ``t_m - D`` to ``now``, all of
+    it decided by setpoints already sent; :meth:`predict` puts that motion on the measured
+    pose. Nothing here re-derives the kinematics: the model moves by the core's exact arcs.
+
+    Parameters
+    ----------
+    response : Response
+        The vehicle's measured response (the pose delay included).
+    t0 : float
+        Time of the first setpoint's slot, s (any clock, the caller's).
+    v0, omega0 : float
+        The vehicle's speed (m/s) and yaw rate (rad/s) at t0.
+    """
+
+    def __init__(self, response: Response, t0: float = 0.0, v0: float = 0.0, omega0: float = 0.0) -> None:
+        lead = min(response.speed_dead_time, response.yaw_dead_time)
+        self.response = response
+        self.lead = lead
+        self.horizon = response.prediction_horizon
+        model = replace(
+            response,
+            speed_dead_time=response.speed_dead_time - lead,
+            yaw_dead_time=response.yaw_dead_time - lead,
+        )
+        self._model = RoverModel(0.0, 0.0, 0.0, model, v0, omega0, t0, record=self.horizon + 1.0)
+
+    def command(self, t: float, v: float, omega: float) -> None:
+        """The setpoint (v m/s, omega rad/s CCW) sent at time t (s)."""
+        self._model.command(t, v, omega)
+
+    def motion(self, measured_at: float, now: float) -> tuple[float, float, float]:
+        """The vehicle's motion (dx, dy, dtheta in its own frame at ``measured_at``) until ``now + lead``."""
+        model = self._model
+        model.advance(now)
+        return relative_pose(model.pose_at(measured_at - self.lead), model.pose)
+
+    def predict(
+        self, pose: tuple[float, float, float], measured_at: float, now: float
+    ) -> tuple[float, float, float]:
+        """The pose at ``now + lead`` from ``pose`` measured at ``measured_at`` (s: arrival - pose delay)."""
+        return compose_pose(pose, self.motion(measured_at, now))

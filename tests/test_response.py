@@ -1,0 +1,112 @@
+"""The channel response model and the dead-time predictor (agvfmu.core.response)."""
+
+from __future__ import annotations
+
+import copy
+import math
+import random
+
+import pytest
+
+from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds
+from agvfmu.core.response import DelayPredictor, Response, RoverModel, compose_pose, relative_pose
+
+FIELD = Response(
+    speed_dead_time=0.25, yaw_dead_time=0.1, speed_lag=0.1, yaw_lag=0.07, accel_max=1.0, pose_delay=0.05
+)
+
+
+def _commands(n: int, seed: int) -> list[tuple[float, float]]:
+    rng = random.Random(seed)
+    return [(rng.uniform(-0.5, 1.0), rng.uniform(-1.0, 1.0)) for _ in range(n)]
+
+
+@pytest.mark.parametrize(
+    "options", [PlantOptions(), PlantOptions(dead_time=0.25), PlantOptions(dead_time=0.2, wheel_lag=0.1)]
+)
+def test_wheel_plant_is_the_special_case_of_equal_channels(options: PlantOptions) -> None:
+    vehicle = Vehicle()
+    plant = DiffDrivePlant(0.1, -0.2, 0.3, vehicle, options)
+    model = RoverModel(0.1, -0.2, 0.3, Response.from_plant(options, vehicle.wheel_radius))
+    h = 0.01
+    for k, (v, omega) in enumerate(_commands(300, 1)):
+        plant.step(k * h, h, *wheel_speeds(v, omega, vehicle))
+        model.step(k * h, h, v, omega)
+    assert model.pose == pytest.approx((plant.x, plant.y, plant.theta), abs=1e-12)
+
+
+def test_each_channel_has_its_own_dead_time() -> None:
+    model = RoverModel(0.0, 0.0, 0.0, Response(speed_dead_time=0.3, yaw_dead_time=0.1))
+    model.command(0.0, 1.0, 0.5)
+    model.advance(0.1 - 1e-9)
+    assert model.velocity == (0.0, 0.0)
+    model.advance(0.2)
+    assert model.velocity == (0.0, 0.5)
+    model.advance(0.3 + 1e-9)
+    assert model.velocity == (1.0, 0.5)
+    # it turned in place from 0.1 to 0.3 s, then drove an arc
+    assert model.theta == pytest.approx(0.5 * (0.3 + 1e-9 - 0.1))
+
+
+def test_acceleration_limit_and_gains() -> None:
+    model = RoverModel(0.0, 0.0, 0.0, Response(accel_max=0.5, speed_gain=0.9, yaw_gain=0.5))
+    model.command(0.0, 1.0, 1.0)
+    model.advance(1.0)
+    assert model.velocity == pytest.approx((0.5, 0.5))
+    model.advance(3.0)
+    assert model.velocity == pytest.approx((0.9, 0.5))
+
+
+def test_car_like_delivery() -> None:
+    car = Response(yaw_full_speed=1.0, turn_radius_min=1.5)
+    standing = RoverModel(0.0, 0.0, 0.0, car)
+    standing.step(0.0, 1.0, 0.0, 1.0)
+    assert standing.pose == (0.0, 0.0, 0.0)  # cannot turn in place
+    slow = RoverModel(0.0, 0.0, 0.0, car)
+    slow.step(0.0, 1.0, 0.5, 0.2)
+    assert slow.velocity[1] == pytest.approx(0.1)  # half the yaw rate at half the full speed
+    tight = RoverModel(0.0, 0.0, 0.0, car)
+    tight.step(0.0, 1.0, 1.2, 2.0)
+    assert tight.velocity[1] == pytest.approx(1.2 / 1.5)  # the turning radius bounds it
+
+
+def test_compose_and_relative_are_inverse() -> None:
+    a, b = (1.0, -2.0, 2.5), (-0.3, 0.7, -1.2)
+    assert compose_pose(a, relative_pose(a, b)) == pytest.approx(b)
+
+
+def test_predictor_is_exact_on_its_own_model() -> None:
+    vehicle = RoverModel(0.0, 0.0, 0.0, FIELD, record=5.0)
+    predictor = DelayPredictor(FIELD)
+    assert predictor.lead == 0.1 and predictor.horizon == pytest.approx(0.15)
+    h, worst, moved = 0.04, 0.0, 0.0
+    for k, (v, omega) in enumerate(_commands(200, 2)):
+        t = k * h
+        vehicle.command(t, v, omega)
+        predictor.command(t, v, omega)
+        vehicle.advance(t)
+        if k > 10:
+            measured_at = t - FIELD.pose_delay
+            measured = vehicle.pose_at(measured_at)
+            future = copy.deepcopy(vehicle)
+            future.advance(t + predictor.lead)
+            predicted = predictor.predict(measured, measured_at, t)
+            worst = max(worst, *(abs(p - q) for p, q in zip(predicted, future.pose, strict=True)))
+            moved = max(moved, math.dist(measured[:2], future.pose[:2]))
+    assert worst < 1e-9
+    assert moved > 0.05  # the prediction had something to do
+
+
+def test_predictor_without_delay_returns_the_measurement() -> None:
+    predictor = DelayPredictor(Response())
+    predictor.command(0.0, 1.0, 0.5)
+    assert predictor.predict((1.0, 2.0, 0.3), 0.5, 0.5) == pytest.approx((1.0, 2.0, 0.3))
+
+
+@pytest.mark.parametrize("field", ["speed_dead_time", "accel_max", "turn_radius_min", "pose_delay"])
+def test_response_rejects_negative_and_non_finite(field: str) -> None:
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match=field):
+            Response(**{field: bad})
+    with pytest.raises(ValueError, match="speed_gain"):
+        Response(speed_gain=0.0)
