@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from .._version import __version__
-from . import fmu, mavlink, perf, plot
+from . import fmu, mavlink, perf, plot, simrover
 
 __all__ = ["app", "main"]
 
@@ -45,7 +45,7 @@ app.command("scenarios")(fmu.list_scenarios_command)
 app.command("bench")(perf.bench)
 app.command("tune")(perf.tune)
 app.command("gateway")(mavlink.gateway)
-app.command("simrover")(mavlink.simrover)
+app.command("simrover")(simrover.simrover)
 app.command("plot")(plot.plot)
 
 
