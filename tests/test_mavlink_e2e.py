@@ -14,13 +14,11 @@ import pytest
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED
-from agvfmu.mavlink.simrover import SimRoverOptions
+from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 
 FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
-ROVER = SimRoverOptions(
-    ready_delay=1.0, dead_time=0.25, wheel_lag=0.1, accel_max=1.0, north=3.0, east=-2.0, yaw=0.7
-)
+ROVER = SimRoverOptions(ready_delay=1.0, response=SKID_STEER, north=3.0, east=-2.0, yaw=0.7)
 
 
 def write_gains(path):

@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+from agvfmu.core import Response
 from agvfmu.mavlink.control import InProcessLaw
 from agvfmu.mavlink.gateway import Gateway, GatewayConfig
 from agvfmu.mavlink.link import Link
@@ -18,12 +19,12 @@ from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
 
+_RESPONSE = Response(speed_dead_time=0.1, yaw_dead_time=0.1, speed_lag=0.05, yaw_lag=0.05)
+
 
 def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="agvfmu")
-    options = SimRoverOptions(
-        ready_delay=2.0, wp_speed=0.4, dead_time=0.1, wheel_lag=0.05, north=3.0, east=-2.0
-    )
+    options = SimRoverOptions(ready_delay=2.0, wp_speed=0.4, response=_RESPONSE, north=3.0, east=-2.0)
     plan = make_plan("line v=0.3")  # starts at the local origin, heading east
     config = GatewayConfig(rate=50.0, duration=3.0, arm=True, absolute=True, yaw_rate_max=0.8)
     log_path = tmp_path / "gateway.csv"
@@ -79,7 +80,7 @@ class FailingLaw(InProcessLaw):
 
 
 def test_an_exception_in_the_loop_sends_a_stop_first(tmp_path):
-    options = SimRoverOptions(ready_delay=0.2, dead_time=0.1, wheel_lag=0.05)
+    options = SimRoverOptions(ready_delay=0.2, response=_RESPONSE)
     plan = make_plan("line v=0.4")
     log_path = tmp_path / "gateway.csv"
     port = free_port()

@@ -10,10 +10,10 @@ import numpy as np
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.link import mavlink
-from agvfmu.mavlink.simrover import SimRoverOptions
+from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 
-ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
+ROVER = SimRoverOptions(ready_delay=0.5, response=SKID_STEER)
 GAINS = Gains(0.5, 1.0, 4.0, 3.0)
 
 

@@ -81,7 +81,10 @@ def test_gains_file_is_a_scenario_file(tmp_path):
             "rate must be > 0",
         ),
         (["gateway", "--connect", "nosuchscheme:1:2:3", "--trajectory", "line"], "cannot open"),
-        (["simrover", "--connect", "udpin:127.0.0.1:9", "--dead-time", "-1"], "dead_time must be >= 0"),
+        (
+            ["simrover", "--connect", "udpin:127.0.0.1:9", "--speed-dead-time", "-1"],
+            "speed_dead_time must be >= 0",
+        ),
         (
             [
                 "gateway",

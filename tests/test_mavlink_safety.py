@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD
-from agvfmu.mavlink.simrover import SimRoverOptions
+from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 
 RATE = 25.0
 STALE = 0.5
 HEARTBEAT_TIMEOUT = 2.0
-ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
+ROVER = SimRoverOptions(ready_delay=0.5, response=SKID_STEER)
 JITTER = 0.05  # s: scheduling slack on this shared 2-core host
 
 

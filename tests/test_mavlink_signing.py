@@ -14,10 +14,10 @@ import numpy as np
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, command_long
 from agvfmu.mavlink.link import Link, load_signing_key, mavlink
-from agvfmu.mavlink.simrover import SimRoverOptions
+from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of, wait_for
 
-ROVER = SimRoverOptions(ready_delay=0.5, dead_time=0.25, wheel_lag=0.1, accel_max=1.0)
+ROVER = SimRoverOptions(ready_delay=0.5, response=SKID_STEER)
 
 
 def third_party(port, key=None, system=1, component=1):

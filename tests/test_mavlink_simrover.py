@@ -5,9 +5,10 @@ import time
 
 import pytest
 
+from agvfmu.core import Response
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL, VELOCITY_YAW_RATE_MASK
 from agvfmu.mavlink.link import Link, mavlink
-from agvfmu.mavlink.simrover import SimRoverOptions
+from agvfmu.mavlink.simrover import ACKERMANN, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, rover_thread
 
 
@@ -53,7 +54,7 @@ class Client:
 
 @pytest.fixture
 def rover_and_client():
-    options = SimRoverOptions(ready_delay=1.0, dead_time=0.0, wheel_lag=0.0, accel_max=0.0, wp_speed=1.5)
+    options = SimRoverOptions(ready_delay=1.0, response=Response(), wp_speed=1.5)
     with rover_thread(f"udpin:{LOOPBACK}:0", options, duration=30.0) as rover:
         client = Client(rover.link.local_address()[1])
         client.link.send(
@@ -76,7 +77,15 @@ def test_simrover_speaks_ardupilot_rover(rover_and_client):
     assert not client.of("LOCAL_POSITION_NED")  # no EKF origin yet
     # arming refused until ready, with the reason
     assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_FAILED
-    assert any(t.startswith("PreArm") for t in client.texts())
+    refusal = [
+        i for i, m in enumerate(client.received)
+        if m.get_type() == "STATUSTEXT" and m.text.startswith("Arm: ")
+    ]  # fmt: skip
+    ack = next(
+        i for i, m in enumerate(client.received)
+        if m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    )  # fmt: skip
+    assert refusal and refusal[0] > ack  # the reason comes after the acknowledgement, as ArduPilot's
     # stream rates: above the maximum DENIED, below accepted, and the two arrive together
     assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 1e6 / 50) == mavlink.MAV_RESULT_DENIED
     assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 1e6 / 25) == mavlink.MAV_RESULT_ACCEPTED
@@ -127,3 +136,101 @@ def test_simrover_speaks_ardupilot_rover(rover_and_client):
     m = rover.motion[-1]
     assert (last.x, last.y) == pytest.approx((m.y, m.x), abs=1e-3)
     assert math.hypot(last.x, last.y) > 1.0  # it drove
+
+
+def _armed_client(options, duration=20.0):
+    """A rover in a thread, and a client that has put it in GUIDED, armed, with 25 Hz poses."""
+    context = rover_thread(f"udpin:{LOOPBACK}:0", options, duration=duration)
+    rover = context.__enter__()
+    client = Client(rover.link.local_address()[1])
+    client.link.send(
+        client.link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    )
+    client.pump(0.3)
+    for msg_id in (32, 30):
+        assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / 25) == 0
+    assert client.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED) == 0
+    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+    return context, rover, client
+
+
+def _param(client, name):
+    client.link.send(client.link.mav.param_request_read_encode(1, 1, name.encode(), -1))
+    client.pump(0.2)
+    values = [m.param_value for m in client.of("PARAM_VALUE") if m.param_id == name]
+    return values[-1] if values else None
+
+
+def test_turn_rate_parameter_caps_the_yaw_rate_and_timesync_is_answered():
+    options = SimRoverOptions(ready_delay=0.0, response=Response(), turn_rate_max=45.0)
+    context, rover, client = _armed_client(options)
+    try:
+        assert _param(client, "ATC_STR_RAT_MAX") == 45.0
+        assert _param(client, "WP_SPEED") == options.wp_speed
+        client.setpoint(0.0, 3.0)
+        client.pump(0.3)
+        assert rover.motion[-1].omega == pytest.approx(-math.radians(45.0))
+        sent = time.monotonic()
+        client.link.send(client.link.mav.timesync_encode(0, 123456789))
+        client.pump(0.2)
+        reply = [m for m in client.of("TIMESYNC") if m.ts1 == 123456789]
+        assert reply and reply[-1].tc1 > 0
+        # tc1 is the rover's boot clock in ns: it matches the time_boot_ms of its poses
+        boot_ms = client.of("LOCAL_POSITION_NED")[-1].time_boot_ms
+        assert abs(reply[-1].tc1 * 1e-6 - boot_ms) < 300.0
+        assert time.monotonic() - sent < 1.0
+    finally:
+        client.link.close()
+        context.__exit__(None, None, None)
+
+
+def test_poses_go_out_late_by_the_pose_delay_stamped_with_their_measurement_time():
+    options = SimRoverOptions(ready_delay=0.0, response=Response(pose_delay=0.2))
+    context, rover, client = _armed_client(options)
+    try:
+        client.setpoint(0.5, 0.0)
+        client.pump(1.0)
+        arrivals = []
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            if client.link.wait(end - time.monotonic()):
+                for item in client.link.receive():
+                    if item.message.get_type() == "LOCAL_POSITION_NED":
+                        arrivals.append(
+                            (item.arrival - rover._boot, item.message.time_boot_ms * 1e-3, item.message)
+                        )
+        assert len(arrivals) > 15
+        ages = [arrival - stamp for arrival, stamp, _ in arrivals]
+        assert min(ages) > 0.19 and max(ages) < 0.25
+        # the position is the one at the stamp, not at the sending: a straight line at 0.5 m/s
+        motion = {round(m.time - rover._boot, 2): m for m in rover.motion}
+        for _, stamp, msg in arrivals:
+            true = motion.get(round(stamp, 2))
+            if true is not None:
+                assert (msg.x, msg.y) == pytest.approx((true.y, true.x), abs=2e-3)
+    finally:
+        client.link.close()
+        context.__exit__(None, None, None)
+
+
+def test_ackermann_frame_cannot_turn_in_place_and_noise_is_seeded():
+    options = SimRoverOptions(ready_delay=0.0, response=ACKERMANN, noise_position_std=0.01, noise_seed=3)
+    context, rover, client = _armed_client(options)
+    try:
+        client.setpoint(0.0, 1.0)
+        client.pump(0.6)
+        assert abs(rover.motion[-1].omega) < 1e-9  # asked to turn at rest: it does not
+        client.setpoint(0.5, 0.2)
+        client.pump(1.5)
+        assert rover.motion[-1].omega == pytest.approx(-0.1, abs=1e-3)  # half the yaw rate at 0.5 m/s
+        positions = client.of("LOCAL_POSITION_NED")[-10:]
+        truth = {round(m.time - rover._boot, 2): m for m in rover.motion}
+        errors = [
+            msg.x - truth[round(msg.time_boot_ms * 1e-3, 2)].y
+            for msg in positions
+            if round(msg.time_boot_ms * 1e-3, 2) in truth
+        ]
+        assert errors and 0.0 < max(abs(e) for e in errors) < 0.05
+    finally:
+        client.link.close()
+        context.__exit__(None, None, None)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 from pathlib import Path
@@ -28,9 +29,28 @@ def simrover(
         _ROVER.max_message_rate, "--max-rate", help="Stream rates above this are DENIED, Hz."
     ),
     wp_speed: float = typer.Option(_ROVER.wp_speed, "--wp-speed", help="WP_SPEED: the speed cap, m/s."),
-    dead_time: float = typer.Option(_ROVER.dead_time, "--dead-time", help="Vehicle dead time, s."),
-    lag: float = typer.Option(_ROVER.wheel_lag, "--lag", help="Wheel-speed lag time constant, s."),
-    accel: float = typer.Option(_ROVER.accel_max, "--accel", help="Acceleration limit, m/s^2 (0 = none)."),
+    frame: str = typer.Option(
+        "skid", "--frame", help="Vehicle response: skid (skid steer, DESIGN §8) or ackermann (car-like)."
+    ),
+    vehicle_file: Path | None = typer.Option(
+        None, "--vehicle", help="Vehicle file (agvfmu identify) whose response to simulate instead."
+    ),
+    speed_dead_time: float | None = typer.Option(None, "--speed-dead-time", help="Speed dead time, s."),
+    yaw_dead_time: float | None = typer.Option(None, "--yaw-dead-time", help="Yaw-rate dead time, s."),
+    speed_lag: float | None = typer.Option(None, "--speed-lag", help="Speed lag time constant, s."),
+    yaw_lag: float | None = typer.Option(None, "--yaw-lag", help="Yaw-rate lag time constant, s."),
+    accel: float | None = typer.Option(None, "--accel", help="Acceleration limit, m/s^2 (0 = none)."),
+    speed_gain: float | None = typer.Option(None, "--speed-gain", help="Speed delivered per speed asked."),
+    yaw_gain: float | None = typer.Option(None, "--yaw-gain", help="Yaw rate delivered per yaw rate asked."),
+    pose_delay: float | None = typer.Option(None, "--pose-delay", help="Poses go out this late, s."),
+    turn_rate_max: float = typer.Option(
+        _ROVER.turn_rate_max, "--turn-rate-max", help="ATC_STR_RAT_MAX: turn-rate cap, deg/s (0 = none)."
+    ),
+    noise_position: float = typer.Option(0.0, "--noise-position", help="Position noise (std), m."),
+    noise_heading: float = typer.Option(0.0, "--noise-heading", help="Yaw noise (std), rad."),
+    noise_speed: float = typer.Option(0.0, "--noise-speed", help="Velocity noise (std), m/s."),
+    noise_yaw_rate: float = typer.Option(0.0, "--noise-yaw-rate", help="Yaw-speed noise (std), rad/s."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the noise."),
     north: float = typer.Option(_ROVER.north, "--north", help="Start position north, m."),
     east: float = typer.Option(_ROVER.east, "--east", help="Start position east, m."),
     yaw_deg: float = typer.Option(
@@ -44,13 +64,25 @@ def simrover(
 ) -> None:
     """A simulated ArduPilot Rover in GUIDED mode on a MAVLink link, in real time (see the README)."""
     from ..mavlink.link import load_signing_key
-    from ..mavlink.simrover import SimRover, SimRoverOptions
+    from ..mavlink.simrover import FRAMES, SimRover, SimRoverOptions
+    from ..sim.vehiclefile import load_vehicle
 
     _setup_logging(verbose)
     try:
+        if frame not in FRAMES:
+            raise ValueError(f"--frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+        response = load_vehicle(vehicle_file).response if vehicle_file is not None else FRAMES[frame]
+        overrides = {
+            "speed_dead_time": speed_dead_time, "yaw_dead_time": yaw_dead_time, "speed_lag": speed_lag,
+            "yaw_lag": yaw_lag, "accel_max": accel, "speed_gain": speed_gain, "yaw_gain": yaw_gain,
+            "pose_delay": pose_delay,
+        }  # fmt: skip
+        response = dataclasses.replace(response, **{k: v for k, v in overrides.items() if v is not None})
         options = SimRoverOptions(
-            ready_delay=ready_delay, max_message_rate=max_rate, wp_speed=wp_speed, dead_time=dead_time,
-            wheel_lag=lag, accel_max=accel, north=north, east=east, yaw=math.radians(yaw_deg),
+            ready_delay=ready_delay, max_message_rate=max_rate, wp_speed=wp_speed, response=response,
+            turn_rate_max=turn_rate_max, noise_position_std=noise_position, noise_heading_std=noise_heading,
+            noise_speed_std=noise_speed, noise_yaw_rate_std=noise_yaw_rate, noise_seed=seed,
+            north=north, east=east, yaw=math.radians(yaw_deg),
         )  # fmt: skip
         key = load_signing_key(signing_key) if signing_key is not None else None
         rover = SimRover(connect, options, key, not allow_unsigned)

@@ -1,17 +1,21 @@
 """A MAVLink endpoint that behaves like ArduPilot Rover in GUIDED mode (as measured on Rover's own simulator).
 
 For tests, demos and users without a vehicle. The vehicle is the core's
-:class:`~agvfmu.core.DiffDrivePlant` (skid steering is differential drive): a velocity and
-yaw-rate setpoint becomes wheel speeds through :func:`~agvfmu.core.wheel_speeds`, and the
-plant's dead time, wheel lag and acceleration limit give the response §8 measured. Poses go
-out in NED through :mod:`.frames`, the same module the gateway converts them back with.
+:class:`~agvfmu.core.RoverModel`: the speed and yaw-rate channels answer a setpoint each with
+its own dead time, lag and limit (:data:`SKID_STEER`: the response §8 measured on Rover's
+skid-steer model; :data:`ACKERMANN`: the car-like default frame, which cannot turn in place and
+delivers only part of the yaw rate at low speed), the yaw rate capped at ATC_STR_RAT_MAX. Poses
+go out in NED through :mod:`.frames`, the same module the gateway converts them back with,
+``pose_delay`` after they are measured (stamped with the measurement's ``time_boot_ms``), with
+optional seeded Gaussian noise; TIMESYNC is answered, so a client can measure that delay.
 
 What it does as ArduPilot does: HEARTBEAT at 1 Hz (ground rover, ArduPilot, custom modes);
 arming refused with a STATUSTEXT until "ready" (a configurable delay; no pose before that,
 as there is no EKF origin); SET_MODE and MAV_CMD_DO_SET_MODE; MAV_CMD_SET_MESSAGE_INTERVAL
 acknowledged, DENIED above a maximum rate, streams at 1 Hz by default; LOCAL_POSITION_NED
 and ATTITUDE sent in the same tick with the same ``time_boot_ms``; PARAM_REQUEST_READ of
-WP_SPEED answered and the speed capped at it; SET_POSITION_TARGET_LOCAL_NED acted on only
+WP_SPEED and ATC_STR_RAT_MAX answered and the speed and turn rate capped at them; a refused
+arm's reason sent as STATUSTEXT after its COMMAND_ACK; SET_POSITION_TARGET_LOCAL_NED acted on only
 with an acceleration-ignore bit, in GUIDED and armed, never acknowledged; the 3 s setpoint
 timeout with its STATUSTEXT and braking. The setpoint rules follow Rover's own handler in
 ``Rover/GCS_MAVLink_Rover.cpp`` and the timeout ``Rover/mode_guided.cpp``.
@@ -21,25 +25,45 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
-from ..core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds
+from ..core import Response, RoverModel, Vehicle
 from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
 from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
 from .link import Link, mavlink
 
 _VEHICLE = Vehicle()  # the geometry every part of agvfmu defaults to
 
-__all__ = ["SimRoverOptions", "SimRover", "SetpointRecord", "MotionRecord"]
+__all__ = [
+    "SimRoverOptions",
+    "SimRover",
+    "SetpointRecord",
+    "MotionRecord",
+    "SKID_STEER",
+    "ACKERMANN",
+    "FRAMES",
+]
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
 
 _STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE)
-_NOT_READY = "PreArm: EKF3 waiting for GPS config data"
+_NOT_READY = "EKF3 waiting for GPS config data"
+
+SKID_STEER = Response(speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03)
+"""Rover's skid-steer model as §8 measured it: 0.25 s dead time on speed, 90 % of a 0.5 m/s step
+in about 0.7 s (1 m/s^2 and a 0.1 s lag), the yaw rate at 90 % in about 0.17 s (0.1 s + 0.03 s lag)."""
+
+ACKERMANN = replace(SKID_STEER, yaw_full_speed=1.0, turn_radius_min=0.5)
+"""The car-like frame (ArduPilot's default ``rover``): the skid steer's channels, but no turning in
+place, half the yaw rate at 0.5 m/s (full from 1 m/s) and no turn tighter than 0.5 m."""
+
+FRAMES = {"skid": SKID_STEER, "ackermann": ACKERMANN}
 _SETPOINT_FRAMES = (
     mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
     mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED,
@@ -69,10 +93,15 @@ class SimRoverOptions:
         WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ.
     setpoint_timeout : float
         s without a setpoint after which the rover brakes and says so.
-    dead_time, wheel_lag : float
-        s, the plant's dead time and first-order wheel lag.
-    accel_max : float
-        m/s^2, the vehicle's acceleration limit (each wheel's, as wheel_accel_max).
+    response : Response
+        How the rover answers setpoints (dead times, lags, limits, gains, car-like steering)
+        and how late its poses go out (``pose_delay``).
+    turn_rate_max : float
+        ATC_STR_RAT_MAX, deg/s: the turn-rate cap, answered to PARAM_REQUEST_READ (0 = none).
+    noise_position_std, noise_heading_std, noise_speed_std, noise_yaw_rate_std : float
+        Gaussian noise on the reported position (m), yaw (rad), velocity (m/s, each of vx, vy)
+        and yaw speed (rad/s).
+    noise_seed : int
     physics_rate : float
         Hz of the simulation loop (streams are sent on its ticks).
     north, east, yaw : float
@@ -87,9 +116,13 @@ class SimRoverOptions:
     max_message_rate: float = 40.0
     wp_speed: float = 2.0
     setpoint_timeout: float = 3.0
-    dead_time: float = 0.25
-    wheel_lag: float = 0.1
-    accel_max: float = 1.0
+    response: Response = field(default=SKID_STEER)
+    turn_rate_max: float = 120.0
+    noise_position_std: float = 0.0
+    noise_heading_std: float = 0.0
+    noise_speed_std: float = 0.0
+    noise_yaw_rate_std: float = 0.0
+    noise_seed: int = 0
     physics_rate: float = 100.0
     north: float = 0.0
     east: float = 0.0
@@ -100,7 +133,10 @@ class SimRoverOptions:
     component_id: int = 1
 
     def __post_init__(self) -> None:
-        for name in ("ready_delay", "wp_speed", "setpoint_timeout", "dead_time", "wheel_lag", "accel_max"):
+        if not isinstance(self.response, Response):
+            raise ValueError(f"SimRoverOptions.response must be a Response, got {self.response!r}")
+        nonnegative = ("ready_delay", "wp_speed", "setpoint_timeout", "turn_rate_max", "noise_position_std")
+        for name in (*nonnegative, "noise_heading_std", "noise_speed_std", "noise_yaw_rate_std"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be >= 0, got {value!r}")
@@ -177,10 +213,9 @@ class SimRover:
         self.link = Link(url, o.system_id, o.component_id, signing_key, require_signing)
         self.vehicle = Vehicle(o.wheel_radius, o.track_width)
         start = pose_from_ned(o.north, o.east, o.yaw)
-        plant_options = PlantOptions(
-            dead_time=o.dead_time, wheel_lag=o.wheel_lag, wheel_accel_max=o.accel_max / o.wheel_radius
-        )
-        self.plant = DiffDrivePlant(start.x, start.y, start.theta, self.vehicle, plant_options)
+        self.model = RoverModel(start.x, start.y, start.theta, o.response)
+        self._rng = random.Random(o.noise_seed)
+        self._outbox: deque[tuple[float, list[int], int, tuple[float, ...]]] = deque()  # delayed poses
         self.mode = MANUAL
         self.armed = False
         self.setpoints: list[SetpointRecord] = []
@@ -271,10 +306,9 @@ class SimRover:
                 self._target = (0.0, 0.0)
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
         v, omega = self._target if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
-        left, right = wheel_speeds(v, omega, self.vehicle)
-        self.plant.step(t - self._boot, h, left, right)
-        x, y, theta = self.plant.measured_pose
-        speed, yaw_rate = self.plant.velocity
+        self.model.step(t - self._boot, h, v, omega)
+        x, y, theta = self.model.pose
+        speed, yaw_rate = self.model.velocity
         self.motion.append(MotionRecord(t + h, x, y, theta, speed, yaw_rate, self.mode, self.armed))
         now_s = t + h - self._boot
         if self._faults.heartbeat and (k == 0 or _slot(now_s, 1.0) != _slot(now_s - h, 1.0)):
@@ -286,7 +320,17 @@ class SimRover:
                     stream.last_slot = _slot(now_s, stream.interval)
                     due.append(msg_id)
             if due:
-                self._send_pose(due, int(now_s * 1000.0), x, y, theta, speed, yaw_rate)
+                g = self._rng.gauss
+                measured = (
+                    x + g(0.0, o.noise_position_std) if o.noise_position_std else x,
+                    y + g(0.0, o.noise_position_std) if o.noise_position_std else y,
+                    theta + g(0.0, o.noise_heading_std) if o.noise_heading_std else theta,
+                    speed, yaw_rate,
+                )  # fmt: skip
+                self._outbox.append((now_s + o.response.pose_delay, due, int(now_s * 1000.0), measured))
+        while self._outbox and self._outbox[0][0] <= now_s + 1e-9:
+            _, due, time_boot_ms, measured = self._outbox.popleft()
+            self._send_pose(due, time_boot_ms, *measured)
 
     # -- outgoing ---------------------------------------------------------------------
 
@@ -307,11 +351,16 @@ class SimRover:
         ned = ned_from_pose(x, y, theta)
         mav = self.link.mav
         self.pose_sent.append(time.monotonic())
+        o, g = self.options, self._rng.gauss
         if mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in due:
             vn, ve = ned_velocity(v, theta)
+            if o.noise_speed_std:
+                vn, ve = vn + g(0.0, o.noise_speed_std), ve + g(0.0, o.noise_speed_std)
             self.link.send(mav.local_position_ned_encode(time_boot_ms, ned.north, ned.east, 0.0, vn, ve, 0.0))
         if mavlink.MAVLINK_MSG_ID_ATTITUDE in due:
-            yawspeed = yawspeed_from_omega(omega)
+            yawspeed = yawspeed_from_omega(omega) + (
+                g(0.0, o.noise_yaw_rate_std) if o.noise_yaw_rate_std else 0.0
+            )
             self.link.send(mav.attitude_encode(time_boot_ms, 0.0, 0.0, ned.yaw, 0.0, 0.0, yawspeed))
 
     def _statustext(self, severity: int, text: str) -> None:
@@ -354,12 +403,17 @@ class SimRover:
                 self._ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_FAILED, msg)
         elif kind == "PARAM_REQUEST_READ" and self._for_me(msg):
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
-            if name == "WP_SPEED":
+            params = {"WP_SPEED": self.options.wp_speed, "ATC_STR_RAT_MAX": self.options.turn_rate_max}
+            if name in params:
+                index = list(params).index(name)
                 self.link.send(
                     self.link.mav.param_value_encode(
-                        b"WP_SPEED", self.options.wp_speed, mavlink.MAV_PARAM_TYPE_REAL32, 1, 0
+                        name.encode(), params[name], mavlink.MAV_PARAM_TYPE_REAL32, len(params), index
                     )
                 )
+        elif kind == "TIMESYNC" and msg.tc1 == 0:  # as ArduPilot's GCS_MAVLINK::handle_timesync
+            now_ns = int((time.monotonic() - self._boot) * 1e9)
+            self.link.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
 
     def _apply_mode(self, mode: int) -> None:
         if mode != self.mode:
@@ -395,9 +449,9 @@ class SimRover:
                 self._ack(cmd, mavlink.MAV_RESULT_FAILED, msg)
         elif cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if msg.param1 == 1.0:
-                if not self.ready:
-                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, _NOT_READY)
+                if not self.ready:  # ArduPilot acknowledges first, then says why
                     self._ack(cmd, mavlink.MAV_RESULT_FAILED, msg)
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Arm: {_NOT_READY}")
                     return
                 self.armed = True
                 self._statustext(mavlink.MAV_SEVERITY_INFO, "Throttle armed")
@@ -439,7 +493,11 @@ class SimRover:
                 if velocity
                 else 0.0
             )
-            self._target = (speed, omega_from_yaw_rate(msg.yaw_rate))
+            omega = omega_from_yaw_rate(msg.yaw_rate)
+            cap = math.radians(self.options.turn_rate_max)
+            if cap > 0.0:
+                omega = min(max(omega, -cap), cap)
+            self._target = (speed, omega)
             self._last_setpoint = now
             self._timed_out = False
 
