@@ -110,3 +110,42 @@ def test_response_rejects_negative_and_non_finite(field: str) -> None:
             Response(**{field: bad})
     with pytest.raises(ValueError, match="speed_gain"):
         Response(speed_gain=0.0)
+
+
+def test_command_for_inverts_the_delivery_in_steady_state() -> None:
+    from agvfmu.core.response import command_for
+
+    car = Response(speed_gain=0.9, yaw_gain=0.8, yaw_full_speed=1.0)
+    for v, omega in ((0.5, 0.3), (1.2, -0.4), (-0.6, 0.2)):
+        v_ask, omega_ask = command_for(car, v, omega, speed_now=v, v_ref=v)
+        model = RoverModel(0.0, 0.0, 0.0, car)
+        model.step(0.0, 1.0, v_ask, omega_ask)
+        assert model.velocity == pytest.approx((v, omega))
+    # bounded: never more than the yaw-rate limit, never amplified without end at rest
+    assert command_for(car, 0.0, 0.5, 0.0, 0.5, yaw_rate_max=1.0)[1] == 1.0
+    assert command_for(car, 0.0, 0.1, 0.0, 0.5)[1] == pytest.approx(0.1 / (0.8 * 0.25))
+
+
+def test_command_for_keeps_the_speed_a_tight_turn_needs() -> None:
+    from agvfmu.core.response import command_for
+
+    car = Response(turn_radius_min=0.5)
+    assert command_for(car, 0.1, 1.0, 0.1, v_ref=0.5) == (0.5, 1.0)  # 1 rad/s needs 0.5 m/s
+    assert command_for(car, 0.1, 4.0, 0.1, v_ref=0.5) == (0.5, 4.0)  # never above the reference's
+    assert command_for(car, -0.1, 1.0, 0.1, v_ref=0.5) == (-0.5, 1.0)  # reversing stays reversing
+    assert command_for(car, 0.0, 1.0, 0.0, v_ref=-0.5) == (-0.5, 1.0)
+    assert command_for(car, 0.8, 1.0, 0.8, v_ref=0.5) == (0.8, 1.0)  # feasible: unchanged
+    assert command_for(Response(), 0.0, 1.0, 0.0, v_ref=0.5) == (0.0, 1.0)  # turns in place
+
+
+def test_tightest_turn_of_references() -> None:
+    from agvfmu.core import make_reference
+    from agvfmu.core.trajectory import tightest_turn
+
+    assert tightest_turn(make_reference(0, 0, 0, v_ref0=0.5, omega_ref0=0.25)) == 2.0
+    assert tightest_turn(make_reference(0, 0, 0, v_ref0=0.5, omega_ref0=0.0)) == math.inf
+    assert tightest_turn(make_reference(0, 0, 0, v_ref0=0.0, omega_ref0=0.3)) == 0.0
+    route = make_reference(
+        0, 0, 0, v_ref0=0.5, omega_ref0=0.0, route="line 2; arc 1.5 90; line 1; arc 0.8 -45"
+    )
+    assert tightest_turn(route) == 0.8

@@ -35,6 +35,7 @@ __all__ = [
     "RoverPose",
     "DelayPredictor",
     "delivered_yaw_rate",
+    "command_for",
     "compose_pose",
     "relative_pose",
 ]
@@ -163,6 +164,40 @@ def delivered_yaw_rate(
         bound = absolute(speed) / response.turn_radius_min
         omega = select(absolute(omega) > bound, copysign(bound, omega), omega)
     return omega
+
+
+def command_for(
+    response: Response,
+    v: float,
+    omega: float,
+    speed_now: float,
+    v_ref: float,
+    yaw_rate_max: float = 0.0,
+    delivery_floor: float = 0.25,
+) -> tuple[float, float]:
+    """The setpoint (v, omega) to ask so that the vehicle delivers the law's (v, omega): the inverse response.
+
+    Speed divided by ``speed_gain``; yaw rate divided by what the vehicle delivers at
+    ``speed_now`` (the inverse of :func:`delivered_yaw_rate`'s gain and low-speed fall-off,
+    never amplified beyond ``1 / (yaw_gain * delivery_floor)``), then bounded by
+    ``yaw_rate_max`` (rad/s, 0 = none). Where the law asks a turn tighter than the vehicle can
+    drive (``|omega| > |v| / turn_radius_min``), the speed is kept up to what the turn needs,
+    but never above the reference's own speed ``v_ref`` (m/s), in the reference's direction
+    when the law asks none: a car that slows down to turn only turns less.
+    """
+    v_ask = v / response.speed_gain
+    fraction = response.yaw_gain
+    if response.yaw_full_speed > 0.0:
+        fraction *= max(min(abs(speed_now) / response.yaw_full_speed, 1.0), delivery_floor)
+    omega_ask = omega / fraction
+    if yaw_rate_max > 0.0:
+        omega_ask = min(max(omega_ask, -yaw_rate_max), yaw_rate_max)
+    if response.turn_radius_min > 0.0:
+        needed = min(abs(omega) * response.turn_radius_min, abs(v_ref)) / response.speed_gain
+        if abs(v_ask) < needed:
+            direction = v_ask if v_ask != 0.0 else (v_ref if v_ref != 0.0 else 1.0)
+            v_ask = math.copysign(needed, direction)
+    return v_ask, omega_ask
 
 
 class RoverPose(NamedTuple):

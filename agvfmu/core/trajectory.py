@@ -35,6 +35,7 @@ __all__ = [
     "format_route",
     "make_reference",
     "Reference",
+    "tightest_turn",
 ]
 
 
@@ -290,3 +291,13 @@ def make_reference(
             theta0=theta_ref0,
         )
     return ConstantCurvature(x_ref0, y_ref0, theta_ref0, v_ref0, omega_ref0)
+
+
+def tightest_turn(reference: Reference) -> float:
+    """Radius of the reference's tightest turn, m (inf for a straight line, 0 for a turn in place)."""
+    if isinstance(reference, ConstantCurvature):
+        if reference.omega == 0.0:
+            return math.inf
+        return abs(reference.v / reference.omega)
+    radii = [segment.radius for segment in reference.segments if isinstance(segment, Arc)]
+    return min(radii, default=math.inf)
