@@ -26,7 +26,10 @@ def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_pat
     caplog.set_level(logging.INFO, logger="agvfmu")
     options = SimRoverOptions(ready_delay=2.0, wp_speed=0.4, response=_RESPONSE, north=3.0, east=-2.0)
     plan = make_plan("line v=0.3")  # starts at the local origin, heading east
-    config = GatewayConfig(rate=50.0, duration=3.0, arm=True, absolute=True, yaw_rate_max=0.8)
+    # 3.6 m from the reference at the start: the run drives there at its limits for over a second
+    config = GatewayConfig(
+        rate=50.0, duration=3.0, arm=True, absolute=True, yaw_rate_max=0.8, pinned_time=10.0
+    )
     log_path = tmp_path / "gateway.csv"
     port = free_port()
     with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
@@ -43,8 +46,17 @@ def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_pat
     assert result.pose_rate == 40.0
     assert any("refused LOCAL_POSITION_NED at 50 Hz" in r.getMessage() for r in caplog.records)
     # arming was refused until the rover was ready, and the reason was shown
-    assert any(r.getMessage().startswith("vehicle says: PreArm") for r in caplog.records)
-    assert any("refused arming" in r.getMessage() for r in caplog.records)
+    # the control rate was lowered to it, with one line saying so
+    lowered = [r for r in caplog.records if r.getMessage().startswith("control rate lowered")]
+    assert len(lowered) == 1 and "from 50 Hz to 40 Hz" in lowered[0].getMessage()
+    assert result.control_rate == 40.0
+    tracking_ticks = [s for s in rover.setpoints if s.acted_on]
+    span = tracking_ticks[-1].time - tracking_ticks[0].time
+    assert len(tracking_ticks) / span < 40.0 * 1.1  # not 50 Hz: no repeated setpoints between poses
+    # arming was refused until the rover was ready, each refusal with the reason the rover gave
+    # after its COMMAND_ACK (the first one too, when no text had come before it)
+    refusals = [r.getMessage() for r in caplog.records if r.getMessage().startswith("vehicle refused arming")]
+    assert refusals and all(m.endswith(": Arm: EKF3 waiting for GPS config data") for m in refusals)
     assert abs(result.speed_max - 0.4) < 1e-7  # WP_SPEED read from the vehicle (a float32 parameter)
     cap = result.speed_max
     with log_path.open() as stream:

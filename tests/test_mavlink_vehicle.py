@@ -102,11 +102,12 @@ def test_arming_asks_for_guided_then_arming_once_a_second_and_stops_when_done():
         float(GUIDED),
     )
     arm = (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
-    assert kinds(vehicle.poll(1.0)) == ["PARAM_REQUEST_READ", set_guided]
+    params = ["PARAM_REQUEST_READ", "PARAM_REQUEST_READ"]  # WP_SPEED and ATC_STR_RAT_MAX
+    assert kinds(vehicle.poll(1.0)) == [*params, set_guided]
     assert all(m.target_system == 1 and m.target_component == 1 for m in vehicle.poll(2.0))
     assert vehicle.poll(2.5) == []
     vehicle.handle(heartbeat(GUIDED), 2.6)
-    assert kinds(vehicle.poll(3.0)) == ["PARAM_REQUEST_READ", arm]  # the third and last WP_SPEED request
+    assert kinds(vehicle.poll(3.0)) == [*params, arm]  # the third and last parameter requests
     assert vehicle.poll(3.5) == []
     assert kinds(vehicle.poll(4.0)) == [arm]
     vehicle.handle(heartbeat(GUIDED, ARMED), 4.2)
@@ -114,8 +115,9 @@ def test_arming_asks_for_guided_then_arming_once_a_second_and_stops_when_done():
 
 
 def test_no_arming_requests_without_arm_or_once_engaged():
-    assert kinds(identified().poll(1.0)) == ["PARAM_REQUEST_READ"]
-    assert kinds(identified(arm=True).poll(1.0, prepare=False)) == ["PARAM_REQUEST_READ"]
+    params = ["PARAM_REQUEST_READ", "PARAM_REQUEST_READ"]
+    assert kinds(identified().poll(1.0)) == params
+    assert kinds(identified(arm=True).poll(1.0, prepare=False)) == params
 
 
 def test_timeouts():

@@ -6,6 +6,8 @@ import json
 import logging
 import math
 import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -15,17 +17,45 @@ from rich.logging import RichHandler
 from rich.text import Text
 
 from ..errors import AgvfmuError
-from ..mavlink.gateway import GatewayConfig
+from ..mavlink.gateway import GatewayConfig, OnExit
 from .common import console, errors, fail, fmu_file, output_file
 
 _GATEWAY = GatewayConfig()  # the options' defaults are the configurations' own
 
 
-def _setup_logging(verbose: bool) -> None:
+def _setup_logging(verbose: bool) -> RichHandler:
     root = logging.getLogger("agvfmu")
     root.setLevel(logging.DEBUG if verbose else logging.INFO)
-    if not any(isinstance(h, RichHandler) for h in root.handlers):
-        root.addHandler(RichHandler(console=errors, show_path=False, markup=False))
+    for handler in root.handlers:
+        if isinstance(handler, RichHandler):
+            return handler
+    handler = RichHandler(console=errors, show_path=False, markup=False)
+    root.addHandler(handler)
+    return handler
+
+
+@contextmanager
+def _live_status(runner: Any, handler: RichHandler) -> Iterator[None]:
+    """The status line, live on a terminal; the log lines printed above it, never across it.
+
+    Rich's Live redraws its line in place; a log line written to the same terminal by another
+    console would be drawn over (Rich consoles write to the real stderr, past Live's
+    redirection). So while the line is live and the log goes to the same terminal, the log
+    handler prints through the Live's own console, which puts each line above the status.
+    The status line's last drawing is the state the run ended in.
+    """
+    if not console.is_terminal:
+        yield
+        return
+    with Live(get_renderable=lambda: _status_line(runner.status), console=console) as live:
+        shared = errors.is_terminal and handler.console is errors
+        if shared:
+            handler.console = live.console
+        try:
+            yield
+        finally:
+            if shared:
+                handler.console = errors
 
 
 def _status_line(status: Any) -> Text:
@@ -37,6 +67,8 @@ def _status_line(status: Any) -> Text:
     line.append(f" {status.mode}{' armed' if status.armed else ''}  ")
     line.append(f"x_e {num(status.x_e, 'm')}  y_e {num(status.y_e, 'm')}  θ_e {num(status.theta_e, 'rad')}  ")
     line.append(f"v {status.v:+.2f} m/s  ω {status.omega:+.2f} rad/s  pose {status.pose_rate:.0f} Hz")
+    if status.state.startswith("stopped"):
+        line.append("  (zero setpoints sent)")
     if status.statustext:
         line.append(f"  | {status.statustext}", style="dim")
     return line
@@ -44,7 +76,12 @@ def _status_line(status: Any) -> Text:
 
 def gateway(
     connect: str = typer.Option(
-        ..., "--connect", help="pymavlink connection string, e.g. tcp:127.0.0.1:5760."
+        ...,
+        "--connect",
+        help="Connection string: tcp:HOST:PORT, tcpin:, udpin:, udpout:, or a serial DEVICE[,BAUD].",
+    ),
+    baud: int | None = typer.Option(
+        None, "--baud", help="Serial baud rate [default: the DEVICE,BAUD of --connect, else 115200]."
     ),
     trajectory: str = typer.Option(
         ...,
@@ -74,7 +111,20 @@ def gateway(
         _GATEWAY.speed_max, "--speed-max", help="Speed limit, m/s [default: the vehicle's WP_SPEED]."
     ),
     yaw_rate_max: float = typer.Option(
-        _GATEWAY.yaw_rate_max, "--yaw-rate-max", help="Yaw-rate limit, rad/s (0 = none)."
+        _GATEWAY.yaw_rate_max,
+        "--yaw-rate-max",
+        help="Yaw-rate limit, rad/s [default: the vehicle's ATC_STR_RAT_MAX, else 2 rad/s].",
+    ),
+    max_error: float = typer.Option(
+        _GATEWAY.max_error, "--max-error", help="End the run when the position error grows beyond, m."
+    ),
+    pinned_time: float = typer.Option(
+        _GATEWAY.pinned_time, "--pinned-time", help="End the run when the commands stay at a limit for, s."
+    ),
+    on_exit: OnExit = typer.Option(
+        _GATEWAY.on_exit.value,
+        "--on-exit",
+        help="Leave the vehicle: hold (HOLD, if the gateway set GUIDED or armed it), stay, or disarm.",
     ),
     pose_stale: float = typer.Option(
         _GATEWAY.pose_stale, "--pose-stale", help="Stop when the pose is older than this, s."
@@ -100,7 +150,7 @@ def gateway(
     from ..mavlink.link import Link, load_signing_key
     from ..mavlink.plan import make_plan
 
-    _setup_logging(verbose)
+    handler = _setup_logging(verbose)
     try:
         plan = make_plan(trajectory, gains)
         track_time = plan.scenario.stop_time if duration is None else duration
@@ -108,7 +158,8 @@ def gateway(
             rate=rate, pose_rate=pose_rate, duration=track_time,
             arm=arm, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
             connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
-            yaw_rate_max=yaw_rate_max, system_id=system_id, component_id=component_id,
+            yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
+            system_id=system_id, component_id=component_id,
         )  # fmt: skip
         key = load_signing_key(signing_key) if signing_key is not None else None
         if fmu is not None:
@@ -119,16 +170,13 @@ def gateway(
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
     try:
-        with Link(connect, system_id, component_id, key, not allow_unsigned) as link:
+        with Link(connect, system_id, component_id, key, not allow_unsigned, baud) as link:
             runner = Gateway(link, plan, law, config, log_file)
             previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
             for s in previous:
                 signal.signal(s, lambda number, _frame: runner.request_stop(signal.Signals(number).name))
             try:
-                if console.is_terminal:
-                    with Live(get_renderable=lambda: _status_line(runner.status), console=console):
-                        result = runner.run()
-                else:
+                with _live_status(runner, handler):
                     result = runner.run()
             finally:
                 for s, handler in previous.items():
@@ -140,8 +188,13 @@ def gateway(
     summary = {
         "reason": result.reason, "engaged": result.engaged, "ticks": result.ticks,
         "setpoints": result.setpoints, "zero_setpoints": result.zero_setpoints,
-        "pose_rate": result.pose_rate, "speed_max": result.speed_max, "foreign": result.foreign,
-        **result.counters,
+        "fault": result.fault, "left_in": result.left_in, "pose_rate": result.pose_rate,
+        "control_rate": result.control_rate, "speed_max": result.speed_max,
+        "yaw_rate_max": result.yaw_rate_max, "foreign": result.foreign, "early": result.early,
+        "other_components": result.other_components, **result.counters,
     }  # fmt: skip
-    console.print(f"gateway finished: {result.reason}", highlight=False)
+    stopped = "zero setpoints sent, " if result.engaged else ""
+    console.print(f"gateway finished: {result.reason} ({stopped}vehicle {result.left_in})", highlight=False)
     console.print("summary: " + json.dumps(summary), highlight=False, soft_wrap=True)
+    if result.fault is not None:
+        raise fail(f"stopped: {result.fault}")

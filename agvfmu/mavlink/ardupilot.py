@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,6 +58,10 @@ class Setpoint:
 
     v: float
     yaw_rate: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.v) and math.isfinite(self.yaw_rate)):
+            raise ValueError(f"a setpoint must be finite, got v={self.v!r}, yaw_rate={self.yaw_rate!r}")
 
     @property
     def is_zero(self) -> bool:

@@ -18,7 +18,7 @@ from ..fmi.interface import TRACKER
 from ..sim.scenarios import Scenario
 from .frames import Pose
 
-__all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint"]
+__all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint", "non_finite"]
 
 _REAL_OUTPUTS = TRACKER.names("output", "Real")  # TrackerOutput's fields but saturated
 _BOOLEAN_OUTPUTS = TRACKER.names("output", "Boolean")
@@ -95,6 +95,14 @@ class Limits:
                 raise ValueError(f"Limits.{name} must be >= 0 (0 = no limit), got {value!r}")
 
 
+def non_finite(output: TrackerOutput) -> str | None:
+    """``"NAME=VALUE"`` of the first of the tracker output's numbers that is not finite, or None."""
+    for name, value in zip(TrackerOutput._fields, output, strict=True):
+        if name != "saturated" and not math.isfinite(value):
+            return f"{name}={value!r}"
+    return None
+
+
 def body_setpoint(output: TrackerOutput, vehicle: Vehicle, limits: Limits) -> tuple[float, float, bool]:
     """Forward speed v (m/s) and yaw rate omega (rad/s, CCW) to ask of the vehicle.
 
@@ -106,7 +114,15 @@ def body_setpoint(output: TrackerOutput, vehicle: Vehicle, limits: Limits) -> tu
     -------
     (v, omega, limited)
         ``limited`` is true when the vehicle's limits scaled the command.
+
+    Raises
+    ------
+    ValueError
+        The wheel speeds are not finite (a limit compares false on NaN, and inf * 0 is NaN:
+        nothing non-finite is ever scaled into a setpoint).
     """
+    if not (math.isfinite(output.omega_left) and math.isfinite(output.omega_right)):
+        raise ValueError(f"the tracker's wheel speeds are not finite: {non_finite(output)}")
     v, omega = body_velocity(output.omega_left, output.omega_right, vehicle)
     scale = 1.0
     if limits.speed_max > 0.0 and abs(v) > limits.speed_max:

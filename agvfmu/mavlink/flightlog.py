@@ -24,7 +24,6 @@ _NAN = math.nan
 _NO_POSE = Pose(_NAN, _NAN, _NAN)
 _NO_SAMPLE = ReferenceSample(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN)
 _NO_OUTPUT = TrackerOutput(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, False)
-_NO_SETPOINT = Setpoint(_NAN, _NAN)
 
 
 class FlightLog:
@@ -72,12 +71,12 @@ class FlightLog:
         p = pose or _NO_POSE
         ref = sample or _NO_SAMPLE
         out = output or _NO_OUTPUT
-        sp = setpoint or _NO_SETPOINT
+        v_sp, yaw_rate_sp = (setpoint.v, setpoint.yaw_rate) if setpoint is not None else (_NAN, _NAN)
         t = reference_time if reference_time is not None and sample is not None else _NAN
         numbers = (
             t, ref.x, ref.y, ref.theta, ref.v, ref.omega, p.x, p.y, p.theta,
             out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd, out.omega_left, out.omega_right,
             float(out.saturated), _NAN, _NAN,  # the vehicle's own v, omega are not in its pose
-            ref.dv, ref.domega, sp.v, sp.yaw_rate, pose_age,
+            ref.dv, ref.domega, v_sp, yaw_rate_sp, pose_age,
         )  # fmt: skip
         self._writer.writerow([repr(float(v)) for v in numbers] + [state, repr(now)])

@@ -18,7 +18,15 @@ Safety (:mod:`.safety`): once engaged, every tick whose pose is stale, whose veh
 is lost, whose vehicle is not in GUIDED or not armed sends an explicit zero setpoint and says
 why; so do SIGINT/SIGTERM (through :meth:`Gateway.request_stop`), the end of the run and any
 exception. When the cause clears, tracking resumes with the reference's clock re-anchored where
-it stopped, so it does not jump (:mod:`.clock`).
+it stopped, so it does not jump (:mod:`.clock`). A fault (:class:`~.safety.FaultWatch`: a
+non-finite or impossible pose, a non-finite law output, a diverging loop, commands pinned at
+their limits) ends the run: zero setpoints, and :attr:`GatewayResult.fault` says which.
+
+The gateway engages only once the limits it commands within are known: the speed limit
+(``speed_max``, else the vehicle's WP_SPEED), the yaw-rate limit (``yaw_rate_max``, else the
+vehicle's ATC_STR_RAT_MAX, else :data:`DEFAULT_YAW_RATE_MAX`) and the pose rate the vehicle
+granted (the control rate is lowered to it). When it ends, it leaves the vehicle stopped and,
+by default, undoes its own mode change or arming (``on_exit``, :class:`~.vehicle.OnExit`).
 """
 
 from __future__ import annotations
@@ -38,17 +46,25 @@ from .flightlog import LOG_COLUMNS, FlightLog
 from .frames import Pose, yaw_rate_from_omega
 from .link import Link, Received, mavlink
 from .plan import TrackingPlan, place_reference
-from .pose import PoseAssembler
-from .safety import FINAL_STOP_SETPOINTS, ZERO, Action, SafetyRules, decide
+from .pose import PoseAssembler, StampedPose
+from .safety import FINAL_STOP_SETPOINTS, ZERO, Action, Decision, FaultLimits, FaultWatch, SafetyRules, decide
 from .streams import StreamRateNegotiator
-from .vehicle import GatewayError, VehicleTracker
+from .vehicle import GatewayError, OnExit, VehicleTracker
 
-__all__ = ["GatewayConfig", "GatewayError", "GatewayResult", "GatewayStatus", "Gateway", "LOG_COLUMNS"]
+__all__ = [
+    "GatewayConfig", "GatewayError", "GatewayResult", "GatewayStatus", "Gateway", "LOG_COLUMNS", "OnExit",
+    "DEFAULT_YAW_RATE_MAX",
+]  # fmt: skip
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
 
 _HEARTBEAT_PERIOD = 1.0  # s, the gateway's own HEARTBEAT
+_EXIT_WAIT = 1.5  # s for the vehicle to confirm the exit mode (the command repeated every 0.5 s)
+_EXIT_RETRY = 0.5
+
+DEFAULT_YAW_RATE_MAX = 2.0
+"""rad/s: the yaw-rate limit when none is given and the vehicle reports no ATC_STR_RAT_MAX (or 0)."""
 
 
 @dataclass(frozen=True)
@@ -73,8 +89,16 @@ class GatewayConfig:
     connect_timeout, arm_timeout : float
         Give up when no vehicle heartbeat comes, or the vehicle has not armed, within this.
     speed_max, yaw_rate_max : float
-        Limits on the setpoint (one factor for both, so the curvature is kept). speed_max = 0
-        takes the vehicle's WP_SPEED when it answers PARAM_REQUEST_READ.
+        Limits on the setpoint, m/s and rad/s (one factor for both, so the curvature is kept).
+        speed_max = 0 takes the vehicle's WP_SPEED (the gateway waits for it before engaging);
+        a speed_max above WP_SPEED is lowered to it. yaw_rate_max = 0 takes the vehicle's
+        ATC_STR_RAT_MAX, else :data:`DEFAULT_YAW_RATE_MAX`; a yaw_rate_max given is used as it is.
+    max_error, pinned_time : float
+        The faults that end the run (:class:`~.safety.FaultLimits`): m of position error, and s
+        at the limits.
+    on_exit : OnExit
+        What to leave the vehicle in at the end (default: HOLD if the gateway switched it to
+        GUIDED or armed it).
     system_id, component_id : int
         The gateway's own MAVLink ids (default: system 1, onboard computer).
     """
@@ -90,11 +114,17 @@ class GatewayConfig:
     arm_timeout: float = 90.0
     speed_max: float = 0.0
     yaw_rate_max: float = 0.0
+    max_error: float = FaultLimits.max_error
+    pinned_time: float = FaultLimits.pinned_time
+    on_exit: OnExit = OnExit.HOLD
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
     def __post_init__(self) -> None:
-        for name in ("rate", "pose_stale", "heartbeat_timeout", "connect_timeout", "arm_timeout"):
+        for name in (
+            "rate", "pose_stale", "heartbeat_timeout", "connect_timeout", "arm_timeout", "max_error",
+            "pinned_time",
+        ):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be > 0, got {value!r}")
@@ -105,9 +135,16 @@ class GatewayConfig:
         if not (1 <= self.system_id <= 255 and 0 <= self.component_id <= 255):
             raise ValueError("system_id must be in 1..255 and component_id in 0..255")
 
+        if not isinstance(self.on_exit, OnExit):
+            raise ValueError(f"on_exit must be one of {[e.value for e in OnExit]}, got {self.on_exit!r}")
+
     @property
     def period(self) -> float:
         return 1.0 / self.rate
+
+    @property
+    def fault_limits(self) -> FaultLimits:
+        return FaultLimits(max_error=self.max_error, pinned_time=self.pinned_time)
 
 
 @dataclass
@@ -135,14 +172,26 @@ class GatewayResult:
     setpoints: int = 0
     zero_setpoints: int = 0
     engaged: bool = False
+    fault: str | None = None
+    """The fault that ended the run (see :class:`~.safety.FaultWatch`), None if none did."""
     pose_rate: float | None = None
     """The pose rate the vehicle accepted, Hz (None if it never acknowledged one)."""
+    control_rate: float = 0.0
+    """Hz, the control rate used (the configured one, lowered to the granted pose rate)."""
     speed_max: float = 0.0
+    yaw_rate_max: float = 0.0
+    """The limits in force at the end, m/s and rad/s."""
+    left_in: str = ""
+    """What the vehicle was left in: its mode and armed state as last heard (``"HOLD, armed"``)."""
     latencies: list[float] = field(default_factory=list)
     """Pose arrival to setpoint sent, s, for each pose-triggered tracking tick."""
     counters: dict[str, int] = field(default_factory=dict)
     foreign: int = 0
-    """Messages from systems other than the vehicle, ignored."""
+    """Messages from systems other than the vehicle's, ignored."""
+    early: int = 0
+    """Messages that came before the vehicle's first HEARTBEAT, ignored."""
+    other_components: int = 0
+    """Messages from other components of the vehicle's system, ignored."""
 
 
 class Gateway:
@@ -179,11 +228,14 @@ class Gateway:
         self._stop_reason: str | None = None
         self._result = GatewayResult(reason="")
         self._rules = SafetyRules(c.pose_stale, c.heartbeat_timeout)
+        self._faults = FaultWatch(c.fault_limits)
+        self._checked: StampedPose | None = None  # the latest pose the fault watch saw
         self._start = 0.0
         self.vehicle = VehicleTracker(0.0, link.url, c.arm, c.connect_timeout, c.arm_timeout)
         self.poses = PoseAssembler()
         self.streams = StreamRateNegotiator(c.pose_rate or c.rate)
         self.clock = ControlClock(c.rate)
+        self._rate_settled = False
         self.reference_clock = ReferenceClock()
         self._reference: Reference | None = None
         self._state = "connecting"
@@ -231,6 +283,13 @@ class Gateway:
                 self._final_stop(self._stop_reason or "stopped")
         return self._result
 
+    def _fail(self, fault: str) -> None:
+        """A fault: the run ends (zero setpoints now, the final stop after)."""
+        if self._result.fault is None:
+            self._result.fault = fault
+            log.error("fault: %s", fault)
+        self._stop_reason = self._stop_reason or fault
+
     # -- receiving: the one place -------------------------------------------------------
 
     def _handle(self, item: Received) -> None:
@@ -240,14 +299,21 @@ class Gateway:
         if kind == "HEARTBEAT" and self.vehicle.system is None:
             self.vehicle.identify(source, msg.autopilot, msg.type, arrival)
         if source != self.vehicle.system:
-            self._result.foreign += 1
+            if self.vehicle.system is None:
+                self._result.early += 1
+            elif source[0] != self.vehicle.system[0]:
+                self._result.foreign += 1
+            else:
+                self._result.other_components += 1
             return
+        if kind == "COMMAND_ACK" and getattr(msg, "target_system", 0) not in (0, self.config.system_id):
+            return  # another ground station's answer
         if kind == "LOCAL_POSITION_NED":
             self.poses.position(msg.time_boot_ms, msg.x, msg.y, arrival)
         elif kind == "ATTITUDE":
             self.poses.attitude(msg.time_boot_ms, msg.yaw, arrival)
         elif kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self.streams.on_ack(msg.result)
+            self.streams.on_ack(msg.result, arrival)
             self._result.pose_rate = self.streams.accepted_rate
         else:
             self.vehicle.handle(msg, arrival)
@@ -262,6 +328,34 @@ class Gateway:
             requests = self.streams.poll(now, self.vehicle.system) + requests
         for message in requests:
             self.link.send(message)
+        if not self._rate_settled and self.vehicle.system is not None and not self.streams.pending:
+            self._settle_rate(now)
+
+    def _settle_rate(self, now: float) -> None:
+        """The pose rate is negotiated: a control rate above the granted pose rate is lowered to it."""
+        self._rate_settled = True
+        granted = self.streams.accepted_rate
+        if granted is not None and granted < self.clock.rate:
+            log.warning(
+                "control rate lowered from %g Hz to %g Hz, the pose rate the vehicle granted",
+                self.clock.rate, granted,
+            )  # fmt: skip
+            self.clock = ControlClock(granted)
+            self.clock.start(now)
+        self._result.control_rate = self.clock.rate
+
+    def _not_ready(self, now: float) -> str | None:
+        """Why the gateway may not engage yet although nothing forbids motion: a limit not known."""
+        c, vehicle = self.config, self.vehicle
+        if c.speed_max <= 0.0 and vehicle.wp_speed is None:
+            if vehicle.param_settled("WP_SPEED", now):
+                raise GatewayError("the vehicle did not report WP_SPEED: give the speed limit (--speed-max)")
+            return "waiting for WP_SPEED"
+        if c.yaw_rate_max <= 0.0 and not vehicle.param_settled("ATC_STR_RAT_MAX", now):
+            return "waiting for ATC_STR_RAT_MAX"
+        if not self._rate_settled:
+            return "waiting for the pose rate"
+        return None
 
     # -- control: the one paced tick --------------------------------------------------------
 
@@ -269,17 +363,25 @@ class Gateway:
         speed, wp_speed = self.config.speed_max, self.vehicle.wp_speed
         if wp_speed is not None and wp_speed > 0.0:
             speed = min(speed, wp_speed) if speed > 0.0 else wp_speed
-        return Limits(speed, self.config.yaw_rate_max)
+        yaw_rate, turn_rate = self.config.yaw_rate_max, self.vehicle.turn_rate_max
+        if yaw_rate <= 0.0:
+            yaw_rate = (
+                math.radians(turn_rate) if turn_rate is not None and turn_rate > 0.0 else DEFAULT_YAW_RATE_MAX
+            )
+        return Limits(speed, yaw_rate)
 
     def _tick(self, now: float, tick: Tick) -> None:
         c = self.config
         self.poses.consume()
         self._result.ticks += 1
         latest = self.poses.latest
-        decision = decide(
-            self._rules.stop_cause(now, self.vehicle, latest.arrival if latest else None),
-            self._result.engaged,
-        )
+        limits = self._limits()
+        cause = self._pose_fault(latest, limits)
+        if cause is None:
+            cause = self._rules.stop_cause(now, self.vehicle, latest.arrival if latest else None)
+        if cause is None and not self._result.engaged:
+            cause = self._not_ready(now)
+        decision = decide(cause, self._result.engaged)
         sample: ReferenceSample | None = None
         output: TrackerOutput | None = None
         setpoint: Setpoint | None = None
@@ -289,19 +391,26 @@ class Gateway:
                 self._engage(latest.pose, latest.arrival, now)
             elif not self.reference_clock.tracking:
                 log.info("resuming at reference time %.3f s", self.reference_clock.time)
-            sample = self._reference_sample(latest.arrival)
-            output = self.law(sample, latest.pose)
-            v, omega, _ = body_setpoint(output, self.vehicle_geometry, self._limits())
-            setpoint = Setpoint(v, yaw_rate_from_omega(omega))
-            self._send_setpoint(setpoint)
-            if tick.pose_triggered:
-                self._result.latencies.append(time.monotonic() - latest.arrival)
+            # what the law sees: the pose, and the instant whose reference it is compared with
+            pose, pose_time = latest.pose, latest.arrival
+            sample = self._reference_sample(pose_time)
+            output = self.law(sample, pose)
+            setpoint, fault = self._command(now, output, limits)
+            if fault is not None:
+                self._fail(fault)
+                decision = Decision(Action.STOP, fault)
+            else:
+                assert setpoint is not None
+                self._send_setpoint(setpoint)
+                if tick.pose_triggered:
+                    self._result.latencies.append(time.monotonic() - latest.arrival)
+                self.status.v, self.status.omega = setpoint.v, -setpoint.yaw_rate
+                if c.duration > 0.0 and self.reference_clock.time >= c.duration:
+                    self._stop_reason = self._stop_reason or f"tracked {c.duration:g} s"
             self.status.x_e, self.status.y_e, self.status.theta_e = output.x_e, output.y_e, output.theta_e
-            self.status.v, self.status.omega = v, omega
-            if c.duration > 0.0 and self.reference_clock.time >= c.duration:
-                self._stop_reason = self._stop_reason or f"tracked {c.duration:g} s"
-        elif decision.action is Action.STOP:
+        if decision.action is Action.STOP:
             self.reference_clock.hold()
+            self._faults.paused()
             setpoint = ZERO
             self._send_setpoint(ZERO)
             self.status.v = self.status.omega = 0.0
@@ -311,6 +420,29 @@ class Gateway:
             now, self._state, latest.pose if latest else None, self.poses.age(now),
             self.reference_clock.time, sample, output, setpoint,
         )  # fmt: skip
+
+    def _pose_fault(self, latest: StampedPose | None, limits: Limits) -> str | None:
+        """The fault of a pose not checked before (a non-finite or impossible one): the run ends."""
+        if latest is None or latest is self._checked:
+            return None
+        self._checked = latest
+        fault = self._faults.pose(latest, limits.speed_max)
+        if fault is not None:
+            self._fail(fault)
+        return fault
+
+    def _command(
+        self, now: float, output: TrackerOutput, limits: Limits
+    ) -> tuple[Setpoint | None, str | None]:
+        """The setpoint of the law's output within the limits, or the fault that forbids it."""
+        fault = self._faults.output(output)
+        if fault is not None:
+            return None, fault
+        v, omega, limited = body_setpoint(output, self.vehicle_geometry, limits)
+        fault = self._faults.tracking(now, output, limited or bool(output.saturated))
+        if fault is not None:
+            return None, fault
+        return Setpoint(v, yaw_rate_from_omega(omega)), None
 
     def _reference_sample(self, pose_time: float) -> ReferenceSample:
         assert self._reference is not None
@@ -362,23 +494,58 @@ class Gateway:
         )
 
     def _final_stop(self, reason: str) -> None:
-        """Zero setpoints (FINAL_STOP_SETPOINTS, one period apart) if the vehicle was ever commanded."""
+        """Zero setpoints (FINAL_STOP_SETPOINTS, one period apart) if the vehicle was ever commanded,
+        then the vehicle left as ``on_exit`` says."""
         self._result.reason = reason
+        limits = self._limits()
+        self._result.speed_max, self._result.yaw_rate_max = limits.speed_max, limits.yaw_rate_max
+        self._result.control_rate = self.clock.rate
+        try:
+            if self._result.engaged:
+                log.warning("stopping: %s", reason)
+                for i in range(FINAL_STOP_SETPOINTS):
+                    if i:
+                        time.sleep(self.clock.period)
+                    self._send_setpoint(ZERO)
+            left = self._leave_vehicle()
+        except OSError as error:  # the link itself may be what failed
+            log.error("could not send the stop: %s", error)
+            left = None
+        vehicle = self.vehicle
+        self._result.left_in = (
+            left or f"{mode_name(vehicle.mode)}, {'armed' if vehicle.armed else 'disarmed'}"
+        )
         self._result.counters = self.link.counters.as_dict()
-        self._result.speed_max = self._limits().speed_max
+        self.status.mode, self.status.armed = mode_name(vehicle.mode), vehicle.armed
         if not self._result.engaged:
             self._set_state(f"finished: {reason}")
             return
-        log.warning("stopping: %s", reason)
-        try:
-            for i in range(FINAL_STOP_SETPOINTS):
-                if i:
-                    time.sleep(self.config.period)
-                self._send_setpoint(ZERO)
-        except OSError as error:  # the link itself may be what failed
-            log.error("could not send the stop: %s", error)
         self.reference_clock.hold()
+        self.status.v = self.status.omega = 0.0
         self.status.state = self._state = f"stopped: {reason}"
         latest = self.poses.latest
         now = time.monotonic()
         self._log.write(now, self._state, latest.pose if latest else None, self.poses.age(now), setpoint=ZERO)
+
+    def _leave_vehicle(self) -> str | None:
+        """Undo the gateway's own mode change or arming (``on_exit``); what it was left in, if it asked."""
+        command = self.vehicle.exit_command(self.config.on_exit)
+        if command is None:
+            return None
+        wanted, message = command
+        log.info("leaving the vehicle %s (--on-exit %s)", wanted, self.config.on_exit.value)
+        deadline = time.monotonic() + _EXIT_WAIT
+        sent = -math.inf
+        while not self.vehicle.exit_done(wanted, message.command):
+            now = time.monotonic()
+            if now >= deadline or self.link.peer_gone:
+                log.warning("the vehicle did not confirm %s", wanted)
+                return None
+            if now - sent >= _EXIT_RETRY:
+                self.link.send(message)
+                sent = now
+            if self.link.wait(min(deadline, sent + _EXIT_RETRY) - now):
+                for item in self.link.receive():
+                    self._handle(item)
+        log.info("vehicle left %s", wanted)
+        return wanted

@@ -32,7 +32,10 @@ from .transport import TransportError, open_transport
 mavlink: Any = _dialect
 """The MAVLink 2 ardupilotmega dialect module (constants and message classes)."""
 
-__all__ = ["mavlink", "LinkError", "LinkCounters", "Link", "Received", "load_signing_key"]
+__all__ = ["mavlink", "LinkError", "LinkCounters", "Link", "Received", "load_signing_key", "DEFAULT_BAUD"]
+
+DEFAULT_BAUD = 115200
+"""Baud rate of a serial link when none is given."""
 
 log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
@@ -112,6 +115,9 @@ class Link:
         32-byte key: outgoing messages are signed with it.
     require_signing : bool
         With a key, refuse (and count) incoming messages that are unsigned or wrongly signed.
+    baud : int, optional
+        Serial devices: the baud rate (default :data:`DEFAULT_BAUD`); the same as a
+        ``DEVICE,BAUD`` in ``url`` (two different rates are refused).
 
     Attributes
     ----------
@@ -128,13 +134,16 @@ class Link:
         component_id: int,
         signing_key: bytes | None = None,
         require_signing: bool = True,
+        baud: int | None = None,
     ) -> None:
         self.url = url
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError("a MAVLink 2 signing key has 32 bytes")
-        device, baud = _split_baud(url)
+        device, url_baud = _split_baud(url)
+        if baud is not None and url_baud is not None and baud != url_baud:
+            raise LinkError(f"two baud rates for {device}: {url_baud} in {url!r} and {baud}")
         try:
-            self._transport = open_transport(device, baud)
+            self._transport = open_transport(device, baud or url_baud or DEFAULT_BAUD)
         except (
             TransportError,
             OSError,
@@ -252,12 +261,12 @@ class Link:
         self.close()
 
 
-def _split_baud(url: str) -> tuple[str, int]:
-    """``/dev/ttyUSB0,57600`` -> (device, baud); network strings keep the default baud."""
+def _split_baud(url: str) -> tuple[str, int | None]:
+    """``/dev/ttyUSB0,57600`` -> (device, 57600); without a baud (and network strings): (url, None)."""
     device, sep, baud = url.rpartition(",")
     if sep and baud.isdigit() and not url.startswith(("tcp", "udp")):
         return device, int(baud)
-    return url, 115200
+    return url, None
 
 
 def _is_signed(packet: bytes | bytearray) -> bool:

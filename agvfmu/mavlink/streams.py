@@ -4,8 +4,12 @@ The pose streams (LOCAL_POSITION_NED, ATTITUDE) are asked for one after the othe
 wanted rate; a stream the vehicle DENIES (ArduPilot denies what its scheduler cannot keep) is
 asked again at the next lower rate of :data:`RATE_LADDER`; an unanswered request is repeated
 every ``retry_interval`` s, ``max_tries`` times, and then given up (the vehicle's own rate is
-used). The COMMAND_ACK of SET_MESSAGE_INTERVAL does not say which message it is for: it is
-taken as the answer to the request in flight (only one is).
+used). The COMMAND_ACK of SET_MESSAGE_INTERVAL does not say which message it is for (ArduPilot
+fills neither ``result_param2`` nor anything else with it), so one request is in flight at a
+time and an ACK is the answer to it only while it is in flight: an ACK when none is (a late
+answer to a repeated request that was already answered, or given up) is ignored, and after a
+request that went out more than once the next one waits ``retry_interval`` s after its last
+try, so that no late answer to it can be taken for the next one's.
 """
 
 from __future__ import annotations
@@ -48,6 +52,7 @@ class _Request:
     rates: list[float]
     sent_at: float = -math.inf
     tries: int = 0
+    unanswered: int = 0  # tries at the current rate not answered yet
 
 
 @dataclass
@@ -67,6 +72,7 @@ class StreamRateNegotiator:
     max_tries: int = 5
     accepted_rate: float | None = None
     _requests: list[_Request] = field(default_factory=list, init=False, repr=False)
+    _quiet_until: float = field(default=-math.inf, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate) and self.rate > 0.0):
@@ -81,12 +87,14 @@ class StreamRateNegotiator:
 
     def poll(self, now: float, target: tuple[int, int]) -> list[Any]:
         """What to send at ``now`` (monotonic s) to the vehicle (system, component): 0 or 1 message."""
-        if not self._requests or now - self._requests[0].sent_at < self.retry_interval:
+        if not self._requests or now < self._quiet_until:
             return []
         request = self._requests[0]
+        if now - request.sent_at < self.retry_interval:
+            return []
         if request.tries >= self.max_tries:
             log.warning("no answer to the %s rate request; going on without it", request.stream.name)
-            self._next()
+            self._next(now, request)
             return []
         interval_us = 1e6 / request.rates[0]
         message = command_long(
@@ -94,29 +102,43 @@ class StreamRateNegotiator:
             confirmation=request.tries,
         )  # fmt: skip
         request.sent_at, request.tries = now, request.tries + 1
+        request.unanswered += 1
         return [message]
 
-    def on_ack(self, result: int) -> None:
-        """The vehicle's COMMAND_ACK result for MAV_CMD_SET_MESSAGE_INTERVAL."""
-        if not self._requests:
-            return
-        request = self._requests[0]
+    def on_ack(self, result: int, now: float) -> bool:
+        """The vehicle's COMMAND_ACK result for MAV_CMD_SET_MESSAGE_INTERVAL, arrived at ``now`` (s).
+
+        Returns whether it was taken as the answer to the request in flight (False: ignored).
+        """
+        request = self._requests[0] if self._requests else None
+        if request is None or request.unanswered == 0 or now < self._quiet_until:
+            log.debug("COMMAND_ACK of SET_MESSAGE_INTERVAL with no request in flight: ignored")
+            return False
+        request.unanswered -= 1
         rate = request.rates[0]
         if result == mavlink.MAV_RESULT_ACCEPTED:
             log.info("vehicle streams %s at %g Hz", request.stream.name, rate)
             previous = self.accepted_rate
             self.accepted_rate = rate if previous is None else min(rate, previous)
-            self._next()
-            return
+            self._next(now, request)
+            return True
         request.rates.pop(0)
         log.warning("vehicle refused %s at %g Hz (result %d)", request.stream.name, rate, result)
         if request.rates:
-            request.sent_at, request.tries = -math.inf, 0  # ask at the next rate at once
+            self._quiet(now, request)
+            request.sent_at, request.tries, request.unanswered = -math.inf, 0, 0  # the next rate
         else:
             log.warning("vehicle accepts no rate for %s; using what it sends", request.stream.name)
-            self._next()
+            self._next(now, request)
+        return True
 
-    def _next(self) -> None:
+    def _quiet(self, now: float, request: _Request) -> None:
+        """After a request with answers still out, ask nothing (and take no ACK) for a retry interval."""
+        if request.unanswered > 0:
+            self._quiet_until = max(now, request.sent_at + self.retry_interval)
+
+    def _next(self, now: float, request: _Request) -> None:
+        self._quiet(now, request)
         self._requests.pop(0)
         if self._requests:
             self._requests[0].sent_at, self._requests[0].tries = -math.inf, 0

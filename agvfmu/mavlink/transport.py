@@ -9,14 +9,13 @@ is what to wait on. They know nothing of MAVLink (:mod:`.link` parses).
 Connection strings are pymavlink's: ``udpin:HOST:PORT`` (listen; reply to every peer heard
 from), ``udpout:HOST:PORT`` (send there), ``tcp:HOST:PORT`` (connect), ``tcpin:HOST:PORT``
 (listen for one peer at a time; when it leaves, listen again, as ArduPilot's TCP port does),
-and a serial device, optionally ``DEVICE,BAUD``.
+and a serial device, optionally ``DEVICE,BAUD`` (through pyserial).
 """
 
 from __future__ import annotations
 
 import errno
 import logging
-import os
 import socket
 import time
 from typing import Protocol
@@ -33,6 +32,7 @@ _UDP_MAX = 65535
 _TRANSIENT = (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED, errno.EINTR)
 _CONNECT_TRIES = 3
 _CONNECT_DELAY = 0.5  # s between connection attempts of a TCP client
+_SERIAL_WRITE_WAIT = 0.05  # s a write may wait for room in a serial port's output buffer
 
 
 class TransportError(AgvfmuError, ConnectionError):
@@ -162,7 +162,7 @@ class TcpClient(_OneSocket):
             except ConnectionRefusedError:
                 if attempt == _CONNECT_TRIES - 1:
                     raise
-                log.info("tcp:%s:%d refused the connection; trying again", *address)
+                log.debug("tcp:%s:%d refused the connection; trying again", *address)
                 time.sleep(_CONNECT_DELAY)
         _stream_socket(self._sock)
 
@@ -237,53 +237,43 @@ class TcpListener:
 
 
 class SerialTransport:
-    """A serial device (POSIX tty) in raw mode at a baud rate."""
+    """A serial device at a baud rate, 8N1, raw, non-blocking, through pyserial."""
 
     datagrams = False
 
     def __init__(self, device: str, baud: int) -> None:
+        import serial  # pyserial, a dependency: imported here so network links do not load it
+
         try:
-            import termios
-            import tty
-        except ImportError:  # not POSIX
-            raise TransportError(f"serial ports are supported on POSIX systems only: {device!r}") from None
-        speed = getattr(termios, f"B{baud}", None)
-        if speed is None:
-            raise TransportError(f"unsupported baud rate {baud} for {device!r}")
-        self._fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        try:
-            tty.setraw(self._fd)
-            attributes = termios.tcgetattr(self._fd)
-            attributes[4] = attributes[5] = speed  # ispeed, ospeed
-            termios.tcsetattr(self._fd, termios.TCSANOW, attributes)
-        except (OSError, termios.error) as error:
-            os.close(self._fd)
-            raise TransportError(f"{device!r} is not a serial port: {error}") from None
+            self._port = serial.Serial(
+                device, baud, timeout=0, write_timeout=_SERIAL_WRITE_WAIT, exclusive=True
+            )
+        except ValueError as error:  # a baud rate or setting pyserial refuses
+            raise TransportError(f"{device!r}: {error}") from None
+        except serial.SerialException as error:
+            reason = error.strerror if isinstance(error, OSError) and error.strerror else error
+            raise TransportError(f"cannot open serial port {device!r}: {reason}") from None
         self._device = device
+        self._serial_error = serial.SerialException
 
     def fileno(self) -> int:
-        return self._fd
+        return int(self._port.fileno())
 
     def read(self) -> bytes | None:
         try:
-            return os.read(self._fd, _READ_BYTES) or None
-        except OSError as error:
-            if error.errno in _TRANSIENT:
-                return b""
-            if error.errno == errno.EIO:  # the device (or a pty's other end) went away
-                return None
-            raise
+            return bytes(self._port.read(_READ_BYTES))  # timeout 0: what is waiting
+        except self._serial_error as error:  # readable but no data: the device (or a pty's end) is gone
+            log.debug("%s: read failed: %s", self._device, error)
+            return None
 
     def write(self, data: bytes) -> None:
-        view = memoryview(data)
         try:
-            while view:
-                view = view[os.write(self._fd, view) :]
-        except BlockingIOError:
-            log.warning("%s: output buffer full: %d bytes dropped", self._device, len(view))
+            self._port.write(data)
+        except self._serial_error as error:  # a full output buffer (flow control) or a gone device
+            log.warning("%s: %d bytes not sent: %s", self._device, len(data), error)
 
     def local_address(self) -> tuple[str, int]:
         raise TransportError(f"{self._device} is a serial port, not a socket")
 
     def close(self) -> None:
-        os.close(self._fd)
+        self._port.close()
