@@ -149,3 +149,36 @@ def test_tightest_turn_of_references() -> None:
         0, 0, 0, v_ref0=0.5, omega_ref0=0.0, route="line 2; arc 1.5 90; line 1; arc 0.8 -45"
     )
     assert tightest_turn(route) == 0.8
+
+
+def test_aligned_channels_make_the_prediction_exact_to_the_slower_dead_time() -> None:
+    from agvfmu.core.response import ChannelAlignment
+
+    alignment = ChannelAlignment(FIELD)
+    assert alignment.holds == pytest.approx((0.0, 0.15))
+    vehicle = RoverModel(0.0, 0.0, 0.0, FIELD, record=60.0)
+    predictor = DelayPredictor(alignment.response)
+    assert predictor.lead == 0.25
+    h, sent, predictions = 0.05, [], []
+    for k, (v, omega) in enumerate(_commands(200, 4)):
+        t = k * h
+        v_out, omega_out = alignment.send(t, v, omega)
+        sent.append((t, v, omega, v_out, omega_out))
+        vehicle.command(t, v_out, omega_out)
+        predictor.command(t, v, omega)  # the law's command: the model has both dead times slow
+        vehicle.advance(t)
+        if k > 10:
+            measured_at = t - FIELD.pose_delay
+            predictions.append((t, predictor.predict(vehicle.pose_at(measured_at), measured_at, t)))
+    vehicle.advance(200 * h)
+    worst = max(
+        abs(p - q)
+        for t, predicted in predictions
+        if t + predictor.lead < 199 * h
+        for p, q in zip(predicted, vehicle.pose_at(t + predictor.lead), strict=True)
+    )
+    assert worst < 1e-9
+    # the yaw rate sent is the law's of 0.15 s before (3 slots of 0.05 s), the speed is today's
+    for (_, v, _, v_out, omega_out), earlier in zip(sent[3:], sent, strict=False):
+        assert v_out == v and omega_out == earlier[2]
+    assert sent[0][4] == 0.0  # nothing old enough yet: the initial yaw rate

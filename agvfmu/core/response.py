@@ -34,6 +34,7 @@ __all__ = [
     "RoverModel",
     "RoverPose",
     "DelayPredictor",
+    "ChannelAlignment",
     "delivered_yaw_rate",
     "command_for",
     "compose_pose",
@@ -127,6 +128,13 @@ class Response:
         """How far past a measured pose a setpoint sent now first acts: pose delay + shorter dead time, s."""
         return self.pose_delay + min(self.speed_dead_time, self.yaw_dead_time)
 
+    def lead_model(self) -> tuple[float, Response]:
+        """The predictor's lead (the shorter dead time, s) and the response with it taken out of both channels."""
+        lead = min(self.speed_dead_time, self.yaw_dead_time)
+        return lead, replace(
+            self, speed_dead_time=self.speed_dead_time - lead, yaw_dead_time=self.yaw_dead_time - lead
+        )
+
     def plant_options(self, wheel_radius: float) -> PlantOptions:
         """The nearest :class:`~.plant.DiffDrivePlant` options (for the AGVPlant FMU).
 
@@ -150,19 +158,25 @@ def delivered_yaw_rate(
     minimum: Callable[[Any, Any], Any],
     copysign: Callable[[Any, Any], Any],
     select: Callable[[Any, Any, Any], Any],
+    any_true: Callable[[Any], bool] = bool,
 ) -> Any:
     """The yaw rate (rad/s) a vehicle turns at, from its yaw channel's value and its speed (m/s).
 
     ``yaw_gain`` times the channel, scaled down in proportion to the speed below
     ``yaw_full_speed``, and bounded by ``|speed| / turn_radius_min``. Written over the
-    operations it is handed (floats: ``abs``, ``min``, ``math.copysign``, a scalar select).
+    operations it is handed (floats: ``abs``, ``min``, ``math.copysign``, a scalar select;
+    arrays: ``np.abs``, ``np.minimum``, ``np.copysign``, ``np.where``, ``np.any``, with the
+    fields of ``response`` arrays of runs, 0 meaning "none" run by run).
     """
     omega = response.yaw_gain * channel
-    if response.yaw_full_speed > 0.0:
-        omega = omega * minimum(absolute(speed) / response.yaw_full_speed, 1.0)
-    if response.turn_radius_min > 0.0:
-        bound = absolute(speed) / response.turn_radius_min
-        omega = select(absolute(omega) > bound, copysign(bound, omega), omega)
+    full = response.yaw_full_speed
+    if any_true(full > 0.0):
+        scale = minimum(absolute(speed) / select(full > 0.0, full, 1.0), 1.0)
+        omega = omega * select(full > 0.0, scale, 1.0)
+    radius = response.turn_radius_min
+    if any_true(radius > 0.0):
+        bound = absolute(speed) / select(radius > 0.0, radius, 1.0)
+        omega = select((radius > 0.0) & (absolute(omega) > bound), copysign(bound, omega), omega)
     return omega
 
 
@@ -211,22 +225,31 @@ class RoverPose(NamedTuple):
 
 
 def compose_pose(
-    base: tuple[float, float, float], relative: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """``base`` followed by the motion ``relative`` (given in ``base``'s body frame): x, y, theta."""
+    base: tuple[Any, Any, Any],
+    relative: tuple[Any, Any, Any],
+    cos: Callable[[Any], Any] = math.cos,
+    sin: Callable[[Any], Any] = math.sin,
+) -> tuple[Any, Any, Any]:
+    """``base`` followed by the motion ``relative`` (given in ``base``'s body frame): x, y, theta.
+
+    Floats by default; arrays with ``cos=np.cos, sin=np.sin``.
+    """
     x, y, theta = base
     dx, dy, dtheta = relative
-    c, s = math.cos(theta), math.sin(theta)
+    c, s = cos(theta), sin(theta)
     return x + c * dx - s * dy, y + s * dx + c * dy, theta + dtheta
 
 
 def relative_pose(
-    start: tuple[float, float, float], end: tuple[float, float, float]
-) -> tuple[float, float, float]:
+    start: tuple[Any, Any, Any],
+    end: tuple[Any, Any, Any],
+    cos: Callable[[Any], Any] = math.cos,
+    sin: Callable[[Any], Any] = math.sin,
+) -> tuple[Any, Any, Any]:
     """The motion from ``start`` to ``end`` in ``start``'s body frame (inverse of compose_pose)."""
     x, y, theta = start
     ex, ey = end[0] - x, end[1] - y
-    c, s = math.cos(theta), math.sin(theta)
+    c, s = cos(theta), sin(theta)
     return c * ex + s * ey, -s * ex + c * ey, end[2] - theta
 
 
@@ -418,20 +441,20 @@ class DelayPredictor:
     """
 
     def __init__(self, response: Response, t0: float = 0.0, v0: float = 0.0, omega0: float = 0.0) -> None:
-        lead = min(response.speed_dead_time, response.yaw_dead_time)
+        lead, model = response.lead_model()
         self.response = response
         self.lead = lead
         self.horizon = response.prediction_horizon
-        model = replace(
-            response,
-            speed_dead_time=response.speed_dead_time - lead,
-            yaw_dead_time=response.yaw_dead_time - lead,
-        )
         self._model = RoverModel(0.0, 0.0, 0.0, model, v0, omega0, t0, record=self.horizon + 1.0)
 
     def command(self, t: float, v: float, omega: float) -> None:
         """The setpoint (v m/s, omega rad/s CCW) sent at time t (s)."""
         self._model.command(t, v, omega)
+
+    def velocity(self, now: float) -> tuple[float, float]:
+        """The speed (m/s) and yaw rate (rad/s) the vehicle will have at ``now + lead``."""
+        self._model.advance(now)
+        return self._model.velocity
 
     def motion(self, measured_at: float, now: float) -> tuple[float, float, float]:
         """The vehicle's motion (dx, dy, dtheta in its own frame at ``measured_at``) until ``now + lead``."""
@@ -444,3 +467,50 @@ class DelayPredictor:
     ) -> tuple[float, float, float]:
         """The pose at ``now + lead`` from ``pose`` measured at ``measured_at`` (s: arrival - pose delay)."""
         return compose_pose(pose, self.motion(measured_at, now))
+
+
+class ChannelAlignment:
+    """Hold the quicker channel's command back so both channels have the slower one's dead time.
+
+    The predictor is exact when both channels share one dead time: it then sees the whole loop
+    delay and the law acts as on a vehicle without any. A rover's yaw rate usually answers
+    sooner than its speed (DESIGN §8: 0.1 s against 0.25 s); this delay line sends, with each
+    speed, the yaw rate the law asked ``speed_dead_time - yaw_dead_time`` earlier (or the other
+    way round), and :attr:`response` is the vehicle as the predictor must then see it: a
+    :class:`DelayPredictor` over it is given the commands that go *in* to :meth:`send`.
+
+    Parameters
+    ----------
+    response : Response
+    v0, omega0 : float
+        What is sent for a channel until the law's first command is old enough.
+    """
+
+    def __init__(self, response: Response, v0: float = 0.0, omega0: float = 0.0) -> None:
+        slow = max(response.speed_dead_time, response.yaw_dead_time)
+        self.holds = (slow - response.speed_dead_time, slow - response.yaw_dead_time)
+        self.response = replace(response, speed_dead_time=slow, yaw_dead_time=slow)
+        self._outputs: deque[tuple[float, float, float]] = deque()
+        self._initial = (v0, omega0)
+
+    def send(self, t: float, v: float, omega: float) -> tuple[float, float]:
+        """The law's command at time t (s) in; the command to send at t out (v m/s, omega rad/s)."""
+        self._outputs.append((t, v, omega))
+        longest = max(self.holds)
+        while len(self._outputs) > 1 and self._outputs[1][0] <= t - longest + _ALIGN_TOLERANCE:
+            self._outputs.popleft()
+        return self._held(t, self.holds[0], 1, 0), self._held(t, self.holds[1], 2, 1)
+
+    def _held(self, t: float, hold: float, column: int, channel: int) -> float:
+        if hold == 0.0:
+            return self._outputs[-1][column]
+        chosen = self._initial[channel]
+        for entry in self._outputs:
+            if entry[0] > t - hold + _ALIGN_TOLERANCE:
+                break
+            chosen = entry[column]
+        return chosen
+
+
+_ALIGN_TOLERANCE = 1e-9
+"""s: a command exactly one hold old counts as old enough."""

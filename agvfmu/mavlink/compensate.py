@@ -1,0 +1,85 @@
+"""What the gateway knows of its vehicle, applied: dead-time prediction and the car-like command mapping.
+
+A thin adapter over :mod:`agvfmu.core.response`. With a measured response (a vehicle file from
+``agvfmu identify``) the gateway
+
+* feeds the law the pose the vehicle will have when the setpoint it is about to send starts
+  to act (:class:`~agvfmu.core.DelayPredictor`: the measured pose, its transport delay, the
+  vehicle's dead time and the setpoints already sent), and samples the reference at that same
+  instant, so that the law sees a vehicle without delay;
+* asks the vehicle for what makes it deliver the law's command (:func:`~agvfmu.core.response.
+  command_for`: the inverse of its speed and yaw-rate delivery, bounded; the speed kept where
+  a car-like vehicle needs it to turn).
+
+Without a response nothing is changed: the law sees the measured pose and its command is sent
+as it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..core import DelayPredictor, Response
+from ..core.response import command_for
+from .frames import Pose
+
+__all__ = ["Compensator", "LawInput"]
+
+
+@dataclass(frozen=True)
+class LawInput:
+    """The pose the law is given and how far past the pose's arrival it stands, s."""
+
+    pose: Pose
+    lead: float
+
+
+class Compensator:
+    """Prediction and command mapping for one run.
+
+    Parameters
+    ----------
+    response : Response or None
+        The vehicle's measured response; None = nothing known (no prediction, no mapping).
+    predict : bool
+        Feed the law the predicted pose (needs a response).
+    """
+
+    def __init__(self, response: Response | None, predict: bool) -> None:
+        if predict and response is None:
+            raise ValueError("prediction needs the vehicle's response (--vehicle FILE)")
+        self.response = response
+        self.predict = predict
+        self._predictor: DelayPredictor | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.response is not None
+
+    def start(self, now: float, v0: float = 0.0, omega0: float = 0.0) -> None:
+        """Begin at ``now`` (monotonic s) with the vehicle moving at (v0 m/s, omega0 rad/s)."""
+        if self.predict and self.response is not None:
+            self._predictor = DelayPredictor(self.response, now, v0, omega0)
+
+    def law_input(self, measured: Pose, arrival: float, now: float) -> LawInput:
+        """The pose for the law, from a pose that arrived at ``arrival`` (monotonic s), at ``now``."""
+        predictor = self._predictor
+        if predictor is None:
+            return LawInput(measured, 0.0)
+        assert self.response is not None
+        measured_at = arrival - self.response.pose_delay
+        return LawInput(Pose(*predictor.predict(measured, measured_at, now)), now + predictor.lead - arrival)
+
+    def setpoint(
+        self, v: float, omega: float, now: float, v_ref: float, yaw_rate_max: float
+    ) -> tuple[float, float]:
+        """What to ask of the vehicle (v m/s, omega rad/s CCW) for the law's (v, omega)."""
+        if self.response is None:
+            return v, omega
+        speed = self._predictor.velocity(now)[0] if self._predictor is not None else v
+        return command_for(self.response, v, omega, speed, v_ref, yaw_rate_max)
+
+    def sent(self, now: float, v: float, omega: float) -> None:
+        """The setpoint (v m/s, omega rad/s CCW) that went out at ``now``; zeros too."""
+        if self._predictor is not None:
+            self._predictor.command(now, v, omega)
