@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..core import DelayPredictor, Response
-from ..core.response import command_for
+from ..core.response import ChannelAlignment, command_for
 from .frames import Pose
 
 __all__ = ["Compensator", "LawInput"]
@@ -42,7 +42,9 @@ class Compensator:
     response : Response or None
         The vehicle's measured response; None = nothing known (no prediction, no mapping).
     predict : bool
-        Feed the law the predicted pose (needs a response).
+        Feed the law the predicted pose (needs a response). The quicker channel is then held
+        back to the slower one's dead time (:class:`~agvfmu.core.response.ChannelAlignment`),
+        which makes the prediction exact on the model.
     """
 
     def __init__(self, response: Response | None, predict: bool) -> None:
@@ -51,15 +53,18 @@ class Compensator:
         self.response = response
         self.predict = predict
         self._predictor: DelayPredictor | None = None
+        self._alignment: ChannelAlignment | None = None
 
     @property
-    def active(self) -> bool:
-        return self.response is not None
+    def lead(self) -> float:
+        """s past ``now`` that the predicted pose stands for (0 without prediction)."""
+        return self._predictor.lead if self._predictor is not None else 0.0
 
     def start(self, now: float, v0: float = 0.0, omega0: float = 0.0) -> None:
-        """Begin at ``now`` (monotonic s) with the vehicle moving at (v0 m/s, omega0 rad/s)."""
+        """Begin at ``now`` (monotonic s), the vehicle moving at (v0 m/s, omega0 rad/s)."""
         if self.predict and self.response is not None:
-            self._predictor = DelayPredictor(self.response, now, v0, omega0)
+            self._alignment = ChannelAlignment(self.response, v0, omega0)
+            self._predictor = DelayPredictor(self._alignment.response, now, v0, omega0)
 
     def law_input(self, measured: Pose, arrival: float, now: float) -> LawInput:
         """The pose for the law, from a pose that arrived at ``arrival`` (monotonic s), at ``now``."""
@@ -70,16 +75,26 @@ class Compensator:
         measured_at = arrival - self.response.pose_delay
         return LawInput(Pose(*predictor.predict(measured, measured_at, now)), now + predictor.lead - arrival)
 
-    def setpoint(
+    def command(
         self, v: float, omega: float, now: float, v_ref: float, yaw_rate_max: float
     ) -> tuple[float, float]:
-        """What to ask of the vehicle (v m/s, omega rad/s CCW) for the law's (v, omega)."""
+        """The setpoint to send at ``now`` (v m/s, omega rad/s CCW) for the law's (v, omega).
+
+        ``v_ref`` is the reference's speed (m/s), ``yaw_rate_max`` the yaw-rate limit (rad/s,
+        0 = none) the mapped command keeps to.
+        """
         if self.response is None:
             return v, omega
-        speed = self._predictor.velocity(now)[0] if self._predictor is not None else v
-        return command_for(self.response, v, omega, speed, v_ref, yaw_rate_max)
+        predictor = self._predictor
+        speed = predictor.velocity(now)[0] if predictor is not None else v
+        v, omega = command_for(self.response, v, omega, speed, v_ref, yaw_rate_max)
+        if predictor is None or self._alignment is None:
+            return v, omega
+        predictor.command(now, v, omega)
+        return self._alignment.send(now, v, omega)
 
-    def sent(self, now: float, v: float, omega: float) -> None:
-        """The setpoint (v m/s, omega rad/s CCW) that went out at ``now``; zeros too."""
-        if self._predictor is not None:
-            self._predictor.command(now, v, omega)
+    def stopped(self, now: float) -> None:
+        """Zeros went out at ``now`` (on both channels at once): the model is told, the delay line emptied."""
+        if self._predictor is not None and self.response is not None:
+            self._predictor.command(now, 0.0, 0.0)
+            self._alignment = ChannelAlignment(self.response)
