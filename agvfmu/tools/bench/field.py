@@ -1,0 +1,260 @@
+"""Field tracking: the gateway against simulated rovers of different responses, over loopback TCP.
+
+Run: ``python -m agvfmu.tools.bench.field [--quick] [--jobs N]``. Prints a table (trajectory x
+vehicle response x gain set: max and rms position error after convergence, peak setpoints, how
+the run ended); passes or fails nothing.
+
+Each case is two real processes, ``agvfmu simrover`` and ``agvfmu gateway``, joined by a TCP
+socket on 127.0.0.1, in real time, as a user would run them; several cases run at once. The
+position error is the vehicle's, not the law's: the pose the vehicle reported (noise-free
+here, so its true pose) against the reference at that pose's instant, read back from the
+gateway's flight log (``--log``), so a prediction cannot flatter itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FieldCase", "FieldOutcome", "run_case", "run_cases", "true_errors", "FAMILY", "main"]
+
+_BOUND = re.compile(r"bound to 127\.0\.0\.1:(\d+)")
+
+
+@dataclass(frozen=True)
+class FieldCase:
+    """One run: a simulated rover (its ``agvfmu simrover`` options) and a gateway run against it.
+
+    Attributes
+    ----------
+    name : str
+        The vehicle response's name, for the table.
+    trajectory : str
+        The gateway's ``--trajectory``.
+    duration : float
+        Reference time tracked, s.
+    settle : float
+        Errors are measured after this reference time, s.
+    rover : tuple of str
+        ``agvfmu simrover`` options (the response), besides the connection.
+    gateway : tuple of str
+        ``agvfmu gateway`` options (gains, vehicle file, prediction), besides connection, trajectory,
+        duration, --arm and --log.
+    gains : str
+        The gain set's name, for the table.
+    """
+
+    name: str
+    trajectory: str
+    duration: float
+    settle: float
+    rover: tuple[str, ...] = ()
+    gateway: tuple[str, ...] = ()
+    gains: str = "default"
+
+
+@dataclass
+class FieldOutcome:
+    """What a case did: the gateway's exit status and reason, and the measured errors (m)."""
+
+    case: FieldCase
+    returncode: int
+    reason: str
+    max_error: float = math.nan
+    rms_error: float = math.nan
+    peak_speed: float = math.nan
+    peak_yaw_rate: float = math.nan
+    rows: int = 0
+    stderr: str = ""
+    log: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+
+    @property
+    def diverged(self) -> bool:
+        return self.returncode != 0 or not math.isfinite(self.max_error)
+
+
+def read_log(path: Path) -> dict[str, np.ndarray]:
+    """The gateway's ``--log`` CSV as columns (``state`` as strings, the rest as floats)."""
+    with path.open(newline="") as stream:
+        rows = list(csv.DictReader(stream))
+    if not rows:
+        return {}
+    columns = {k: np.array([float(r[k]) for r in rows]) for k in rows[0] if k != "state"}
+    columns["state"] = np.array([r["state"] for r in rows])
+    return columns
+
+
+def true_errors(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Reference time and position error of the measured pose (not the predicted one) per tracking row.
+
+    The law's reference stands ``lead`` s after the measured pose (0 without prediction); the
+    reference at the measured pose's own instant is interpolated from the logged samples.
+    """
+    tracking = log["state"] == "tracking"
+    t = log["time"][tracking]
+    lead = log["lead"][tracking] if "lead" in log else np.zeros_like(t)
+    when = t - lead
+    x_ref = np.interp(when, t, log["x_ref"][tracking])
+    y_ref = np.interp(when, t, log["y_ref"][tracking])
+    return when, np.hypot(log["x"][tracking] - x_ref, log["y"][tracking] - y_ref)
+
+
+def _command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "agvfmu", *args]
+
+
+def run_case(case: FieldCase, workdir: Path, timeout_margin: float = 40.0) -> FieldOutcome:
+    """Run one case: start the rover, wait for its port, run the gateway to its end, read the log."""
+    log_path = workdir / f"{case.name}-{case.gains}-{abs(hash(case)) % 10**8}.csv".replace(" ", "_")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    rover = subprocess.Popen(
+        _command("simrover", "--connect", "tcpin:127.0.0.1:0", "--ready-delay", "0.5", *case.rover),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert rover.stdout is not None
+        line = rover.stdout.readline()
+        bound = _BOUND.search(line)
+        if bound is None:
+            rover.kill()
+            _, err = rover.communicate(timeout=10)
+            return FieldOutcome(case, -1, f"simrover did not start: {line.strip()} {err.strip()}")
+        gateway = subprocess.run(
+            _command(
+                "gateway",
+                "--connect",
+                f"tcp:127.0.0.1:{bound.group(1)}",
+                "--trajectory",
+                case.trajectory,
+                "--duration",
+                f"{case.duration:g}",
+                "--arm",
+                "--log",
+                str(log_path),
+                *case.gateway,
+            ),  # fmt: skip
+            capture_output=True,
+            text=True,
+            timeout=case.duration + timeout_margin,
+            env=env,
+        )
+    finally:
+        rover.terminate()
+        try:
+            rover.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            rover.kill()
+    reason = ""
+    for text in (gateway.stdout + gateway.stderr).splitlines():
+        if "gateway finished:" in text or text.startswith("error:"):
+            reason = text.split("gateway finished:")[-1].strip()
+    outcome = FieldOutcome(case, gateway.returncode, reason, stderr=gateway.stderr)
+    if not log_path.exists():
+        return outcome
+    log = read_log(log_path)
+    outcome.log = log
+    if not log or not np.any(log["state"] == "tracking"):
+        return outcome
+    when, error = true_errors(log)
+    after = error[when > case.settle]
+    outcome.rows = int(after.size)
+    if after.size:
+        outcome.max_error = float(after.max())
+        outcome.rms_error = float(np.sqrt(np.mean(after**2)))
+    sent = np.isfinite(log["v_sp"])
+    outcome.peak_speed = float(np.abs(log["v_sp"][sent]).max()) if sent.any() else 0.0
+    outcome.peak_yaw_rate = float(np.abs(log["yaw_rate_sp"][sent]).max()) if sent.any() else 0.0
+    return outcome
+
+
+def run_cases(cases: Sequence[FieldCase], workdir: Path | None = None, jobs: int = 4) -> list[FieldOutcome]:
+    """Run cases, ``jobs`` at a time, in order of the result."""
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(workdir or scratch)
+        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+            return list(pool.map(lambda case: run_case(case, folder), cases))
+
+
+FAMILY: dict[str, tuple[str, ...]] = {
+    "skid (DESIGN §8)": (),
+    "ideal": ("--speed-dead-time", "0", "--yaw-dead-time", "0", "--speed-lag", "0", "--yaw-lag", "0",
+              "--accel", "0"),
+    "slow 0.35 s, lag 0.3 s": ("--speed-dead-time", "0.35", "--yaw-dead-time", "0.35", "--speed-lag", "0.3",
+                               "--yaw-lag", "0.3"),
+    "0.35 s, 0.5 m/s^2": ("--speed-dead-time", "0.35", "--yaw-dead-time", "0.2", "--accel", "0.5"),
+    "lag 0.3 s, 2 m/s^2": ("--speed-dead-time", "0.1", "--yaw-dead-time", "0.05", "--speed-lag", "0.3",
+                           "--yaw-lag", "0.2", "--accel", "2"),
+    "yaw slower than speed": ("--speed-dead-time", "0.1", "--yaw-dead-time", "0.3", "--yaw-lag", "0.1"),
+    "0.9 speed, 0.8 yaw": ("--speed-gain", "0.9", "--yaw-gain", "0.8"),
+    "ackermann": ("--frame", "ackermann"),
+}  # fmt: skip
+"""The field family: `agvfmu simrover` options of vehicle responses within dead times 0-0.35 s, lags
+0-0.3 s and 0.5-2 m/s^2, with the car-like frame among them."""
+
+
+def _format(outcomes: Sequence[FieldOutcome]) -> str:
+    header = (
+        f"{'trajectory':<16} {'vehicle':<24} {'gains':<18} {'max cm':>7} {'rms cm':>7} "
+        f"{'|v| m/s':>7} {'|yaw| r/s':>9}  end"
+    )
+    lines = [header, "-" * len(header)]
+    for o in outcomes:
+        c = o.case
+        lines.append(
+            f"{c.trajectory:<16} {c.name:<24} {c.gains:<18} {o.max_error * 100:7.2f} "
+            f"{o.rms_error * 100:7.2f} {o.peak_speed:7.2f} {o.peak_yaw_rate:9.2f}  {o.reason or o.returncode}"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the paper circle only, 3 responses")
+    parser.add_argument("--jobs", type=int, default=4, help="cases at once (each is two processes)")
+    parser.add_argument(
+        "--gains", action="append", default=[], metavar="NAME=ARGS",
+        help="a gain set: name and gateway options, e.g. 'paper=--gains models/paper-circle.toml'",
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    gain_sets = {"default": ()}
+    for spec in args.gains:
+        name, _, options = spec.partition("=")
+        gain_sets[name] = tuple(options.split())
+    trajectories = [("paper-circle", 20.0, 10.0)]
+    if not args.quick:
+        trajectories.append(("warehouse-route", 36.0, 8.0))
+    family = dict(list(FAMILY.items())[:3]) if args.quick else FAMILY
+    cases = [
+        FieldCase(name, trajectory, duration, settle, rover, gateway, gains)
+        for trajectory, duration, settle in trajectories
+        for name, rover in family.items()
+        for gains, gateway in gain_sets.items()
+    ]
+    started = time.monotonic()
+    outcomes = run_cases(cases, jobs=args.jobs)
+    print(_format(outcomes))
+    print(
+        f"\n{len(cases)} cases in {time.monotonic() - started:.0f} s, {args.jobs} at a time, "
+        f"on {os.cpu_count()} CPUs"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
