@@ -1,0 +1,258 @@
+"""Faults end the run, over loopback against the simulated rover: nonsense poses (NaN, inf, a
+1 km jump) and law outputs, divergence, a heading lost after convergence, commands pinned at
+their limits; and what the vehicle is left in (HOLD, as it was, disarmed; a person's mode kept).
+
+The bad poses are put on the wire by a relay between the rover and the gateway
+(:class:`tests.helpers.loopback.Relay`): the gateway, its law (in-process or the FMU) and the
+rover are the real ones.
+"""
+
+import math
+import socket
+import threading
+import time
+
+import pytest
+
+from agvfmu.core import Response, TrackerOutput
+from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL, Setpoint
+from agvfmu.mavlink.control import FMULaw, InProcessLaw, Limits, body_setpoint
+from agvfmu.mavlink.gateway import Gateway, GatewayConfig, OnExit
+from agvfmu.mavlink.link import Link, mavlink
+from agvfmu.mavlink.plan import make_plan
+from agvfmu.mavlink.simrover import SimRoverOptions
+from tests.helpers.loopback import (
+    LOOPBACK,
+    free_port,
+    gateway_process,
+    packet,
+    relay_thread,
+    rover_thread,
+    summary_of,
+    wait_for,
+)  # fmt: skip
+
+FIELD = "[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n"
+QUICK = SimRoverOptions(ready_delay=0.3, response=Response(speed_dead_time=0.1, yaw_dead_time=0.05))
+
+
+def gains_file(tmp_path, text=FIELD):
+    path = tmp_path / "gains.toml"
+    path.write_text('name = "gains"\n' + text)
+    return path
+
+
+def corrupt_poses(after, change):
+    """A relay hook: from ``after`` (a mutable [time]) on, LOCAL_POSITION_NED / ATTITUDE changed by ``change``."""
+
+    def rewrite(msg, now):
+        if after[0] is None or now < after[0]:
+            return None
+        kind = msg.get_type()
+        if kind == "LOCAL_POSITION_NED" and ("north" in change or "east" in change):
+            x, y = change.get("north", lambda v: v)(msg.x), change.get("east", lambda v: v)(msg.y)
+            new = mavlink.MAVLink_local_position_ned_message(
+                msg.time_boot_ms, x, y, msg.z, msg.vx, msg.vy, 0.0
+            )
+        elif kind == "ATTITUDE" and "yaw" in change:
+            yaw = change.get("yaw", lambda v: v)(msg.yaw)
+            new = mavlink.MAVLink_attitude_message(msg.time_boot_ms, 0.0, 0.0, yaw, 0.0, 0.0, msg.yawspeed)
+        else:
+            return None
+        after[1] = after[1] or now  # the first corrupted pose on the wire
+        return [(0.0, packet(new, msg.get_srcSystem(), msg.get_srcComponent()))]
+
+    return rewrite
+
+
+@pytest.fixture(scope="module")
+def field(tmp_path_factory):
+    """A plan with gains that converge on the quick rover (the tuner's kind of gains)."""
+    path = tmp_path_factory.mktemp("failsafe") / "gains.toml"
+    path.write_text('name = "field"\n' + FIELD)
+    return make_plan("arc v=0.3 omega=0.2", path)
+
+
+def run_library(plan, law_factory, rewrite_change=None, corrupt_at=1.5, rover=QUICK, duration=6.0):
+    """A gateway run in this process through a relay; the bad poses start ``corrupt_at`` s after engaging."""
+    when = [None, None]
+    port = free_port(socket.SOCK_STREAM)
+    with rover_thread(f"tcpin:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
+        rewrite = corrupt_poses(when, rewrite_change) if rewrite_change is not None else None
+        with relay_thread(port, rewrite) as relay, Link(relay.url, 1, 191) as link:
+            law = law_factory(plan.scenario)
+            try:
+                gateway = Gateway(link, plan, law, GatewayConfig(duration=duration, arm=True))
+                outcome = {}
+                thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
+                thread.start()
+                engaged = wait_for(lambda: gateway._result.engaged, 15.0)
+                assert engaged, "never engaged"
+                when[0] = time.monotonic() + corrupt_at
+                thread.join(timeout=duration + 20.0)
+                assert not thread.is_alive()
+            finally:
+                law.close()
+        time.sleep(0.3)
+    return outcome["result"], sim, when[1]
+
+
+def assert_stopped_after(sim, t_bad):
+    """Every setpoint the rover got after the first bad pose (plus its transit) is zero; none is non-finite."""
+    assert all(math.isfinite(s.vx) and math.isfinite(s.yaw_rate) for s in sim.setpoints)
+    after = [s for s in sim.setpoints if s.time > t_bad + 0.02]
+    assert all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after)
+    assert sim.setpoints[-1].vx == 0.0 and sim.setpoints[-1].yaw_rate == 0.0
+
+
+BAD_POSES = {
+    "nan north": ({"north": lambda v: math.nan}, "pose not finite: y (north) = nan m"),
+    "inf yaw": ({"yaw": lambda v: math.inf}, "pose not finite: heading (yaw) = nan rad"),
+    "1 km jump": ({"east": lambda v: v + 1000.0}, "pose jumped 1e+03 m in "),
+}
+
+
+@pytest.mark.parametrize("bad", list(BAD_POSES))
+def test_a_bad_pose_is_a_named_stop_with_zero_setpoints(field, bad):
+    change, reason = BAD_POSES[bad]
+    result, sim, t_bad = run_library(field, InProcessLaw, change)
+    assert t_bad is not None
+    assert result.fault is not None and result.fault.startswith(reason), result.fault
+    assert result.reason == result.fault
+    assert_stopped_after(sim, t_bad)
+    assert sim.mode == HOLD  # the gateway had set GUIDED and armed it: --on-exit hold
+
+
+def test_the_fmu_law_gives_the_same_stop_as_the_in_process_law(field, fmu_dir):
+    change, reason = BAD_POSES["nan north"]
+    fmu = fmu_dir / "AGVTracker.fmu"
+    result, sim, t_bad = run_library(field, lambda scenario: FMULaw(fmu, scenario), change)
+    assert result.fault == reason
+    assert_stopped_after(sim, t_bad)
+
+
+class NaNLaw(InProcessLaw):
+    """The in-process law, whose 40th evaluation comes out NaN (an FMU or a bug could)."""
+
+    calls = 0
+
+    def __call__(self, reference, pose):
+        self.calls += 1
+        out = super().__call__(reference, pose)
+        return out._replace(omega_left=math.nan) if self.calls >= 40 else out
+
+
+def test_a_non_finite_law_output_is_a_named_stop_and_never_a_setpoint(field):
+    result, sim, _ = run_library(field, NaNLaw, None, duration=5.0)
+    assert result.fault == "law output not finite: omega_left=nan"
+    moving = [s for s in sim.setpoints if s.vx != 0.0]
+    assert len(moving) == 39
+    assert all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in sim.setpoints if s.time > moving[-1].time)
+    assert all(math.isfinite(s.vx) and math.isfinite(s.yaw_rate) for s in sim.setpoints)
+
+
+def test_setpoints_refuse_non_finite_values():
+    with pytest.raises(ValueError, match="finite"):
+        Setpoint(math.nan, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        Setpoint(0.0, math.inf)
+    out = TrackerOutput(math.inf, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+    with pytest.raises(ValueError, match="not finite: omega_left=inf"):
+        body_setpoint(out, make_plan("line v=0.3").scenario.tracker_vehicle(), Limits(1.0, 1.0))
+
+
+def test_a_heading_lost_after_convergence_ends_the_run(field):
+    # the relay turns every heading by 1.5 rad 3 s after engaging (the position stays right)
+    turned = {"yaw": lambda v: v + 1.5}
+    result, sim, t_bad = run_library(field, InProcessLaw, turned, corrupt_at=3.0, duration=8.0)
+    assert result.fault is not None and result.fault.startswith("heading error "), result.fault
+    assert result.fault.endswith("rad after convergence (max 1 rad)")
+    assert_stopped_after(sim, t_bad)
+
+
+UNSTABLE = SimRoverOptions(
+    ready_delay=0.3, response=Response(speed_dead_time=0.35, yaw_dead_time=0.35, speed_lag=0.2, yaw_lag=0.2)
+)
+PAPER = "[tracker]\nk1 = 1.0\nk2 = 1.0\nk3 = 25.0\nk4 = 5.0\n"  # the paper's gains: unstable on it
+
+
+@pytest.mark.parametrize(
+    "extra, fault, left_in",
+    [
+        ([], "commands pinned at their limits for ", HOLD),
+        (["--pinned-time", "60", "--max-error", "0.1", "--on-exit", "stay"], "position error ", GUIDED),
+    ],
+)
+def test_a_diverging_run_stops_exits_non_zero_and_leaves_the_vehicle(tmp_path, extra, fault, left_in):
+    port = free_port()
+    with rover_thread(f"tcpin:{LOOPBACK}:{port}", UNSTABLE) as sim:
+        args = [
+            "--connect", f"tcp:{LOOPBACK}:{port}", "--trajectory", "paper-circle", "--duration", "25",
+            "--arm", "--gains", str(gains_file(tmp_path, PAPER)), *extra,
+        ]  # fmt: skip
+        with gateway_process(args) as gateway:
+            out, err = gateway.communicate(timeout=60)
+        time.sleep(1.2)
+    assert gateway.returncode == 1, out + err
+    summary = summary_of(out)
+    assert summary["fault"].startswith(fault) and summary["reason"] == summary["fault"]
+    last = err.strip().splitlines()[-1]
+    assert last == f"error: stopped: {summary['fault']}"  # one line, after the stop was sent
+    assert sim.setpoints[-1].vx == 0.0 and sim.setpoints[-1].yaw_rate == 0.0
+    assert sim.mode == left_in and sim.armed
+    if fault.startswith("position"):
+        assert summary["fault"].endswith("m: diverging (max error 0.1 m)")
+
+
+def engaged_run(plan, on_exit, person=None, arm=True, rover=QUICK):
+    """A short library run that ends by request_stop; ``person`` acts on the rover while it tracks."""
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
+            if not arm:
+                assert wait_for(lambda: sim.ready, 5.0)
+                sim.set_mode(GUIDED)
+                sim.armed = True
+            law = InProcessLaw(plan.scenario)
+            gateway = Gateway(link, plan, law, GatewayConfig(arm=arm, on_exit=on_exit))
+            outcome = {}
+            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
+            thread.start()
+            assert wait_for(lambda: gateway._result.engaged, 15.0)
+            time.sleep(1.0)
+            if person is not None:
+                person(sim)
+                time.sleep(1.5)
+            gateway.request_stop("done")
+            thread.join(timeout=10.0)
+            time.sleep(0.2)
+            return outcome["result"], sim.mode, sim.armed
+
+
+def test_exit_undoes_only_what_the_gateway_did(field):
+    # it set GUIDED and armed: HOLD on exit; disarm on request
+    result, mode, armed = engaged_run(field, OnExit.HOLD)
+    assert (mode, armed) == (HOLD, True) and result.left_in == "HOLD"
+    _, mode, armed = engaged_run(field, OnExit.DISARM)
+    assert (mode, armed) == (GUIDED, False)
+    # a person's MANUAL is never overruled
+    _, mode, armed = engaged_run(field, OnExit.HOLD, person=lambda sim: sim.set_mode(MANUAL))
+    assert mode == MANUAL
+    # a person set GUIDED and armed: the gateway did neither, so it leaves it so
+    _, mode, armed = engaged_run(field, OnExit.HOLD, arm=False)
+    assert (mode, armed) == (GUIDED, True)
+
+
+def test_the_yaw_rate_is_limited_by_the_vehicles_turn_rate(tmp_path):
+    # ATC_STR_RAT_MAX 20 deg/s read from the vehicle; paper gains ask for far more
+    rover = SimRoverOptions(ready_delay=0.3, turn_rate_max=20.0, response=Response())
+    plan = make_plan("arc v=0.3 omega=0.2", None)
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
+            config = GatewayConfig(duration=2.0, arm=True, absolute=True, pinned_time=30.0, max_error=30.0)
+            result = Gateway(link, plan, InProcessLaw(plan.scenario), config).run()
+    cap = math.radians(20.0)
+    assert result.yaw_rate_max == pytest.approx(cap)
+    acted = [abs(s.yaw_rate) for s in sim.setpoints if s.acted_on]
+    assert acted and max(acted) <= cap + 1e-6 and max(acted) > 0.9 * cap  # the limit acted
