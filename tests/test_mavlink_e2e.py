@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
-from agvfmu.mavlink.ardupilot import GUIDED
+from agvfmu.mavlink.ardupilot import HOLD
 from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
 
@@ -120,7 +120,8 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
     # velocity + yaw rate in the body frame: mask 0x5C7, MAV_FRAME_BODY_NED (8), as decoded by the rover
     assert {(s.type_mask, s.frame) for s in rover.setpoints} == {(1479, 8)}
     assert rover.setpoints[-1].vx == 0.0 and rover.setpoints[-1].yaw_rate == 0.0
-    assert rover.state == (GUIDED, True)
+    assert rover.state == (HOLD, True)  # the gateway set GUIDED and armed: it leaves the vehicle in HOLD
+    assert summary["left_in"] == "HOLD"
     assert abs(rover.motion[-1].v) < 0.01 and abs(rover.motion[-1].omega) < 0.01  # it stopped
     # the rover's true pose, in the tracker frame, is what the gateway logged (NED round trip)
     motion_t = np.array([m.time for m in rover.motion])
