@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from .._version import __version__
-from . import fmu, mavlink, perf, plot, simrover
+from . import fmu, identify, mavlink, perf, plot, simrover
 
 __all__ = ["app", "main"]
 
@@ -46,6 +46,7 @@ app.command("bench")(perf.bench)
 app.command("tune")(perf.tune)
 app.command("gateway")(mavlink.gateway)
 app.command("simrover")(simrover.simrover)
+app.command("identify")(identify.identify)
 app.command("plot")(plot.plot)
 
 

@@ -1,0 +1,178 @@
+"""``agvfmu identify`` against simulated rovers of known response, over loopback, in real time.
+
+The six settings of :data:`agvfmu.tools.bench.identify.SETTINGS` run at once (a simrover and an
+``agvfmu identify --arm`` each, in their own processes, about 50 s for all); each vehicle file
+written must give the truth back: dead times within 20 ms, lags and the acceleration limit
+within 10 %, gains within 3 %.
+"""
+
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+
+from agvfmu.mavlink.ardupilot import HOLD
+from agvfmu.mavlink.identify import (
+    SPACE_MARGIN,
+    Identifier,
+    IdentifyConfig,
+    IdentifyError,
+    excitation,
+    excitation_extent,
+)
+from agvfmu.mavlink.link import Link
+from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
+from agvfmu.tools.bench.identify import SETTINGS, run_settings
+from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
+
+CONFIG = IdentifyConfig()
+
+
+@pytest.fixture(scope="module")
+def outcomes(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("identify")
+    return {outcome.setting.name: outcome for outcome in run_settings(SETTINGS, folder, timeout=150.0)}
+
+
+NAMES = [s.name for s in SETTINGS]
+
+
+def _found(outcomes, name):
+    outcome = outcomes[name]
+    assert outcome.returncode == 0, outcome.stderr
+    assert outcome.vehicle is not None
+    return outcome.setting, outcome.vehicle
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, name):
+    setting, found = _found(outcomes, name)
+    truth, r = setting.response, found.response
+    for field in ("speed_dead_time", "yaw_dead_time", "pose_delay"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), abs=0.020), field
+    for field in ("speed_lag", "yaw_lag", "accel_max"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.10), field
+    for field in ("speed_gain", "yaw_gain"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.03), field
+    assert r.pose_rate == pytest.approx(40.0, rel=0.05)  # the highest rate the simrover grants
+    assert found.fit["car_like"] is truth.car_like
+    if truth.car_like:
+        assert r.yaw_full_speed == pytest.approx(truth.yaw_full_speed, rel=0.10)
+    else:
+        assert r.yaw_full_speed == 0.0 and r.turn_radius_min == 0.0
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_identify_writes_a_vehicle_file_with_its_fit_and_prints_what_it_found(outcomes, name):
+    setting, found = _found(outcomes, name)
+    fit = found.fit
+    assert found.plant["dead_time"] == found.response.speed_dead_time  # the nearest AGVPlant options
+    for key in ("speed_rms", "yaw_rate_rms", "speed_dead_time_se", "yaw_lag_se", "samples", "excitation_s"):
+        assert key in fit, key
+    assert fit["speed_dead_time_se"] < 0.02 and fit["yaw_lag_se"] < 0.01  # confident where it is right
+    assert 15.0 < fit["excitation_s"] < 20.0 and fit["samples"] > 500
+    assert fit["excursion_m"] < 0.5 * CONFIG.space  # it stayed in its square
+    stdout = outcomes[name].stdout
+    assert "speed_dead_time" in stdout and "yaw_lag" in stdout and "wrote" in stdout
+
+
+def test_identify_measures_the_noise(outcomes):
+    for setting in SETTINGS:
+        _, found = _found(outcomes, setting.name)
+        plant, fit = found.plant, found.fit
+        if setting.noisy:
+            assert plant["noise_position_std"] == pytest.approx(setting.noise_position_std, rel=0.25)
+            assert plant["noise_heading_std"] == pytest.approx(setting.noise_heading_std, rel=0.25)
+            assert fit["noise_speed_std"] == pytest.approx(setting.noise_speed_std, rel=0.25)
+            assert fit["noise_yaw_rate_std"] == pytest.approx(setting.noise_yaw_rate_std, rel=0.25)
+        else:
+            assert plant["noise_position_std"] < 1e-3 and plant["noise_heading_std"] < 1e-3
+            assert fit["noise_speed_std"] < 5e-3 and fit["noise_yaw_rate_std"] < 5e-3
+
+
+def test_the_excitation_fits_its_square_and_returns_towards_the_start():
+    for car_like in (False, True):
+        segments = excitation(CONFIG.speed, CONFIG.yaw_rate, car_like)
+        assert excitation_extent(segments) <= SPACE_MARGIN * 0.5 * CONFIG.space
+        assert max(abs(s.v) for s in segments) == CONFIG.speed
+        assert max(abs(s.omega) for s in segments) == CONFIG.yaw_rate
+        assert sum(s.v * s.duration for s in segments) == pytest.approx(0.0, abs=1e-9)  # as far back
+        speeds = {abs(s.v) for s in segments if s.omega != 0.0 and s.v != 0.0}
+        assert len(speeds) >= 2  # yaw steps at two speeds at least
+    assert 15.0 < sum(s.duration for s in excitation(0.5, 1.0, False)) < 20.0
+
+
+def test_leaving_the_square_stops_the_vehicle_and_puts_it_back_in_hold():
+    # a rover that delivers 2.5 times the speed asked drives out of a square planned for the speed asked
+    options = SimRoverOptions(ready_delay=0.0, response=replace(SKID_STEER, speed_gain=2.5))
+    port = free_port(socket.SOCK_STREAM)
+    with rover_thread(f"tcpin:{LOOPBACK}:{port}", options, duration=60.0) as rover:
+        with Link(f"tcp:{LOOPBACK}:{port}", 1, 191) as link:
+            runner = Identifier(link, IdentifyConfig(arm=True, space=3.6))
+            with pytest.raises(IdentifyError, match=r"left the 3\.6 m square around the start"):
+                runner.run()
+            time.sleep(0.3)
+        assert rover.mode == HOLD
+        acted = [s for s in rover.setpoints if s.acted_on]
+        assert acted[-1].vx == 0.0 and acted[-1].yaw_rate == 0.0
+        start = rover.motion[0]
+        farthest = max(max(abs(m.x - start.x), abs(m.y - start.y)) for m in rover.motion)
+        assert 1.8 < farthest < 1.8 + 1.0  # out, then stopped within a dead time and braking
+        assert runner.setpoints[-1].v == 0.0
+
+
+def _identify(*args, timeout=30.0):
+    return subprocess.run(
+        [sys.executable, "-m", "agvfmu", "identify", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def _one_error_line(result):
+    assert result.returncode == 1, result.stdout + result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    return lines[0]
+
+
+def test_a_space_too_small_is_refused_before_connecting(tmp_path):
+    line = _one_error_line(
+        _identify("--connect", "tcp:127.0.0.1:9", "--space", "1", "--out", str(tmp_path / "v.toml"))
+    )
+    assert "--space 1 m is too small for --speed 0.5 m/s" in line and "at least 3." in line
+    assert not (tmp_path / "v.toml").exists()
+
+
+def test_a_bad_url_and_no_vehicle_are_one_line_errors(tmp_path):
+    out = str(tmp_path / "v.toml")
+    line = _one_error_line(_identify("--connect", "/dev/no-such-device-here", "--out", out))
+    assert "/dev/no-such-device-here" in line
+    port = free_port()
+    line = _one_error_line(
+        _identify("--connect", f"udpin:{LOOPBACK}:{port}", "--connect-timeout", "1", "--out", out)
+    )
+    assert "no HEARTBEAT" in line
+    assert not (tmp_path / "v.toml").exists()
+
+
+def test_a_refused_arm_is_one_line_with_the_vehicles_reason(tmp_path):
+    port = free_port(socket.SOCK_STREAM)
+    with rover_thread(f"tcpin:{LOOPBACK}:{port}", SimRoverOptions(ready_delay=60.0), duration=30.0) as rover:
+        result = _identify(
+            "--connect",
+            f"tcp:{LOOPBACK}:{port}",
+            "--arm",
+            "--arm-timeout",
+            "2",
+            "--out",
+            str(tmp_path / "v.toml"),
+        )
+        line = _one_error_line(result)
+        assert "did not enter GUIDED and arm" in line and "EKF3 waiting" in line
+        assert not rover.armed and not any(s.acted_on for s in rover.setpoints)
