@@ -20,6 +20,21 @@ batch draws it from one numpy generator seeded with all runs' ``noise_seed`` val
 has the same distribution (Gaussian, the same standard deviations, a new sample after every
 step), not the same sample values, and a run's noise depends on the batch it is in.
 
+Vehicle responses and prediction: a run with a :class:`~agvfmu.core.response.Response`
+(``BatchRuns.responses``) drives :class:`BatchRover`, the twin of
+:class:`~agvfmu.core.response.RoverModel` over arrays (the same
+:func:`~agvfmu.core.plant.wheel_response` per channel, the same
+:func:`~agvfmu.core.plant.follow_dead_time` over both channels' queues, the same
+:func:`~agvfmu.core.response.delivered_yaw_rate`), behind the plant's motor limit, its pose
+reported ``pose_delay`` late, as :class:`~agvfmu.sim.rover.RoverPlant` does. A run with
+``BatchRuns.predict`` is tracked as :func:`~agvfmu.sim.simulation.simulate` tracks with
+prediction: :class:`BatchPrediction` runs the predictor's lead model as a second
+:class:`BatchRover` fed with the applied commands, keeps a ring of its poses on the grid, and
+puts its motion from ``t - horizon`` to ``t`` (:func:`~agvfmu.core.response.relative_pose`)
+on the measured pose (:func:`~agvfmu.core.response.compose_pose`); the reference is sampled
+at ``t + lead``. Pose delays and prediction horizons must be whole numbers of steps here (the
+ring holds grid poses); the per-run loop takes any.
+
 A run that diverges (a non-finite command or pose, or a pose error beyond
 :data:`agvfmu.sim.simulation.DIVERGENCE_BOUND`, the per-run loops' bound) is flagged in
 :attr:`BatchResult.diverged`; from then on its wheel commands are held at zero so the other
@@ -36,9 +51,10 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ..core import ConstantCurvature, PlantOptions, ReferenceSample, track, wheel_speeds
+from ..core import ConstantCurvature, PlantOptions, ReferenceSample, Response, track, wheel_speeds
 from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
+from ..core.response import compose_pose, delivered_yaw_rate, relative_pose
 from ..core.trajectory import Reference
 from .scenarios import Scenario
 from .simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
@@ -48,11 +64,15 @@ __all__ = [
     "BatchVehicle",
     "BatchRuns",
     "BatchPlant",
+    "BatchRover",
+    "BatchRoverPlant",
+    "BatchPrediction",
     "BatchResult",
     "simulate_batch",
 ]
 
 _OPTION_KEYS = tuple(f.name for f in dataclasses.fields(PlantOptions))
+_RESPONSE_KEYS = tuple(f.name for f in dataclasses.fields(Response))
 
 
 class BatchGains(NamedTuple):
@@ -98,6 +118,11 @@ class BatchRuns:
         The plant's wheel radius and track width, m.
     options : dict of str to numpy.ndarray
         Each :class:`~agvfmu.core.plant.PlantOptions` field, shape (N,).
+    responses : tuple of Response, or None
+        Each run's vehicle response (the plant is then :class:`BatchRoverPlant`); None: the
+        wheel plant :class:`BatchPlant` for every run.
+    predict : numpy.ndarray of bool, shape (N,), or None
+        The runs whose tracker predicts over the delay (None: none does).
     """
 
     references: tuple[Reference, ...]
@@ -107,6 +132,8 @@ class BatchRuns:
     pose0: np.ndarray
     plant_geometry: np.ndarray
     options: dict[str, np.ndarray]
+    responses: tuple[Response, ...] | None = None
+    predict: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = self.size
@@ -130,6 +157,22 @@ class BatchRuns:
             raise ValueError("plant option internal_step must be > 0 for every run")
         if np.any(self.reference_index < 0) or np.any(self.reference_index >= len(self.references)):
             raise ValueError("reference_index out of range")
+        if self.responses is not None and len(self.responses) != n:
+            raise ValueError("responses must hold one Response per run")
+        if self.predict is not None and self.predict.shape != (n,):
+            raise ValueError("predict must have shape (N,)")
+
+    def predictor_responses(self) -> tuple[Response, ...]:
+        """Each run's predictor model: its response, else the response of its plant options."""
+        if self.responses is not None:
+            return self.responses
+        return tuple(
+            Response.from_plant(
+                PlantOptions(**{k: float(self.options[k][i]) for k in _OPTION_KEYS}),
+                float(self.plant_geometry[i, 0]),
+            )
+            for i in range(self.size)
+        )
 
     @property
     def size(self) -> int:
@@ -138,9 +181,12 @@ class BatchRuns:
 
     @classmethod
     def from_scenarios(cls, scenarios: Sequence[Scenario]) -> BatchRuns:
-        """One run per scenario, each with all of its own parameters."""
+        """One run per scenario, each with all of its own parameters (response and prediction too)."""
         if not scenarios:
             raise ValueError("a batch needs at least one run")
+        with_response = [s.response is not None for s in scenarios]
+        if any(with_response) and not all(with_response):
+            raise ValueError("a batch's runs must all have a vehicle response or none")
         distinct: dict[Reference, int] = {}
         index = [distinct.setdefault(s.make_reference(), len(distinct)) for s in scenarios]
         table = lambda section, keys: np.array(  # noqa: E731
@@ -156,6 +202,8 @@ class BatchRuns:
             pose0=table("plant", ("x0", "y0", "theta0")),
             plant_geometry=table("plant", ("wheel_radius", "track_width")),
             options={k: options[:, i] for i, k in enumerate(_OPTION_KEYS)},
+            responses=tuple(s.response for s in scenarios) if all(with_response) else None,  # type: ignore[misc]
+            predict=np.array([s.predict for s in scenarios]) if any(s.predict for s in scenarios) else None,
         )
 
     @classmethod
@@ -165,13 +213,17 @@ class BatchRuns:
         gains: Any = None,
         pose0: Any = None,
         n: int | None = None,
+        responses: Sequence[Response] | None = None,
+        predict: bool | None = None,
     ) -> BatchRuns:
-        """Runs of one scenario, with per-run gains (N, 4) and/or initial poses (N, 3).
+        """Runs of one scenario, with per-run gains (N, 4), initial poses (N, 3), responses (N).
 
-        Everything not given is the scenario's, for every run. ``n`` is needed only when
-        neither array is given.
+        Everything not given is the scenario's, for every run (its response, its ``predict``
+        unless ``predict`` is given). ``n`` is needed only when none of them is given.
         """
         shapes = [np.shape(a)[0] for a in (gains, pose0) if a is not None]
+        if responses is not None:
+            shapes.append(len(responses))
         size = shapes[0] if shapes else n
         if size is None or size < 1 or any(s != size for s in shapes):
             raise ValueError("gains and pose0 must have the same number of rows (or give n)")
@@ -193,6 +245,14 @@ class BatchRuns:
                 [_column(plant[key], size, key) for key in ("wheel_radius", "track_width")], 1
             ),
             options={key: _column(plant[key], size, key) for key in _OPTION_KEYS},
+            responses=(
+                tuple(responses)
+                if responses is not None
+                else (scenario.response,) * size
+                if scenario.response is not None
+                else None
+            ),
+            predict=np.full(size, True) if (scenario.predict if predict is None else predict) else None,
         )
 
 
@@ -207,6 +267,21 @@ class _ReferenceTable:
         self.others = [i for i, r in enumerate(references) if not isinstance(r, ConstantCurvature)]
         cc = [references[i] for i in self.constant]
         self.cc = {name: np.array([getattr(r, name) for r in cc]) for name in ConstantCurvature.__slots__}
+
+    def sample_at(self, t: float, offset: np.ndarray | None) -> ReferenceSample:
+        """The runs' samples at t + offset (s, shape (N,); None: at t for every run)."""
+        if offset is None:
+            return self.sample(t)
+        values = np.unique(offset)
+        if values.size == 1:
+            return self.sample(t + float(values[0]))
+        table = np.empty((7, offset.size))
+        for value in values:
+            where = offset == value
+            sample = self.sample(t + float(value))
+            for row, column in enumerate(sample):
+                table[row, where] = column if np.ndim(column) == 0 else np.asarray(column)[where]
+        return ReferenceSample(*table)
 
     def sample(self, t: float) -> ReferenceSample:
         if self.single:
@@ -271,6 +346,15 @@ class BatchPlant:
     def _sample_noise(self) -> None:
         if self.noisy:
             self.noise = self.rng.standard_normal((3, self.n)) * self.noise_std
+
+    def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pose reported at t_k: :attr:`measured_pose` (the wheel plant has no pose delay)."""
+        return self.measured_pose
+
+    @property
+    def velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body speed (m/s) and yaw rate (rad/s) of the wheels' current speeds."""
+        return body_velocity(*self.wheels, self.vehicle)
 
     @property
     def measured_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -351,6 +435,284 @@ class BatchPlant:
         self.x = self.x + dx
         self.y = self.y + dy
         self.theta = self.theta + turn
+
+
+class _ResponseArrays:
+    """The fields of N :class:`~agvfmu.core.response.Response` objects as arrays of shape (N,)."""
+
+    def __init__(self, responses: Sequence[Response]) -> None:
+        for key in _RESPONSE_KEYS:
+            setattr(self, key, np.array([getattr(r, key) for r in responses], dtype=float))
+
+
+def _whole_steps(seconds: np.ndarray, h: float, what: str) -> np.ndarray:
+    """``seconds`` (shape (N,)) as whole numbers of steps h; a ValueError naming ``what`` otherwise."""
+    steps = np.rint(seconds / h)
+    if np.any(np.abs(steps * h - seconds) > 1e-9 * h):
+        bad = float(seconds[np.argmax(np.abs(steps * h - seconds))])
+        raise ValueError(
+            f"{what} {bad!r} s is not a whole number of {h!r} s steps: the batch simulator keeps "
+            "poses on the grid only (use the per-run simulation, or a step that divides it)"
+        )
+    return steps.astype(np.int64)
+
+
+class BatchRover:
+    """N :class:`~agvfmu.core.response.RoverModel` vehicles on one grid t_k = t0 + k h, over arrays.
+
+    The model's equations, step for step: a setpoint given at t_k acts on speed (times
+    ``speed_gain``) after ``speed_dead_time`` and on the yaw channel after ``yaw_dead_time``
+    (:func:`~agvfmu.core.plant.follow_dead_time` over the two channels' queues, the earlier
+    channel promoted first, as the model does); each channel follows its target through
+    :func:`~agvfmu.core.plant.wheel_response` on the internal grid; the pose moves along the
+    exact arc of each sub-step's mean speed and delivered yaw rate
+    (:func:`~agvfmu.core.response.delivered_yaw_rate`). The pose at every grid point of the
+    last ``history`` steps is kept for :meth:`pose_back`.
+    """
+
+    def __init__(
+        self,
+        responses: Sequence[Response],
+        pose0: np.ndarray,
+        v0: np.ndarray,
+        omega0: np.ndarray,
+        t0: float,
+        h: float,
+        history: int,
+    ) -> None:
+        r = self.response = _ResponseArrays(responses)
+        self.n = len(responses)
+        self.t0, self.h = t0, h
+        self.x, self.y, self.theta = (pose0[:, i].copy() for i in range(3))
+        self.pose0 = pose0.copy()
+        self.v, self.w = np.array(v0, dtype=float), np.array(omega0, dtype=float)
+        self.initial = np.stack([self.v, self.w])
+        self.targets = self.initial.copy()
+        self.dead = np.stack([r.speed_dead_time, r.yaw_dead_time])
+        self.ring_size = int(np.max(np.ceil(self.dead / h))) + 3
+        self.ring = np.zeros((2, self.ring_size, self.n))
+        self.active = np.full((2, self.n), -1, dtype=np.int64)
+        self._given = -1
+        self._due: np.ndarray | None = None
+        self.columns = np.arange(self.n)
+        self.lags = (r.speed_lag, r.yaw_lag)
+        self.accels = (r.accel_max, r.yaw_accel_max)
+        self.some = tuple(
+            (bool(np.any(a > 0.0)), bool(np.any(b > 0.0)))
+            for a, b in zip(self.lags, self.accels, strict=True)
+        )
+        self.dynamics = np.any(np.stack([*self.lags, *self.accels]) > 0.0, axis=0)
+        self.car_like = bool(np.any(r.yaw_full_speed > 0.0) or np.any(r.turn_radius_min > 0.0))
+        self.history = history + 1
+        self.poses = np.zeros((3, self.history, self.n))
+        self.poses[:, 0] = self.x, self.y, self.theta
+        self.k = 0
+        self.first: tuple[np.ndarray, np.ndarray] | None = None  # the first sub-step's velocity
+
+    @property
+    def pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.x, self.y, self.theta
+
+    @property
+    def velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        """Speed (m/s) and yaw rate delivered (rad/s) now."""
+        return self.v, self._deliver(self.w, self.v)
+
+    def _deliver(self, channel: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        if not self.car_like and np.all(self.response.yaw_gain == 1.0):
+            return channel
+        return delivered_yaw_rate(
+            channel,
+            speed,
+            self.response,
+            np.abs,
+            np.minimum,
+            np.copysign,
+            np.where,
+            np.any,  # type: ignore[arg-type]
+        )
+
+    def step(self, k: int, v: np.ndarray, omega: np.ndarray) -> None:
+        """Give the setpoints (m/s, rad/s, shape (N,)) at t_k and advance to t_k + h."""
+        t = self.t0 + k * self.h
+        slot = k % self.ring_size
+        self.ring[0, slot] = self.response.speed_gain * v
+        self.ring[1, slot] = omega
+        self._given, self._due = k, None
+        follow_dead_time(
+            t, t + self.h, self.h, self._next_due, self._promote, self._advance, np.any, np.minimum, np.where
+        )
+        self.k = k + 1
+        self.poses[:, self.k % self.history] = self.x, self.y, self.theta
+
+    def pose_back(self, k: int, steps: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The pose at grid point k - steps (shape (N,)); before the start, the model's pose
+        extended back from its first sub-step to the time ``tau`` (s), as RoverModel.pose_at does."""
+        index = k - steps
+        stored = self.poses[:, np.maximum(index, 0) % self.history, self.columns]
+        if np.all(index >= 0):
+            return tuple(stored)
+        if k == 0 or self.first is None:  # nothing moved yet: the model's pose
+            return tuple(np.where(index >= 0, stored, self.pose0.T))
+        v, omega = self.first
+        dt = tau - self.t0
+        x0, y0, theta0 = self.pose0.T
+        dx, dy = arc_displacement(theta0, v * dt, omega * dt)
+        back = np.stack([x0 + dx, y0 + dy, theta0 + omega * dt])
+        return tuple(np.where(index >= 0, stored, back))
+
+    def _next_due(self) -> np.ndarray:
+        if self._due is None:
+            following = self.active + 1
+            self._due = np.where(following <= self._given, (self.t0 + following * self.h) + self.dead, np.inf)
+        return np.minimum(self._due[0], self._due[1])
+
+    def _promote(self, due: np.ndarray) -> None:
+        assert self._due is not None
+        speed_first = self._due[0] <= self._due[1]
+        self.active[0] += due & speed_first
+        self.active[1] += due & ~speed_first
+        self._due = None
+        slot = self.active % self.ring_size
+        for c in (0, 1):
+            self.targets[c] = np.where(
+                self.active[c] >= 0, self.ring[c, slot[c], self.columns], self.initial[c]
+            )
+
+    def _advance(self, dt: np.ndarray, mask: np.ndarray | None) -> None:
+        if mask is not None and bool(np.all(mask)):
+            mask = None
+        r = self.response
+        substeps = np.where(self.dynamics, np.maximum(1.0, np.ceil(dt / r.internal_step - 1e-9)), 1.0)
+        if mask is not None:
+            substeps = np.where(mask, substeps, 0.0)
+        sub = dt / np.maximum(substeps, 1.0)
+        every_run = int(np.min(substeps))
+        v, w = self.v, self.w
+        (speed_lag, yaw_lag), (speed_accel, yaw_accel) = self.lags, self.accels
+        (some_speed_lag, some_yaw_lag), (some_speed_accel, some_yaw_accel) = zip(*self.some, strict=True)
+        for i in range(int(np.max(substeps))):
+            acting = None if i < every_run else substeps > i
+            v_new, v_mean = wheel_response(
+                v, self.targets[0], sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
+                some_speed_lag, some_speed_accel,
+            )  # fmt: skip
+            w_new, w_mean = wheel_response(
+                w, self.targets[1], sub, yaw_lag, yaw_accel, np.exp, np.copysign, np.where,
+                some_yaw_lag, some_yaw_accel,
+            )  # fmt: skip
+            self._move(v_mean, self._deliver(w_mean, v_mean), sub, acting)
+            v = v_new if acting is None else np.where(acting, v_new, v)
+            w = w_new if acting is None else np.where(acting, w_new, w)
+        self.v, self.w = v, w
+
+    def _move(self, v: np.ndarray, omega: np.ndarray, dt: np.ndarray, mask: np.ndarray | None) -> None:
+        if self.first is None:
+            self.first = (np.broadcast_to(v, (self.n,)).copy(), np.broadcast_to(omega, (self.n,)).copy())
+        dx, dy = arc_displacement(self.theta, v * dt, omega * dt)
+        turn = omega * dt
+        if mask is not None:
+            dx, dy, turn = np.where(mask, dx, 0.0), np.where(mask, dy, 0.0), np.where(mask, turn, 0.0)
+        self.x = self.x + dx
+        self.y = self.y + dy
+        self.theta = self.theta + turn
+
+
+class BatchRoverPlant:
+    """N vehicles answering with their responses: :class:`~agvfmu.sim.rover.RoverPlant` on arrays.
+
+    The wheel commands, clipped to ``wheel_speed_max``, give the body setpoint of their
+    :func:`~agvfmu.core.kinematics.body_velocity`; the pose reported at t_k is the pose at
+    t_k - ``pose_delay`` (a whole number of steps), plus the plant's noise.
+    """
+
+    def __init__(self, runs: BatchRuns, t0: float, h: float, rng: np.random.Generator) -> None:
+        assert runs.responses is not None
+        o = runs.options
+        self.n = runs.size
+        self.vehicle = BatchVehicle(
+            runs.plant_geometry[:, 0], runs.plant_geometry[:, 1], o["wheel_speed_max"]
+        )
+        self.limit = o["wheel_speed_max"]
+        self.pose_delay = np.array([r.pose_delay for r in runs.responses])
+        self.delay_steps = _whole_steps(self.pose_delay, h, "pose_delay")
+        self.h = h
+        self.rover = BatchRover(
+            runs.responses, runs.pose0, o["v0"], o["omega0"], t0, h, int(np.max(self.delay_steps)) + 1
+        )
+        self.noise_std = np.stack([o["noise_position_std"], o["noise_position_std"], o["noise_heading_std"]])
+        self.noisy = bool(np.any(self.noise_std > 0.0))
+        self.rng = rng
+        self.noise = np.zeros((3, self.n))
+        self._sample_noise()
+
+    def _sample_noise(self) -> None:
+        if self.noisy:
+            self.noise = self.rng.standard_normal((3, self.n)) * self.noise_std
+
+    def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The pose that arrives at t_k (the pose pose_delay earlier, with noise), m, m, rad."""
+        rover = self.rover
+        tau = (rover.t0 + k * self.h) - self.pose_delay
+        x, y, theta = rover.pose_back(k, self.delay_steps, tau) if np.any(self.delay_steps) else rover.pose
+        if not self.noisy:
+            return x, y, theta
+        return x + self.noise[0], y + self.noise[1], theta + self.noise[2]
+
+    @property
+    def velocity(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.rover.velocity
+
+    def step(self, k: int, omega_left: np.ndarray, omega_right: np.ndarray) -> None:
+        """Advance from t_k to t_k + h with the wheel commands (rad/s, shape (N,)) given at t_k."""
+        limit = self.limit
+        if np.any(limit > 0.0):
+            bound = np.where(limit > 0.0, limit, np.inf)
+            omega_left = np.clip(omega_left, -bound, bound)
+            omega_right = np.clip(omega_right, -bound, bound)
+        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        self.rover.step(k, v, omega)
+        self._sample_noise()
+
+
+class BatchPrediction:
+    """The tracker's delay prediction for N runs: :class:`~agvfmu.sim.rover.TrackerPrediction` over arrays.
+
+    Run i's predictor model is ``runs.predictor_responses()[i]``; its lead model (the shorter
+    dead time taken out, :meth:`~agvfmu.core.response.Response.lead_model`) is a
+    :class:`BatchRover` from the origin, fed with the applied commands. The prediction at t_k is
+    the measured pose followed by the lead model's motion from t_k - horizon to t_k; runs
+    without ``predict`` see the measured pose (and ``lead`` 0).
+    """
+
+    def __init__(self, runs: BatchRuns, t0: float, h: float) -> None:
+        assert runs.predict is not None
+        self.on = runs.predict.astype(bool)
+        responses = runs.predictor_responses()
+        leads, models = zip(*(r.lead_model() for r in responses), strict=True)
+        self.lead = np.where(self.on, np.array(leads, dtype=float), 0.0)
+        self.pose_delay = np.array([r.pose_delay for r in responses])
+        self.horizon = np.array([r.prediction_horizon for r in responses])
+        self.steps = _whole_steps(np.where(self.on, self.horizon, 0.0), h, "the prediction horizon")
+        self.h, self.t0 = h, t0
+        self.vehicle = runs.tracker
+        o = runs.options
+        origin = np.zeros((runs.size, 3))
+        self.model = BatchRover(models, origin, o["v0"], o["omega0"], t0, h, int(np.max(self.steps)) + 1)
+
+    def predict(self, k: int, measured: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        """The pose at t_k + lead from the pose that arrived at t_k."""
+        model = self.model
+        tau = ((self.t0 + k * self.h) - self.pose_delay) - self.lead
+        then = model.pose_back(k, self.steps, tau)
+        motion = relative_pose(then, model.pose, np.cos, np.sin)
+        predicted = compose_pose(tuple(measured), motion, np.cos, np.sin)
+        return tuple(np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
+
+    def applied(self, k: int, omega_left: np.ndarray, omega_right: np.ndarray) -> None:
+        """The wheel speeds (rad/s) the trackers applied at t_k, as the body setpoints they make."""
+        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        self.model.step(k, v, omega)
 
 
 @dataclass(frozen=True)
@@ -457,7 +819,10 @@ def simulate_batch(
     n = step_count(stop_time, h)
     size = runs.size
     seed = noise_seed if noise_seed is not None else [int(s) for s in runs.options["noise_seed"]]
-    plant = BatchPlant(runs, 0.0, h, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    plant = BatchPlant(runs, 0.0, h, rng) if runs.responses is None else BatchRoverPlant(runs, 0.0, h, rng)
+    prediction = BatchPrediction(runs, 0.0, h) if runs.predict is not None and np.any(runs.predict) else None
+    lead = None if prediction is None else prediction.lead
     reference = _ReferenceTable(runs.references, runs.reference_index)
     gains = BatchGains(*(runs.gains[:, i].copy() for i in range(4)))
     vehicle = runs.tracker
@@ -474,9 +839,10 @@ def simulate_batch(
     with np.errstate(all="ignore"):
         for k in range(n + 1):
             t = 0.0 + k * h
-            ref = reference.sample(t)
-            x, y, theta = plant.measured_pose
-            out = track(ref, x, y, theta, gains, vehicle)
+            ref = reference.sample_at(t, lead)
+            x, y, theta = measured = plant.measured(k)
+            seen = measured if prediction is None else prediction.predict(k, measured)
+            out = track(ref, *seen, gains, vehicle)
             errors = np.stack(np.broadcast_arrays(out.x_e, out.y_e, out.theta_e))
             outside = ~(np.abs(errors) <= np.asarray(band)[:, None])
             last_outside = np.where(outside, k, last_outside)
@@ -490,7 +856,7 @@ def simulate_batch(
             peak_omega = np.fmax(peak_omega, np.abs(out.omega_cmd))
             peak_wheel = np.fmax(peak_wheel, np.maximum(np.abs(out.omega_left), np.abs(out.omega_right)))
             if rows is not None and flags is not None:
-                v, omega = body_velocity(*plant.wheels, plant.vehicle)
+                v, omega = plant.velocity
                 columns = (
                     t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
                     out.x_e, out.y_e, out.theta_e, out.v_cmd, out.omega_cmd,
@@ -505,6 +871,8 @@ def simulate_batch(
                 saturated_steps += out.saturated
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
+                if prediction is not None:
+                    prediction.applied(k, left, right)
                 plant.step(k, left, right)
     final = errors
     return BatchResult(

@@ -8,6 +8,16 @@ Per communication point t_k = t0 + k h (time is counted, never accumulated):
    the command for t_k, so there is no extra step of delay and no zero-valued first step);
 3. set the wheel speeds as AGVPlant's inputs and step all three over [t_k, t_k + h].
 
+With the tracker's delay prediction (``predict``, see :mod:`agvfmu.sim.rover`), the master
+puts a :class:`~agvfmu.sim.rover.TrackerPrediction` between the plant and the tracker: the
+tracker's pose inputs are the pose predicted at t_k + lead from the plant's measured pose and
+the tracker's own applied wheel speeds, and AGVReference runs ``lead`` seconds ahead (it is
+set up at t0 + lead and stepped on t_k + lead), so the tracker sees the reference at the
+predicted instant, as in the in-process loop. A scenario with a vehicle response runs AGVPlant
+with the nearest wheel options (the vehicle file's ``[plant]``, or
+:meth:`~agvfmu.core.response.Response.plant_options`), which the run says once, in the log and
+in the result's ``notes``.
+
 Parameters are applied by name from the model descriptions (an unknown name is an error);
 every FMI call that fails raises :class:`~agvfmu.errors.CoSimulationError` carrying the FMU's
 own log messages; instances are terminated and freed on every path.
@@ -15,6 +25,10 @@ own log messages; instances are terminated and freed on every path.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import logging
+import pickle
 from collections.abc import Callable, Mapping
 from contextlib import ExitStack
 from pathlib import Path
@@ -23,6 +37,7 @@ from typing import Any
 from ..fmi.instance import FMICallException, FMUInstance
 from ..fmi.interface import INTERFACES, POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER, WHEEL_SIGNALS
 from ..paths import default_build_dir
+from .rover import TrackerPrediction
 from .scenarios import Scenario
 from .simulation import Recorder, SimulationResult, step_count
 
@@ -34,6 +49,26 @@ _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
 _PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
+_WHEEL_OPTIONS = ("dead_time", "wheel_lag", "wheel_accel_max")
+_log = logging.getLogger(__name__)
+
+
+def plant_parameters(scenario: Scenario) -> tuple[dict[str, Any], str]:
+    """AGVPlant's parameters for a scenario, and the note to give when they are a nearest model ("")."""
+    plant = dict(scenario.plant)
+    response = scenario.response
+    if response is None:
+        return plant, ""
+    if not scenario.vehicle_file:  # a [response] section: its nearest wheel options
+        options = response.plant_options(float(plant["wheel_radius"]))
+        plant.update({k: getattr(options, k) for k in _WHEEL_OPTIONS})
+    shown = ", ".join(f"{k} = {plant[k]:g}" for k in _WHEEL_OPTIONS)
+    note = (
+        f"AGVPlant runs the nearest wheel model of {scenario.name}'s vehicle response ({shown}); "
+        "what it cannot hold (a second dead time, gains, car-like steering, the pose delay) is "
+        "left out: run in-process for the response itself"
+    )
+    return plant, note
 
 
 def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
@@ -59,6 +94,7 @@ class ClosedLoop:
         step: float | None = None,
         fmus: Mapping[str, Path] | None = None,
         t0: float = 0.0,
+        predict: bool | None = None,
     ) -> None:
         self.scenario = scenario
         self.h = scenario.step if step is None else step
@@ -66,15 +102,24 @@ class ClosedLoop:
         self.k = 0
         self._paths = _fmu_paths(fmu_dir, fmus)
         self._stack = ExitStack()
+        on = scenario.predict if predict is None else predict
+        self.prediction: TrackerPrediction | None = scenario.make_prediction() if on else None
+        self.lead = 0.0 if self.prediction is None else self.prediction.lead
+        self.notes: tuple[str, ...] = ()
 
     def __enter__(self) -> ClosedLoop:
         try:
             parameters = self.scenario.fmu_parameters()
+            parameters["AGVPlant"], note = plant_parameters(self.scenario)
+            if note:
+                _log.warning(note)
+                self.notes = (note,)
             self.instances = tuple(
                 self._stack.enter_context(FMUInstance(self._paths[name])) for name in FMU_NAMES
             )
             for role, instance in zip(FMU_NAMES, self.instances, strict=True):
-                instance.setup(parameters[role], self.t0)
+                start = self.t0 + self.lead if role == "AGVReference" else self.t0
+                instance.setup(parameters[role], start)
         except BaseException:
             self._stack.close()
             raise
@@ -93,30 +138,41 @@ class ClosedLoop:
             saturated.append(flag)
             return True
 
-        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, keep)
+        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, keep, self.prediction)
         return rows, saturated
 
     def record(self, k_stop: int, recorder: Recorder) -> None:
         """Hand the rows of grid points k .. k_stop to ``recorder``; stop early where it says."""
-        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, recorder.add)
+        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, recorder.add, self.prediction)
+
+    # A state is the three FMU states, then (with prediction) a copy of the predictor, then k.
 
     def get_state(self) -> tuple[Any, ...]:
-        return tuple(i.call("getFMUstate") for i in self.instances) + (self.k,)
+        fmu_states = tuple(i.call("getFMUstate") for i in self.instances)
+        extra = () if self.prediction is None else (copy.deepcopy(self.prediction),)
+        return fmu_states + extra + (self.k,)
 
     def set_state(self, state: tuple[Any, ...]) -> None:
-        for instance, fmu_state in zip(self.instances, state[:-1], strict=True):
+        count = len(self.instances)
+        for instance, fmu_state in zip(self.instances, state[:count], strict=True):
             instance.call("setFMUstate", fmu_state)
+        if self.prediction is not None:
+            self.prediction = copy.deepcopy(state[count])
         self.k = state[-1]
 
     def serialize_state(self, state: tuple[Any, ...]) -> tuple[Any, ...]:
-        return tuple(
-            i.call("serializeFMUstate", s) for i, s in zip(self.instances, state[:-1], strict=True)
-        ) + (state[-1],)
+        count = len(self.instances)
+        fmu_data = tuple(
+            i.call("serializeFMUstate", s) for i, s in zip(self.instances, state[:count], strict=True)
+        )
+        return fmu_data + tuple(pickle.dumps(p) for p in state[count:-1]) + (state[-1],)
 
     def deserialize_state(self, data: tuple[Any, ...]) -> tuple[Any, ...]:
-        return tuple(
-            i.call("deSerializeFMUstate", d) for i, d in zip(self.instances, data[:-1], strict=True)
-        ) + (data[-1],)
+        count = len(self.instances)
+        fmu_states = tuple(
+            i.call("deSerializeFMUstate", d) for i, d in zip(self.instances, data[:count], strict=True)
+        )
+        return fmu_states + tuple(pickle.loads(p) for p in data[count:-1]) + (data[-1],)
 
 
 def cosimulate(
@@ -126,6 +182,7 @@ def cosimulate(
     stop_time: float | None = None,
     fmus: Mapping[str, Path] | None = None,
     recorder: Callable[[int], Recorder] | None = None,
+    predict: bool | None = None,
 ) -> SimulationResult:
     """Co-simulate a scenario through the three FMUs.
 
@@ -142,17 +199,20 @@ def cosimulate(
     recorder : callable, optional
         Makes the :class:`~agvfmu.sim.simulation.Recorder` for a run of that many rows; by
         default every row is kept in memory. A diverging run stops at its first bad row.
+    predict : bool, optional
+        The tracker's delay prediction on or off (default: the scenario's ``predict``).
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
     record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
     try:
-        with ClosedLoop(scenario, fmu_dir, h, fmus) as loop:
+        with ClosedLoop(scenario, fmu_dir, h, fmus, predict=predict) as loop:
             loop.record(n, record)
     except BaseException:
         record.abort()
         raise
-    return record.result()
+    result = record.result()
+    return dataclasses.replace(result, notes=loop.notes) if loop.notes else result
 
 
 def _run(
@@ -164,11 +224,15 @@ def _run(
     k_start: int,
     k_stop: int,
     emit: Callable[[tuple[float, ...], bool], bool],
+    prediction: TrackerPrediction | None = None,
 ) -> int:
     """Run grid points k_start .. k_stop, handing each row to ``emit``; the grid index reached.
 
-    ``emit`` returning False stops the run after that row, without stepping past it.
+    ``emit`` returning False stops the run after that row, without stepping past it. With a
+    ``prediction`` the tracker is given the predicted pose, and the reference FMU is stepped
+    ``prediction.lead`` ahead (it was set up there).
     """
+    lead = 0.0 if prediction is None else prediction.lead
     ref_out = ref.refs(REFERENCE_SIGNALS)
     pose_out = plant.refs(POSE_SIGNALS + _PLANT_VELOCITY)
     tracker_in = tracker.refs(TRACKER.inputs)
@@ -189,7 +253,8 @@ def _run(
             current = plant
             pose = get_pose(pose_out)
             current = tracker
-            set_tracker(tracker_in, r + pose[:3])
+            seen = pose[:3] if prediction is None else list(prediction.predict(tuple(pose[:3]), t))
+            set_tracker(tracker_in, r + seen)
             x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
             flag = bool(get_saturated(saturated_ref)[0])
             x, y, theta, v, omega = pose
@@ -212,11 +277,13 @@ def _run(
             )
             if not emit(row, flag) or k == k_stop:
                 break
+            if prediction is not None:
+                prediction.applied(t, left, right)
             current = plant
             set_wheels(wheels_in, [left, right])
             for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):
                 current = instance
-                do_step(t, h)
+                do_step(t + lead if instance is ref else t, h)
     except FMICallException as error:
         raise current.failed(f"FMI call at t = {t0 + k * h!r} s", error) from None
     return k

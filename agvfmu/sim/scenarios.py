@@ -10,11 +10,24 @@ applies them by name and the in-process simulation builds the same core objects 
     [experiment]       # stop_time (s), step (s)
     [reference]        # AGVReference: x_ref0, y_ref0, theta_ref0, v_ref0, omega_ref0, route, ramp_time
     [vehicle]          # wheel_radius, track_width: shared by tracker and plant
-    [tracker]          # AGVTracker: k1..k4, wheel_speed_max
+    [tracker]          # AGVTracker: k1..k4, wheel_speed_max; and predict = true (see below)
     [plant]            # AGVPlant: x0, y0, theta0, and the PlantOptions fields
+    [response]         # optional: the vehicle's channel response (agvfmu.core.Response fields)
+    [[family]]         # optional, for tuning: more responses (Response fields and a name)
 
 Any angle may be given in degrees with a ``_deg`` suffix (``theta_ref0_deg = 90``); this
 module converts it, the one place scenario units are converted. Unknown keys are errors.
+
+A vehicle file (:mod:`agvfmu.sim.vehiclefile`) is included with a top-level
+``vehicle = "FILE.toml"`` (or ``file = "FILE.toml"`` in the ``[vehicle]`` table, beside the
+geometry), relative to the scenario: its ``[response]`` and its ``[plant]`` options fill in
+what the scenario does not give (the scenario's keys win).
+
+With a response, the in-process and batch plants are the channel model
+(:class:`~agvfmu.sim.rover.RoverPlant` and its batch twin); the co-simulation's AGVPlant gets
+the nearest wheel options, which the vehicle file's ``[plant]`` holds. ``predict = true`` in
+``[tracker]`` is the tracker's delay prediction (:class:`~agvfmu.sim.rover.TrackerPrediction`),
+with the response as its model (or, without one, the response of the plant's options).
 """
 
 from __future__ import annotations
@@ -29,18 +42,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..core import DiffDrivePlant, Gains, PlantOptions, Vehicle, make_reference
+from ..core import DiffDrivePlant, Gains, PlantOptions, Response, Vehicle, make_reference
 from ..core.trajectory import Reference
 from ..errors import ScenarioError
 from ..fmi.interface import DEFAULT_EXPERIMENT, PLANT, REFERENCE, TRACKER
 from ..paths import models_dir
+from .rover import RoverPlant, TrackerPrediction
+from .vehiclefile import RESPONSE_KEYS, VehicleFile, load_vehicle
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "scenario_path", "scenario_from_dict", "file_stem"]
+__all__ = [
+    "Scenario",
+    "FamilyMember",
+    "load_scenario",
+    "list_scenarios",
+    "scenario_path",
+    "scenario_from_dict",
+    "file_stem",
+]
 
 _REFERENCE_KEYS = tuple(inspect.signature(make_reference).parameters)
 _GAIN_KEYS = tuple(f.name for f in dataclasses.fields(Gains))
@@ -57,6 +80,21 @@ _SECTIONS = {
     "experiment": ("stop_time", "step"),
 }
 _TOP_KEYS = ("name", "title", "paper_claim", "description")
+_OPTIONAL_SECTIONS = ("response", "family")
+
+
+@dataclass(frozen=True)
+class FamilyMember:
+    """One vehicle response of a tuning family.
+
+    Attributes
+    ----------
+    name : str
+    response : Response
+    """
+
+    name: str
+    response: Response
 
 
 @dataclass(frozen=True)
@@ -73,6 +111,15 @@ class Scenario:
         Parameters of AGVReference, AGVTracker and AGVPlant, by FMU variable name, SI units.
     stop_time, step : float
         Default experiment, s.
+    response : Response or None
+        The vehicle's channel response; None: the plant is AGVPlant's wheel model.
+    predict : bool
+        The tracker predicts the pose over the vehicle's delay (``[tracker] predict``).
+    family : tuple of FamilyMember
+        Vehicle responses a tuning costs each candidate over (``[[family]]``); empty: the
+        scenario's own plant only.
+    vehicle_file : str
+        The vehicle file the scenario includes ("" for none), as given.
     """
 
     name: str
@@ -83,6 +130,10 @@ class Scenario:
     plant: Mapping[str, Any] = field(default_factory=dict)
     stop_time: float = DEFAULT_EXPERIMENT.stop_time
     step: float = DEFAULT_EXPERIMENT.step_size
+    response: Response | None = None
+    predict: bool = False
+    family: tuple[FamilyMember, ...] = ()
+    vehicle_file: str = ""
 
     @property
     def slug(self) -> str:
@@ -104,10 +155,42 @@ class Scenario:
     def tracker_vehicle(self) -> Vehicle:
         return Vehicle(*(self.tracker[k] for k in _GEOMETRY_KEYS), self.tracker["wheel_speed_max"])
 
-    def make_plant(self) -> DiffDrivePlant:
-        vehicle = Vehicle(*(self.plant[k] for k in _GEOMETRY_KEYS))
-        options = PlantOptions(**{k: self.plant[k] for k in _OPTION_KEYS})
-        return DiffDrivePlant(*(self.plant[k] for k in _PLANT_POSE_KEYS), vehicle, options)
+    def plant_vehicle(self) -> Vehicle:
+        """The plant's wheel radius and track width."""
+        return Vehicle(*(self.plant[k] for k in _GEOMETRY_KEYS))
+
+    def plant_options(self) -> PlantOptions:
+        return PlantOptions(**{k: self.plant[k] for k in _OPTION_KEYS})
+
+    def make_plant(self) -> DiffDrivePlant | RoverPlant:
+        """The in-process plant: AGVPlant's wheel model, or the channel model with a response."""
+        pose = [self.plant[k] for k in _PLANT_POSE_KEYS]
+        if self.response is not None:
+            return RoverPlant(*pose, self.plant_vehicle(), self.plant_options(), self.response)
+        return DiffDrivePlant(*pose, self.plant_vehicle(), self.plant_options())
+
+    def predictor_response(self) -> Response:
+        """The predictor's model of the vehicle: the response, else the plant options' own."""
+        if self.response is not None:
+            return self.response
+        return Response.from_plant(self.plant_options(), float(self.plant["wheel_radius"]))
+
+    def make_prediction(self) -> TrackerPrediction:
+        """The tracker's delay prediction for this scenario (whether or not :attr:`predict` is set)."""
+        return TrackerPrediction(
+            self.predictor_response(), self.tracker_vehicle(), self.plant["v0"], self.plant["omega0"]
+        )
+
+    def with_vehicle(self, vehicle: VehicleFile, source: str = "") -> Scenario:
+        """A copy driving the vehicle of a vehicle file: its response, its AGVPlant options (they win)."""
+        updated = dataclasses.replace(
+            self,
+            response=vehicle.response,
+            plant={**self.plant, **vehicle.plant},
+            vehicle_file=source or self.vehicle_file,
+        )
+        updated.validate()
+        return updated
 
     def fmu_parameters(self) -> dict[str, dict[str, Any]]:
         """Parameters by FMU model identifier, as the co-simulation master applies them."""
@@ -182,14 +265,73 @@ def _si_section(section: str, table: Mapping[str, Any], source: str) -> dict[str
     return values
 
 
-def scenario_from_dict(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """A validated Scenario from parsed TOML data."""
+def _numbers(table: Any, allowed: tuple[str, ...], where: str) -> dict[str, float]:
+    if not isinstance(table, Mapping):
+        raise ScenarioError(f"{where} must be a table")
+    values: dict[str, float] = {}
+    for key, value in table.items():
+        if key not in allowed:
+            raise ScenarioError(f"{where} has no parameter {key!r} (known: {', '.join(allowed)})")
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ScenarioError(f"{where} {key} must be a number, got {value!r}")
+        values[key] = float(value)
+    return values
+
+
+def _response(values: Mapping[str, float], where: str) -> Response:
+    try:
+        return Response(**values)
+    except ValueError as error:
+        raise ScenarioError(f"{where}: {error}") from None
+
+
+def _family(data: Any, source: str) -> tuple[FamilyMember, ...]:
+    if not isinstance(data, list) or not all(isinstance(t, Mapping) for t in data):
+        raise ScenarioError(f"{source}: family must be a list of tables ([[family]])")
+    members = []
+    for i, table in enumerate(data):
+        where = f"{source}: [[family]] #{i + 1}"
+        fields = dict(table)
+        name = str(fields.pop("name", f"member-{i + 1}"))
+        members.append(FamilyMember(name, _response(_numbers(fields, RESPONSE_KEYS, where), where)))
+    return tuple(members)
+
+
+def _included_vehicle(
+    data: Mapping[str, Any], source: str, base: Path | None
+) -> tuple[str, VehicleFile | None]:
+    """The vehicle file a scenario includes (``vehicle = "F"`` or ``[vehicle] file = "F"``)."""
+    given = data.get("vehicle")
+    if isinstance(given, Mapping):
+        given = given.get("file")
+    if given is None:
+        return "", None
+    if not isinstance(given, str) or not given:
+        raise ScenarioError(f"{source}: vehicle must be the path of a vehicle file, got {given!r}")
+    path = Path(given)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    return given, load_vehicle(path)
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any], source: str = "<scenario>", base: Path | None = None
+) -> Scenario:
+    """A validated Scenario from parsed TOML data (``base``: the folder a vehicle file is relative to)."""
     for key in data:
-        if key not in _TOP_KEYS and key not in _SECTIONS:
+        if key not in _TOP_KEYS and key not in _SECTIONS and key not in _OPTIONAL_SECTIONS:
             raise ScenarioError(f"{source}: unknown key or section {key!r}")
+    vehicle_path, vehicle_file = _included_vehicle(data, source, base)
+    geometry = data.get("vehicle", {})
+    geometry = {k: v for k, v in geometry.items() if k != "file"} if isinstance(geometry, Mapping) else {}
+    tracker_table = dict(data.get("tracker", {}))
+    predict = tracker_table.pop("predict", False)
+    if not isinstance(predict, bool):
+        raise ScenarioError(f"{source}: [tracker] predict must be true or false, got {predict!r}")
+    tables = {**data, "vehicle": geometry, "tracker": tracker_table}
     defaults = _defaults()
     sections = {
-        name: _si_section(name, data.get(name, {}), source)
+        name: _si_section(name, tables.get(name, {}), source)
         for name in ("reference", "vehicle", "tracker", "plant", "experiment")
     }
     vehicle = {**defaults["vehicle"], **sections["vehicle"]}
@@ -197,15 +339,26 @@ def scenario_from_dict(data: Mapping[str, Any], source: str = "<scenario>") -> S
     experiment = sections["experiment"]
     if "name" not in data:
         raise ScenarioError(f"{source}: the scenario has no name")
+    response_fields: dict[str, float] = {}
+    if vehicle_file is not None:
+        response_fields = {k: getattr(vehicle_file.response, k) for k in RESPONSE_KEYS}
+    has_response = vehicle_file is not None or "response" in data
+    response_fields.update(_numbers(data.get("response", {}), RESPONSE_KEYS, f"{source}: [response]"))
+    response = _response(response_fields, f"{source}: [response]") if has_response else None
+    included_plant = dict(vehicle_file.plant) if vehicle_file is not None else {}
     scenario = Scenario(
         name=str(data["name"]),
         title=str(data.get("title", "")),
         paper_claim=str(data.get("paper_claim", "")),
         reference={**defaults["reference"], **sections["reference"]},
         tracker={**defaults["tracker"], **vehicle, **sections["tracker"]},
-        plant={**defaults["plant"], **plant_geometry, **sections["plant"]},
+        plant={**defaults["plant"], **plant_geometry, **included_plant, **sections["plant"]},
         stop_time=float(experiment.get("stop_time", DEFAULT_EXPERIMENT.stop_time)),
         step=float(experiment.get("step", DEFAULT_EXPERIMENT.step_size)),
+        response=response,
+        predict=predict,
+        family=_family(data["family"], source) if "family" in data else (),
+        vehicle_file=vehicle_path,
     )
     scenario.validate()
     return scenario
@@ -232,7 +385,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{path}: not valid TOML: {error}") from None
-    return scenario_from_dict(data, str(path))
+    return scenario_from_dict(data, str(path), path.parent)
 
 
 def list_scenarios() -> list[str]:

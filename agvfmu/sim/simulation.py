@@ -105,6 +105,8 @@ class SimulationResult:
     """Time of the first non-finite or out-of-bound row, s; None for a run that did not diverge."""
     exact_metrics: Metrics | None = None
     """Metrics over every row, when ``data`` holds only a bounded subset of them."""
+    notes: tuple[str, ...] = ()
+    """What the run says of itself (e.g. that AGVPlant ran the nearest wheel model of a response)."""
 
     def __getitem__(self, column: str) -> np.ndarray:
         return self.data[:, COLUMNS.index(column)]
@@ -276,12 +278,14 @@ def simulate(
     step: float | None = None,
     stop_time: float | None = None,
     recorder: Callable[[int], Recorder] | None = None,
+    predict: bool | None = None,
 ) -> SimulationResult:
     """Run the closed loop in-process (reference, law and plant of :mod:`agvfmu.core`).
 
     Parameters
     ----------
     scenario : Scenario
+        With a response, the plant is the channel model (:class:`~agvfmu.sim.rover.RoverPlant`).
     step : float, optional
         Communication step h, s (default: the scenario's).
     stop_time : float, optional
@@ -289,6 +293,16 @@ def simulate(
     recorder : callable, optional
         Makes the :class:`Recorder` for a run of that many rows (to stream a CSV, bound
         memory, show progress); by default every row is kept in memory.
+    predict : bool, optional
+        The tracker's delay prediction on or off (default: the scenario's ``predict``).
+
+    Notes
+    -----
+    With prediction, the tracker is handed the pose predicted at t + lead
+    (:meth:`~agvfmu.sim.scenarios.Scenario.make_prediction`) and the reference at t + lead;
+    a row then holds that reference, the measured pose (as without prediction) and the
+    tracker's errors (predicted pose against that reference), so its errors are those the
+    law acts on.
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
@@ -296,14 +310,22 @@ def simulate(
     gains = scenario.gains()
     vehicle = scenario.tracker_vehicle()
     plant = scenario.make_plant()
+    prediction = scenario.make_prediction() if (scenario.predict if predict is None else predict) else None
+    lead = 0.0 if prediction is None else prediction.lead
     record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
     t0 = 0.0
     try:
         for k in range(n + 1):
             t = t0 + k * h
-            ref = reference.sample(t)
-            x, y, theta = plant.measured_pose
-            out = track(ref, x, y, theta, gains, vehicle)
+            measured = plant.measured_pose
+            if prediction is None:
+                ref = reference.sample(t)
+                seen = measured
+            else:
+                ref = reference.sample(t + lead)
+                seen = prediction.predict(measured, t)
+            out = track(ref, *seen, gains, vehicle)
+            x, y, theta = measured
             v, omega = plant.velocity
             row = (
                 t, ref.x, ref.y, ref.theta, ref.v, ref.omega, x, y, theta,
@@ -313,6 +335,8 @@ def simulate(
             if not record.add(row, out.saturated):
                 break
             if k < n:
+                if prediction is not None:
+                    prediction.applied(t, out.omega_left, out.omega_right)
                 plant.step(t, h, out.omega_left, out.omega_right)
     except BaseException:
         record.abort()

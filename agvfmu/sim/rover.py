@@ -1,0 +1,124 @@
+"""The channel-response plant and the tracker-side delay prediction of the in-process loop.
+
+:class:`RoverPlant` is the plant of a scenario that carries a vehicle response (its
+``[response]`` section or an included vehicle file): the tracker's wheel speeds, clipped to the
+plant's motor limit, become the body setpoint of their :func:`~agvfmu.core.kinematics.body_velocity`,
+which a :class:`~agvfmu.core.response.RoverModel` answers channel by channel; the pose it
+reports at t is the model's pose ``pose_delay`` earlier (plus the plant's measurement noise,
+drawn as :class:`~agvfmu.core.plant.DiffDrivePlant` draws it).
+
+:class:`TrackerPrediction` is the tracker's side of delay-aware tracking: a
+:class:`~agvfmu.core.response.DelayPredictor` fed with the commands the tracker applied (the
+body velocity of its saturated wheel speeds), which turns the measured pose at t into the
+predicted pose at t + lead; the tracker is then handed the reference at t + lead.
+"""
+
+from __future__ import annotations
+
+import random
+
+from ..core import PlantOptions, Response, Vehicle
+from ..core.kinematics import body_velocity
+from ..core.response import DelayPredictor, RoverModel
+
+__all__ = ["RoverPlant", "TrackerPrediction"]
+
+
+class RoverPlant:
+    """A vehicle answering (speed, yaw rate) setpoints with a :class:`~agvfmu.core.response.Response`.
+
+    The calling convention of :class:`~agvfmu.core.plant.DiffDrivePlant` (``step(t, h, left,
+    right)``, ``measured_pose``, ``velocity``), so the in-process loop drives either.
+
+    Parameters
+    ----------
+    x0, y0, theta0 : float
+        Initial pose, m, m, rad.
+    vehicle : Vehicle
+        The plant's wheel radius and track width (wheel speeds -> body velocity).
+    options : PlantOptions
+        The plant's options: of them ``wheel_speed_max`` (each wheel clipped to it), ``v0``,
+        ``omega0`` and the noise act; dead time, lag and acceleration limit are the response's.
+    response : Response
+    """
+
+    def __init__(
+        self, x0: float, y0: float, theta0: float, vehicle: Vehicle, options: PlantOptions, response: Response
+    ) -> None:
+        self.vehicle = vehicle
+        self.options = options
+        self.response = response
+        keep = response.pose_delay + 1.0 if response.pose_delay > 0.0 else 0.0
+        self.model = RoverModel(x0, y0, theta0, response, options.v0, options.omega0, 0.0, record=keep)
+        self._rng = random.Random(int(options.noise_seed))
+        self._noise = (0.0, 0.0, 0.0)
+        self._sample_noise()
+
+    def _sample_noise(self) -> None:
+        o = self.options
+        if o.noise_position_std > 0.0 or o.noise_heading_std > 0.0:
+            g = self._rng.gauss
+            self._noise = (g(0.0, o.noise_position_std), g(0.0, o.noise_position_std),
+                           g(0.0, o.noise_heading_std))  # fmt: skip
+
+    @property
+    def true_pose(self) -> tuple[float, float, float]:
+        """The pose now, m, m, rad."""
+        return self.model.pose
+
+    @property
+    def measured_pose(self) -> tuple[float, float, float]:
+        """The pose as it arrives now: the pose ``pose_delay`` ago plus this instant's noise."""
+        model = self.model
+        delay = self.response.pose_delay
+        x, y, theta = model.pose_at(model.t - delay) if delay > 0.0 else model.pose
+        nx, ny, nth = self._noise
+        return x + nx, y + ny, theta + nth
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        """Speed (m/s) and yaw rate delivered (rad/s) now."""
+        return self.model.velocity
+
+    def step(self, t: float, h: float, omega_left: float, omega_right: float) -> None:
+        """Give the wheel speeds (rad/s) at t as a body setpoint and advance to t + h."""
+        limit = self.options.wheel_speed_max
+        if limit > 0.0:
+            omega_left = min(max(omega_left, -limit), limit)
+            omega_right = min(max(omega_right, -limit), limit)
+        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        self.model.step(t, h, v, omega)
+        self._sample_noise()
+
+
+class TrackerPrediction:
+    """The tracker's dead-time compensation: measured pose at t -> predicted pose at t + lead.
+
+    Parameters
+    ----------
+    response : Response
+        The predictor's model of the vehicle (its pose delay included).
+    vehicle : Vehicle
+        The tracker's geometry: its wheel speeds -> the body setpoint the predictor sees.
+    v0, omega0 : float
+        The vehicle's speed (m/s) and yaw rate (rad/s) at t0.
+    t0 : float
+        Time of the first command, s.
+    """
+
+    def __init__(
+        self, response: Response, vehicle: Vehicle, v0: float = 0.0, omega0: float = 0.0, t0: float = 0.0
+    ) -> None:
+        self.vehicle = vehicle
+        self.predictor = DelayPredictor(response, t0, v0, omega0)
+        self.lead = self.predictor.lead
+        self.pose_delay = response.pose_delay
+
+    def predict(self, measured: tuple[float, float, float], t: float) -> tuple[float, float, float]:
+        """The pose at t + lead from the pose that arrived at t (measured at t - pose_delay)."""
+        return self.predictor.predict(measured, t - self.pose_delay, t)
+
+    def applied(self, t: float, omega_left: float, omega_right: float) -> None:
+        """The wheel speeds (rad/s) the tracker applied at t, as the body setpoint they make."""
+        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        self.predictor.command(t, v, omega)
