@@ -108,6 +108,8 @@ class RunRequest:
     tracker: Path | None = None
     force: bool = False
     native: bool = False
+    vehicle: Path | None = None
+    predict: bool | None = None
 
 
 def _positive(value: float | None, flag: str) -> None:
@@ -130,6 +132,12 @@ def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
             scenario, fmus = read_ssp_scenario(fmu_file(request.ssp, "--ssp"), request.name, Path(unzipped))
         else:
             scenario, fmus = load_scenario(request.name), {}
+        predict = request.predict
+        if request.vehicle is not None:
+            from ..sim.vehiclefile import load_vehicle
+
+            scenario = scenario.with_vehicle(load_vehicle(request.vehicle), str(request.vehicle))
+            predict = True if predict is None else predict
         h = scenario.step if request.step is None else request.step
         n = step_count(scenario.stop_time if request.stop is None else request.stop, h)
         if n > MAX_STEPS and not request.force:
@@ -148,9 +156,13 @@ def _run_scenario(request: RunRequest):  # type: ignore[no-untyped-def]
                 return Recorder(scenario.name, total, csv_path, keep=KEEP_ROWS, progress=advance)
 
             if request.in_process:
-                result = simulate(scenario, step=h, stop_time=h * n, recorder=recorder)
+                result = simulate(scenario, step=h, stop_time=h * n, recorder=recorder, predict=predict)
             else:
-                result = cosimulate(scenario, step=h, stop_time=h * n, fmus=fmus, recorder=recorder)
+                result = cosimulate(
+                    scenario, step=h, stop_time=h * n, fmus=fmus, recorder=recorder, predict=predict
+                )
+    for note in result.notes:
+        console.print(f"note: {note}")
     console.print(f"wrote {csv_path}")
     if request.plot:
         from ..tools.plotting import plot_result
@@ -181,14 +193,24 @@ def simulate(
     native: bool = typer.Option(
         False, "--native", help="Run the all-native loop (AGV*Native.fmu, C, no Python in the FMUs)."
     ),
+    vehicle: Path | None = typer.Option(
+        None, "--vehicle", help="A vehicle file (agvfmu identify): its response drives the plant."
+    ),
+    predict: bool | None = typer.Option(
+        None,
+        "--predict/--no-predict",
+        help="The tracker's delay prediction [default: on with --vehicle, else the scenario's].",
+    ),
 ) -> None:
     """Co-simulate one scenario through the FMUs; write its CSV and figure.
 
-    Exits with status 1 when the run diverges (after writing what it ran).
+    With --vehicle the in-process loop drives the vehicle's response; the FMU loop's AGVPlant
+    runs its nearest wheel model (and says so). Exits with status 1 when the run diverges
+    (after writing what it ran).
     """
     request = RunRequest(
         scenario, out, fmu_dir=fmu_dir, step=step, stop=stop, in_process=in_process, plot=plot,
-        ssp=ssp, tracker=tracker, force=force, native=native,
+        ssp=ssp, tracker=tracker, force=force, native=native, vehicle=vehicle, predict=predict,
     )  # fmt: skip
     try:
         output_dir(out, "--out")

@@ -156,6 +156,14 @@ def tune(
         None, "--workers", help="Workers of the local cluster [default: one per core]."
     ),
     serial: bool = typer.Option(False, "--serial", help="No Dask: run the batches in this process."),
+    vehicle: Path | None = typer.Option(
+        None, "--vehicle", help="A vehicle file (agvfmu identify): tune for its response."
+    ),
+    predict: bool | None = typer.Option(
+        None,
+        "--predict/--no-predict",
+        help="Tune with the tracker's delay prediction [default: on with --vehicle, else the scenario's].",
+    ),
 ) -> None:
     """Tune k1..k4 for a scenario family; write SCENARIO-tuned.toml, SCENARIO-tuning.md and .png."""
     from ..sim.scenarios import load_scenario
@@ -165,12 +173,17 @@ def tune(
     try:
         output_dir(out, "--out")
         spec = load_scenario(scenario)
+        if vehicle is not None:
+            from ..sim.vehiclefile import load_vehicle
+
+            spec = spec.with_vehicle(load_vehicle(vehicle), str(vehicle))
+            predict = True if predict is None else predict
         overrides = _plant_overrides(dead_time, wheel_lag, wheel_accel_max)
         if overrides:
             spec = spec.replace(plant=overrides)
         try:
             options = TuningOptions(
-                budget=budget, seed=seed, family_size=family_size, wheel_limit=wheel_limit
+                budget=budget, seed=seed, family_size=family_size, wheel_limit=wheel_limit, predict=predict
             )
         except ValueError as error:  # name the flag, not the field
             raise ValueError(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,12 @@ def scenario_toml(scenario: Scenario, comment: str = "") -> str:
         tracker={k: v for k, v in scenario.tracker.items() if k not in _GEOMETRY},
         plant=dict(scenario.plant),
     )
+    if scenario.predict:
+        document["tracker"]["predict"] = True
+    if scenario.response is not None:
+        document["response"] = dataclasses.asdict(scenario.response)
+    if scenario.family:
+        document["family"] = [{"name": m.name, **dataclasses.asdict(m.response)} for m in scenario.family]
     header = "".join(f"# {line}".rstrip() + "\n" for line in comment.splitlines())
     return header + tomli_w.dumps(document)
 

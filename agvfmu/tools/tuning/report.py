@@ -151,6 +151,43 @@ def _row(label: str, g: GainReport) -> str:
     )
 
 
+def _member_rows(report: GainReport) -> dict[str, str]:
+    return {
+        m.name: f"{_format(m.max_error * 100, '')} / {_format(m.rms_error * 100, '')} cm, "
+        f"{_format(m.max_heading_error, '')} rad, {m.peak_wheel:.1f} rad/s, {m.peak_omega:.2f} rad/s"
+        + (" (diverged)" if m.diverged else "")
+        for m in report.members
+    }
+
+
+def _members(result: TuningResult) -> str:
+    """The per-member table: errors after convergence from the scenario's start, both gain sets."""
+    if not result.tuned.members:
+        return ""
+    base, tuned = _member_rows(result.baseline), _member_rows(result.tuned)
+    after = result.options.converged_after
+    lines = [
+        f"Per vehicle response, from the scenario's start, after t = {after:g} s: max / rms position "
+        "error, max |theta_e|, peak wheel speed, peak |omega_cmd|.",
+        "",
+        "| member | scenario's gains | tuned gains |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {name} | {base.get(name, '')} | {row} |" for name, row in tuned.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _family_text(result: TuningResult) -> str:
+    scenario = result.scenario
+    if not scenario.family:
+        own = scenario.response
+        return "" if own is None else f"- Vehicle response (in place of the plant's wheel options): {own}."
+    lines = [f"- Vehicle-response family ({len(scenario.family)} members, each from every start; "
+             "a diverged run adds the divergence cost to the family cost):"]  # fmt: skip
+    lines += [f"  - {m.name}: {m.response}" for m in scenario.family]
+    return "\n".join(lines)
+
+
 def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
     """The tuning report (Markdown): the comparison, the figure, what was tuned for, cost, search.
 
@@ -189,6 +226,7 @@ with `wheel_speed_max = {own_limit}` (0 = none) in place of {result.wheel_limit}
 Tuned scenario: `{files["toml"]}` (run it with `agvfmu simulate {files["toml"]}`; its `[tracker]`
 table is what the FMUs and the gateway take).
 
+{_members(result)}
 ## What was tuned for
 
 - Reference: `route = {r.get("route", "")!r}`, v_ref0 = {r["v_ref0"]} m/s,
@@ -198,6 +236,8 @@ table is what the FMUs and the gateway take).
 - Family: the scenario's initial pose and {o.family_size - 1} more, perturbed uniformly by up to
   {o.position_spread} m in x and y and {o.heading_spread} rad in theta (seed {o.seed}).
 - Tracker wheel-speed limit: {result.wheel_limit} rad/s in every run.
+- Tracker delay prediction: {"on" if o.predict_for(result.scenario) else "off"}.
+{_family_text(result)}
 - Runs of {o.stop_for(result.scenario)} s at h = {o.step_for(result.scenario)} s.
 
 ## Cost

@@ -6,6 +6,13 @@ drawn from the seed), all with the scenario's reference and plant, so the plant'
 response options (dead time, lag, acceleration limit, motor limit) are part of what is tuned
 for. The tracker's wheel-speed limit is the tuning's ``wheel_limit`` in every run.
 
+A tuning scenario may also list a family of vehicle responses (``[[family]]``, see
+:mod:`agvfmu.sim.scenarios`): each candidate is then costed over responses x poses (every
+member from every start), and each diverged run adds ``diverged_cost`` to the family cost on
+top of the mean, so a divergence in any member dominates it. ``predict`` tunes the loop with
+the tracker's delay prediction (each member's response as the predictor's model), the loop
+that will run on the vehicle.
+
 The search is :func:`scipy.optimize.differential_evolution` over log10(k1..k4) within
 :data:`LOG10_BOUNDS`, seeded, with the scenario's gains placed in the first population, and
 with ``vectorized=True``: each generation's whole population is one call, whose runs
@@ -32,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from ...core import Response
 from ...sim.batch import BatchResult, BatchRuns, simulate_batch
 from ...sim.scenarios import Scenario
 from ...sim.simulation import SimulationResult
@@ -43,6 +51,9 @@ __all__ = [
     "GainReport",
     "TuningResult",
     "family_poses",
+    "family_members",
+    "family_cost",
+    "MemberErrors",
     "run_costs",
     "evaluate_gains",
     "tracking_costs",
@@ -112,6 +123,10 @@ class TuningOptions:
         Runs per batch handed to the batch simulator (and to one Dask task).
     stop_time, step : float or None
         The runs' time grid, s (default: the scenario's).
+    predict : bool or None
+        Tune with the tracker's delay prediction on (None: the scenario's ``predict``).
+    converged_after : float
+        The per-member errors of the report are measured from this time on, s.
     """
 
     budget: int = 640
@@ -128,6 +143,8 @@ class TuningOptions:
     batch_size: int = 256
     stop_time: float | None = None
     step: float | None = None
+    predict: bool | None = None
+    converged_after: float = 10.0
 
     def __post_init__(self) -> None:
         checks = (
@@ -160,6 +177,32 @@ class TuningOptions:
     def stop_for(self, scenario: Scenario) -> float:
         """The runs' stop time, s."""
         return scenario.stop_time if self.stop_time is None else self.stop_time
+
+    def predict_for(self, scenario: Scenario) -> bool:
+        """Whether the runs' tracker predicts over the delay."""
+        return scenario.predict if self.predict is None else self.predict
+
+
+def family_members(scenario: Scenario) -> tuple[tuple[str, Response | None], ...]:
+    """The vehicle responses of the family by name: the ``[[family]]`` list, else the scenario's own."""
+    if scenario.family:
+        return tuple((m.name, m.response) for m in scenario.family)
+    return ((scenario.name, scenario.response),)
+
+
+def _family_runs(scenario: Scenario, options: TuningOptions) -> tuple[np.ndarray, list[Response | None]]:
+    """Each run of one candidate: member-major, the poses of :func:`family_poses` for each member."""
+    poses = family_poses(scenario, options)
+    members = family_members(scenario)
+    responses = [response for _, response in members for _ in range(poses.shape[0])]
+    return np.tile(poses, (len(members), 1)), responses
+
+
+def family_cost(costs: np.ndarray, diverged: np.ndarray, options: TuningOptions, scenario: Scenario) -> float:
+    """A candidate's family cost: the mean run cost, plus ``diverged_cost`` per diverged run
+    when the scenario lists a response family (so any member's divergence dominates)."""
+    extra = options.diverged_cost * int(np.count_nonzero(diverged)) if scenario.family else 0.0
+    return float(np.mean(costs)) + extra
 
 
 def family_poses(scenario: Scenario, options: TuningOptions) -> np.ndarray:
@@ -211,13 +254,24 @@ def simulate_family(
     options: TuningOptions,
     limit: float | None = None,
     keep_trajectories: bool = False,
+    responses: Sequence[Response | None] | None = None,
 ) -> BatchResult:
     """Runs of the scenario: run i with gains[i] (shape (N, 4)) from poses[i] (shape (N, 3)).
 
     The tracker's wheel-speed limit is ``limit`` (rad/s, 0 = none) in every run, by default
-    the tuning's (:meth:`TuningOptions.limit_for`); the time grid is the options'.
+    the tuning's (:meth:`TuningOptions.limit_for`); the time grid is the options'. Run i's
+    vehicle is ``responses[i]`` (all None: the scenario's plant; default: the scenario's).
     """
-    runs = BatchRuns.like(scenario, gains=gains, pose0=poses)
+    given = None if responses is None or all(r is None for r in responses) else list(responses)
+    if given is not None and any(r is None for r in given):
+        raise ValueError("a family's members must all have a response or none")
+    runs = BatchRuns.like(
+        scenario,
+        gains=gains,
+        pose0=poses,
+        responses=given,
+        predict=options.predict_for(scenario),  # type: ignore[arg-type]
+    )
     wheel_limit = options.limit_for(scenario) if limit is None else limit
     tracker = runs.tracker._replace(wheel_speed_max=np.full(runs.size, wheel_limit))
     return simulate_batch(
@@ -232,14 +286,23 @@ def nominal_run(scenario: Scenario, gains: Sequence[float], options: TuningOptio
     """The scenario's own start with one gain set and the tuning's limit, with its rows."""
     start = family_poses(scenario, options)[:1]
     gain_rows = np.array([gains], dtype=float)
-    return simulate_family(scenario, gain_rows, start, options, keep_trajectories=True).run(0)
+    first = [family_members(scenario)[0][1]]
+    return simulate_family(scenario, gain_rows, start, options, keep_trajectories=True, responses=first).run(
+        0
+    )
 
 
 def _evaluate_batch(
-    scenario: Scenario, gains: np.ndarray, poses: np.ndarray, options: TuningOptions
-) -> np.ndarray:
-    """Costs of one batch of runs: row i has gains[i] from poses[i]. Runs on a Dask worker."""
-    return run_costs(simulate_family(scenario, gains, poses, options), options)
+    scenario: Scenario,
+    gains: np.ndarray,
+    poses: np.ndarray,
+    options: TuningOptions,
+    responses: Sequence[Response | None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Costs and divergence flags of one batch of runs: row i has gains[i] from poses[i] with
+    responses[i]. Runs on a Dask worker."""
+    result = simulate_family(scenario, gains, poses, options, responses=responses)
+    return run_costs(result, options), result.diverged
 
 
 def serial_mapper(
@@ -278,13 +341,14 @@ def evaluate_gains(
 ) -> np.ndarray:
     """Family cost (mean run cost) of each gain set, gains shape (S, 4) -> costs shape (S,)."""
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
-    poses = family_poses(scenario, options)
+    poses, responses = _family_runs(scenario, options)
     family = poses.shape[0]
     all_gains = np.repeat(gains, family, axis=0)
     all_poses = np.tile(poses, (gains.shape[0], 1))
+    all_responses = responses * gains.shape[0]
     size = options.batch_size
     batches = [
-        (scenario, all_gains[i : i + size], all_poses[i : i + size], options)
+        (scenario, all_gains[i : i + size], all_poses[i : i + size], options, all_responses[i : i + size])
         for i in range(0, all_gains.shape[0], size)
     ]
 
@@ -292,8 +356,69 @@ def evaluate_gains(
         if progress is not None:
             progress(batches[i][1].shape[0] / family)
 
-    costs = np.concatenate(mapper(_evaluate_batch, batches, done))
-    return costs.reshape(gains.shape[0], family).mean(axis=1)
+    parts = mapper(_evaluate_batch, batches, done)
+    costs = np.concatenate([c for c, _ in parts]).reshape(gains.shape[0], family)
+    diverged = np.concatenate([d for _, d in parts]).reshape(gains.shape[0], family)
+    return np.array([family_cost(c, d, options, scenario) for c, d in zip(costs, diverged, strict=True)])
+
+
+@dataclass(frozen=True)
+class MemberErrors:
+    """One family member with one gain set, from the scenario's start: errors after convergence.
+
+    Attributes
+    ----------
+    name : str
+    max_error, rms_error : float
+        Largest and root-mean-square position error hypot(x_e, y_e) from
+        ``converged_after`` on, m (inf when the run diverged).
+    max_heading_error : float
+        Largest |theta_e| from then on, rad.
+    peak_wheel : float
+        Largest applied wheel speed over the run, rad/s.
+    peak_omega : float
+        Largest |omega_cmd| the law asked for, rad/s.
+    diverged : bool
+    """
+
+    name: str
+    max_error: float
+    rms_error: float
+    max_heading_error: float
+    peak_wheel: float
+    peak_omega: float
+    diverged: bool
+
+
+def member_errors(
+    scenario: Scenario, gains: Sequence[float], options: TuningOptions
+) -> tuple[MemberErrors, ...]:
+    """Each family member's errors after convergence with one gain set, from the scenario's start."""
+    members = family_members(scenario)
+    start = family_poses(scenario, options)[:1]
+    rows = np.tile(np.asarray(gains, dtype=float), (len(members), 1))
+    result = simulate_family(
+        scenario, rows, np.tile(start, (len(members), 1)), options, keep_trajectories=True,
+        responses=[r for _, r in members],
+    )  # fmt: skip
+    found = []
+    for i, (name, _) in enumerate(members):
+        run = result.run(i)
+        after = run["time"] >= min(options.converged_after, float(run["time"][-1]))
+        error = np.hypot(run["x_e"][after], run["y_e"][after])
+        diverged = bool(result.diverged[i])
+        found.append(
+            MemberErrors(
+                name=name,
+                max_error=math.inf if diverged else float(np.max(error)),
+                rms_error=math.inf if diverged else float(np.sqrt(np.mean(error**2))),
+                max_heading_error=math.inf if diverged else float(np.max(np.abs(run["theta_e"][after]))),
+                peak_wheel=float(result.peak_wheel[i]),
+                peak_omega=float(result.peak_omega[i]),
+                diverged=diverged,
+            )
+        )
+    return tuple(found)
 
 
 @dataclass(frozen=True)
@@ -327,6 +452,8 @@ class GainReport:
         Mean of :func:`tracking_costs`: the cost without the limit terms; inf if a run diverged.
     diverged_without_limit : int
         Runs that diverge with the scenario's own tracker limit (0 = none) instead.
+    members : tuple of MemberErrors
+        Each vehicle response of the family from the scenario's start.
     """
 
     gains: tuple[float, float, float, float]
@@ -343,6 +470,7 @@ class GainReport:
     effort: float
     tracking_cost: float
     diverged_without_limit: int
+    members: tuple[MemberErrors, ...] = ()
 
     @property
     def within_limit(self) -> bool:
@@ -393,21 +521,23 @@ class TuningResult:
         tuned = self.scenario.replace(
             tracker={"k1": k1, "k2": k2, "k3": k3, "k4": k4, "wheel_speed_max": self.wheel_limit}
         )
-        return dataclasses.replace(tuned, name=f"{self.scenario.name}-tuned")
+        return dataclasses.replace(
+            tuned, name=f"{self.scenario.name}-tuned", predict=self.options.predict_for(self.scenario)
+        )
 
 
 def gain_report(scenario: Scenario, gains: Sequence[float], options: TuningOptions) -> GainReport:
     """Simulate the family with one gain set and summarise it."""
-    poses = family_poses(scenario, options)
+    poses, responses = _family_runs(scenario, options)
     rows = np.tile(np.asarray(gains, dtype=float), (poses.shape[0], 1))
-    result = simulate_family(scenario, rows, poses, options)
+    result = simulate_family(scenario, rows, poses, options, responses=responses)
     costs = run_costs(result, options)
     # the same family with the scenario's own tracker limit (0 = none) instead of the tuning's
     own = float(scenario.tracker["wheel_speed_max"])
-    unlimited = simulate_family(scenario, rows, poses, options, limit=own)
+    unlimited = simulate_family(scenario, rows, poses, options, limit=own, responses=responses)
     return GainReport(
         gains=tuple(float(g) for g in gains),  # type: ignore[arg-type]
-        cost=float(costs.mean()),
+        cost=family_cost(costs, result.diverged, options, scenario),
         run_costs=tuple(float(c) for c in costs),
         settling_x=float(result.settling_x[0]),
         settling_y=float(result.settling_y[0]),
@@ -420,6 +550,7 @@ def gain_report(scenario: Scenario, gains: Sequence[float], options: TuningOptio
         effort=float(np.mean(result.effort)),
         tracking_cost=float(np.mean(tracking_costs(result, options))),
         diverged_without_limit=int(np.count_nonzero(unlimited.diverged)),
+        members=member_errors(scenario, gains, options),
     )
 
 
