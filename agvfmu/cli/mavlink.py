@@ -102,7 +102,19 @@ def gateway(
     absolute: bool = typer.Option(False, "--absolute", help="Reference in local NED as given, not relative."),
     log_file: Path | None = typer.Option(None, "--log", help="CSV, one row per control tick."),
     fmu: Path | None = typer.Option(None, "--fmu", help="Compute the commands with this AGVTracker.fmu."),
-    gains: Path | None = typer.Option(None, "--gains", help="Scenario TOML whose [tracker] gains to use."),
+    gains: Path | None = typer.Option(
+        None,
+        "--gains",
+        help="Scenario TOML whose [tracker] gains to use [default: the field gains, not the scenario's].",
+    ),
+    vehicle: Path | None = typer.Option(
+        None, "--vehicle", help="Vehicle file (agvfmu identify): map commands to its response, predict."
+    ),
+    predict: bool | None = typer.Option(
+        None,
+        "--predict/--no-predict",
+        help="Feed the law the pose predicted over the vehicle's delays [default: on with --vehicle].",
+    ),
     signing_key: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file."),
     allow_unsigned: bool = typer.Option(
         False, "--allow-unsigned", help="With a key, still accept unsigned input."
@@ -145,20 +157,26 @@ def gateway(
     verbose: bool = typer.Option(False, "--verbose", help="Debug logging."),
 ) -> None:
     """Drive a MAVLink vehicle (ArduPilot Rover, GUIDED) along a trajectory with the backstepping law."""
+    from ..core.params import FIELD_GAINS
     from ..mavlink.control import FMULaw, InProcessLaw
     from ..mavlink.gateway import Gateway, GatewayConfig
     from ..mavlink.link import Link, load_signing_key
     from ..mavlink.plan import make_plan
+    from ..sim.vehiclefile import load_vehicle
 
     handler = _setup_logging(verbose)
     try:
-        plan = make_plan(trajectory, gains)
+        plan = make_plan(trajectory, gains, FIELD_GAINS)
+        response = load_vehicle(vehicle).response if vehicle is not None else None
+        if predict and response is None:
+            raise ValueError("--predict needs --vehicle FILE (the vehicle's measured response)")
         track_time = plan.scenario.stop_time if duration is None else duration
         config = GatewayConfig(
             rate=rate, pose_rate=pose_rate, duration=track_time,
             arm=arm, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
             connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
             yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
+            response=response, predict=response is not None if predict is None else predict,
             system_id=system_id, component_id=component_id,
         )  # fmt: skip
         key = load_signing_key(signing_key) if signing_key is not None else None

@@ -9,7 +9,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-__all__ = ["Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "DEFAULT_GAINS", "check_finite"]
+__all__ = [
+    "Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "DEFAULT_GAINS", "FIELD_GAINS",
+    "check_finite",
+]  # fmt: skip
 
 
 def check_finite(owner: str, name: str, value: float) -> float:
@@ -93,3 +96,7 @@ PAPER_CIRCLE_GAINS = Gains(k1=1.4, k2=1.4, k3=25.0, k4=5.0)
 
 DEFAULT_GAINS = PAPER_CIRCLE_GAINS
 """The gains every tool starts from when none are given: the paper's circle gains."""
+
+FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
+"""The gains the MAVLink gateway drives a vehicle with when none are given: chosen for a field
+family of vehicle responses, not for the paper's ideal robot (see models/tuning/)."""

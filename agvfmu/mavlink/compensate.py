@@ -56,6 +56,11 @@ class Compensator:
         self._alignment: ChannelAlignment | None = None
 
     @property
+    def active(self) -> bool:
+        """True when something is known of the vehicle (its commands are mapped)."""
+        return self.response is not None
+
+    @property
     def lead(self) -> float:
         """s past ``now`` that the predicted pose stands for (0 without prediction)."""
         return self._predictor.lead if self._predictor is not None else 0.0

@@ -14,11 +14,17 @@ from .frames import Pose
 
 __all__ = ["LOG_COLUMNS", "FlightLog"]
 
-LOG_COLUMNS = COLUMNS + ("dv_ref", "domega_ref", "v_sp", "yaw_rate_sp", "pose_age", "state", "wall_time")
+LOG_COLUMNS = COLUMNS + (
+    "dv_ref", "domega_ref", "v_sp", "yaw_rate_sp", "pose_age", "state", "wall_time",
+    "x_law", "y_law", "theta_law", "lead",
+)  # fmt: skip
 """The ``--log`` CSV: the core's columns (``time`` is the reference's time, s), the reference's
 rates (so the law can be re-evaluated from the file), the setpoint sent (forward speed m/s,
 MAVLink yaw_rate rad/s clockwise; nan when none was), the pose's age (s), the state and the
-monotonic clock (s)."""
+monotonic clock (s); then the pose the law was given (the predicted one with a vehicle file, else
+the measured ``x, y, theta`` again) and ``lead``, s from the measured pose's instant to the one the
+law's pose and reference stand for (0 without prediction). ``x_e, y_e, theta_e`` are the law's
+errors; the measured pose's own reference is the one logged at ``time - lead``."""
 
 _NAN = math.nan
 _NO_POSE = Pose(_NAN, _NAN, _NAN)
@@ -60,15 +66,19 @@ class FlightLog:
         sample: ReferenceSample | None = None,
         output: TrackerOutput | None = None,
         setpoint: Setpoint | None = None,
+        law_pose: Pose | None = None,
+        lead: float = 0.0,
     ) -> None:
         """One row: monotonic ``now`` (s), the state, the pose and its age (s), and what the tick did.
 
         ``reference_time``, ``sample`` and ``output`` are those of a tracking tick (nan
-        otherwise); ``setpoint`` what was sent (nan when nothing was).
+        otherwise); ``setpoint`` what was sent (nan when nothing was); ``law_pose`` the pose the
+        law was given (default: ``pose``) and ``lead`` how far ahead of the pose it stands (s).
         """
         if self._writer is None:
             return
         p = pose or _NO_POSE
+        q = law_pose or p
         ref = sample or _NO_SAMPLE
         out = output or _NO_OUTPUT
         v_sp, yaw_rate_sp = (setpoint.v, setpoint.yaw_rate) if setpoint is not None else (_NAN, _NAN)
@@ -79,4 +89,7 @@ class FlightLog:
             float(out.saturated), _NAN, _NAN,  # the vehicle's own v, omega are not in its pose
             ref.dv, ref.domega, v_sp, yaw_rate_sp, pose_age,
         )  # fmt: skip
-        self._writer.writerow([repr(float(v)) for v in numbers] + [state, repr(now)])
+        law = (q.x, q.y, q.theta, lead if sample is not None else _NAN)
+        self._writer.writerow(
+            [repr(float(v)) for v in numbers] + [state, repr(now)] + [repr(float(v)) for v in law]
+        )

@@ -37,10 +37,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..core import ReferenceSample, TrackerOutput
-from ..core.trajectory import Reference
+from ..core import ReferenceSample, Response, TrackerOutput
+from ..core.trajectory import Reference, tightest_turn
 from .ardupilot import Setpoint, mode_name
 from .clock import ControlClock, ReferenceClock, Tick
+from .compensate import Compensator
 from .control import Law, Limits, body_setpoint
 from .flightlog import LOG_COLUMNS, FlightLog
 from .frames import Pose, yaw_rate_from_omega
@@ -99,6 +100,12 @@ class GatewayConfig:
     on_exit : OnExit
         What to leave the vehicle in at the end (default: HOLD if the gateway switched it to
         GUIDED or armed it).
+    response : Response or None
+        The vehicle's measured response (a vehicle file from ``agvfmu identify``): the law's
+        command is mapped to what the vehicle delivers (:mod:`.compensate`), and a trajectory
+        tighter than its turning radius is refused. None: nothing is known of it.
+    predict : bool
+        Feed the law the pose predicted to the instant the setpoint acts (needs ``response``).
     system_id, component_id : int
         The gateway's own MAVLink ids (default: system 1, onboard computer).
     """
@@ -117,6 +124,8 @@ class GatewayConfig:
     max_error: float = FaultLimits.max_error
     pinned_time: float = FaultLimits.pinned_time
     on_exit: OnExit = OnExit.HOLD
+    response: Response | None = None
+    predict: bool = False
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -135,6 +144,8 @@ class GatewayConfig:
         if not (1 <= self.system_id <= 255 and 0 <= self.component_id <= 255):
             raise ValueError("system_id must be in 1..255 and component_id in 0..255")
 
+        if self.predict and self.response is None:
+            raise ValueError("prediction needs the vehicle's response (a vehicle file)")
         if not isinstance(self.on_exit, OnExit):
             raise ValueError(f"on_exit must be one of {[e.value for e in OnExit]}, got {self.on_exit!r}")
 
@@ -240,6 +251,15 @@ class Gateway:
         self._reference: Reference | None = None
         self._state = "connecting"
         self._log = FlightLog(log_path)
+        self.compensator = Compensator(c.response, c.predict)
+        self._sample_time = 0.0  # the reference time of the latest sample the law was given, s
+        radius = c.response.turn_radius_min if c.response is not None else 0.0
+        tightest = tightest_turn(plan.reference())
+        if radius > 0.0 and tightest < radius:
+            raise GatewayError(
+                f"the trajectory turns on a radius of {tightest:.3g} m, tighter than the vehicle's "
+                f"minimum turning radius of {radius:.3g} m (its vehicle file): refused before engaging"
+            )
 
     # -- public -------------------------------------------------------------------------
 
@@ -385,17 +405,21 @@ class Gateway:
         sample: ReferenceSample | None = None
         output: TrackerOutput | None = None
         setpoint: Setpoint | None = None
+        pose: Pose | None = None
+        lead = 0.0
         if decision.action is Action.TRACK:
             assert latest is not None  # no cause: there is a fresh enough pose
             if self._reference is None:
                 self._engage(latest.pose, latest.arrival, now)
             elif not self.reference_clock.tracking:
                 log.info("resuming at reference time %.3f s", self.reference_clock.time)
-            # what the law sees: the pose, and the instant whose reference it is compared with
-            pose, pose_time = latest.pose, latest.arrival
-            sample = self._reference_sample(pose_time)
+            # what the law sees: the pose (predicted to when the setpoint acts, with a vehicle
+            # file) and the reference at the same instant, ``lead`` s after the measured pose's
+            law_input = self.compensator.law_input(latest.pose, latest.arrival, now)
+            pose, lead = law_input.pose, law_input.lead
+            sample = self._reference_sample(latest.arrival, lead)
             output = self.law(sample, pose)
-            setpoint, fault = self._command(now, output, limits)
+            setpoint, fault = self._command(now, output, limits, sample.v)
             if fault is not None:
                 self._fail(fault)
                 decision = Decision(Action.STOP, fault)
@@ -413,12 +437,13 @@ class Gateway:
             self._faults.paused()
             setpoint = ZERO
             self._send_setpoint(ZERO)
+            self.compensator.stopped(now)
             self.status.v = self.status.omega = 0.0
         self._set_state(decision.state)
         self.status.pose_rate = self.poses.rate(now)
         self._log.write(
             now, self._state, latest.pose if latest else None, self.poses.age(now),
-            self.reference_clock.time, sample, output, setpoint,
+            self._sample_time, sample, output, setpoint, pose, lead,
         )  # fmt: skip
 
     def _pose_fault(self, latest: StampedPose | None, limits: Limits) -> str | None:
@@ -432,9 +457,13 @@ class Gateway:
         return fault
 
     def _command(
-        self, now: float, output: TrackerOutput, limits: Limits
+        self, now: float, output: TrackerOutput, limits: Limits, v_ref: float
     ) -> tuple[Setpoint | None, str | None]:
-        """The setpoint of the law's output within the limits, or the fault that forbids it."""
+        """The setpoint of the law's output within the limits, or the fault that forbids it.
+
+        With a vehicle file the command is then mapped to what the vehicle delivers, and
+        bounded by the limits again (the mapping may ask more than the law did).
+        """
         fault = self._faults.output(output)
         if fault is not None:
             return None, fault
@@ -442,11 +471,17 @@ class Gateway:
         fault = self._faults.tracking(now, output, limited or bool(output.saturated))
         if fault is not None:
             return None, fault
+        if self.compensator.active:
+            v, omega = self.compensator.command(v, omega, now, v_ref, limits.yaw_rate_max)
+            if limits.speed_max > 0.0:
+                v = min(max(v, -limits.speed_max), limits.speed_max)
         return Setpoint(v, yaw_rate_from_omega(omega)), None
 
-    def _reference_sample(self, pose_time: float) -> ReferenceSample:
+    def _reference_sample(self, pose_time: float, lead: float = 0.0) -> ReferenceSample:
+        """The reference ``lead`` s after the one of a pose that arrived at ``pose_time`` (monotonic s)."""
         assert self._reference is not None
-        return self._reference.sample(self.reference_clock.track(pose_time))
+        self._sample_time = self.reference_clock.track(pose_time) + lead
+        return self._reference.sample(self._sample_time)
 
     def _engage(self, pose: Pose, pose_time: float, now: float) -> None:
         reference = self.plan.reference()
@@ -455,6 +490,7 @@ class Gateway:
         self._reference = reference
         self._result.engaged = True
         self.clock.align(pose_time, now)  # poses land mid-slot
+        self.compensator.start(now)
         log.info(
             "engaged at x=%.3f m, y=%.3f m, theta=%.3f rad (%s)",
             pose.x, pose.y, pose.theta, "absolute" if self.config.absolute else "relative",

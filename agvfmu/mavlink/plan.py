@@ -118,8 +118,14 @@ def gains_from_file(path: str | Path) -> dict[str, float]:
     return {k: float(scenario.tracker[k]) for k in keys}
 
 
-def make_plan(spec: str, gains_file: str | Path | None = None) -> TrackingPlan:
+def make_plan(
+    spec: str, gains_file: str | Path | None = None, default_gains: Gains | None = None
+) -> TrackingPlan:
     """The plan for a trajectory spec, with the gains of ``gains_file`` when given.
+
+    Without a gains file the gains are ``default_gains`` when given (the gateway passes
+    :data:`~agvfmu.core.params.FIELD_GAINS`: a vehicle never runs the scenario's paper gains
+    unless they are asked for with ``--gains``), else the scenario's.
 
     Raises
     ------
@@ -135,6 +141,8 @@ def make_plan(spec: str, gains_file: str | Path | None = None) -> TrackingPlan:
             scenario = load_scenario(spec)
         if gains_file is not None:
             scenario = scenario.replace(tracker=gains_from_file(gains_file))
+        elif default_gains is not None:
+            scenario = scenario.replace(tracker=dataclasses.asdict(default_gains))
     except ValueError as error:
         raise ScenarioError(str(error)) from None
     start = Pose(*(float(scenario.plant[k]) for k in ("x0", "y0", "theta0")))
