@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
 from contextlib import contextmanager
 from pathlib import Path
@@ -44,10 +45,19 @@ def bench(
     ),
     skip: str | None = typer.Option(None, "--skip", help="Skip these groups, comma-separated."),
     note: str = typer.Option("", "--note", help="Free text kept in the JSON (e.g. what else ran)."),
+    identify: bool = typer.Option(
+        False,
+        "--identify",
+        help="Instead: agvfmu identify's accuracy against simulated rovers of known response, and "
+        "how long it drives (about a minute of real-time runs, all settings at once).",
+    ),
 ) -> None:
     """Measure the law, co-simulation, batch simulator, native tracker and gateway; print the figures."""
     from ..tools.bench import FIGURES, TARGETS, run_benchmarks, select_groups
 
+    if identify:
+        _bench_identify()
+        return
     try:
         if json_path is not None:
             output_file(json_path, "--json")
@@ -83,6 +93,27 @@ def bench(
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=2, allow_nan=False) + "\n", encoding="utf-8")
         console.print(f"wrote {json_path}")
+
+
+def _bench_identify() -> None:
+    from ..tools.bench import machine
+    from ..tools.bench.identify import accuracy_rows, accuracy_table, run_settings
+
+    console.print("measuring: agvfmu identify on each simrover setting (real time, all at once)")
+    try:
+        outcomes = run_settings()
+    except (AgvfmuError, OSError, RuntimeError) as error:
+        raise fail(str(error)) from None
+    console.print(accuracy_table(accuracy_rows(outcomes)))
+    for outcome in outcomes:
+        if outcome.returncode != 0:
+            said = outcome.stderr.strip()
+            console.print(f"{outcome.setting.name}: identify exited {outcome.returncode}: {said}")
+    m = machine()
+    console.print(
+        f"machine: {m['platform']}, {m['cpu_model'] or m['processor']}, {m['cpu_count']} CPUs; "
+        f"load average {os.getloadavg()[0]:.2f} after"
+    )
 
 
 class DaskUnreachable(AgvfmuError):

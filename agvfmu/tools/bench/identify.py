@@ -31,6 +31,7 @@ __all__ = [
     "IdentifyOutcome",
     "SETTINGS",
     "COMPARED",
+    "NOISE",
     "run_settings",
     "accuracy_rows",
     "accuracy_table",
@@ -80,6 +81,9 @@ COMPARED = (
     "yaw_full_speed", "pose_delay",
 )  # fmt: skip
 """The response's fields compared with the truth."""
+
+NOISE = ("noise_position_std", "noise_heading_std", "noise_speed_std", "noise_yaw_rate_std")
+"""The noise figures compared with the truth (the plant section's and the fit's)."""
 
 
 @dataclass(frozen=True)
@@ -211,11 +215,9 @@ def accuracy_rows(outcomes: Sequence[IdentifyOutcome]) -> list[dict[str, Any]]:
             row[name] = (truth, None if found is None else getattr(found.response, name))
         row["excitation_s"] = None if found is None else found.fit.get("excitation_s")
         row["wall_s"] = outcome.wall_s
-        row["noise"] = (
-            None
-            if found is None
-            else (found.plant.get("noise_position_std"), found.fit.get("noise_speed_std"))
-        )
+        for name in NOISE:  # the position and heading noise are the plant's, the others the fit's
+            section = {} if found is None else found.plant if name in found.plant else found.fit
+            row[name] = (getattr(outcome.setting, name), section.get(name))
         rows.append(row)
     return rows
 
@@ -226,27 +228,27 @@ def _shown(name: str, pair: tuple[float, float | None]) -> str:
         return "-"
     if name.endswith(("dead_time", "delay")):
         return f"{found * 1e3:.1f} ms ({(found - truth) * 1e3:+.1f})"
+    if name in NOISE and truth == 0.0:
+        return f"{found:.2g} (truth 0)"
     if truth == 0.0:
         return f"{found:.3g} (truth 0)"
     return f"{found:.3g} ({100.0 * (found - truth) / truth:+.1f} %)"
 
 
 def accuracy_table(rows: Sequence[dict[str, Any]]) -> Any:
-    """A rich Table of :func:`accuracy_rows`: identified value (error against the truth) per field."""
+    """A rich Table of :func:`accuracy_rows`: one column per setting, identified value (error) per field."""
     from rich.table import Table
 
-    table = Table(title="agvfmu identify against simrover truths: identified (error)")
-    table.add_column("setting")
-    for name in COMPARED:
-        table.add_column(name)
-    table.add_column("drive s")
-    table.add_column("wall s")
+    table = Table(title="agvfmu identify against simrover truths: identified value (error against the truth)")
+    table.add_column("field")
     for row in rows:
-        drive = row["excitation_s"]
-        table.add_row(
-            row["setting"], *(_shown(n, row[n]) for n in COMPARED),
-            "-" if drive is None else f"{drive:.1f}", f"{row['wall_s']:.1f}",
-        )  # fmt: skip
+        table.add_column(row["setting"])
+    for name in COMPARED + NOISE:
+        table.add_row(name, *(_shown(name, row[name]) for row in rows))
+    table.add_row(
+        "drive, s", *("-" if r["excitation_s"] is None else f"{r['excitation_s']:.1f}" for r in rows)
+    )
+    table.add_row("wall (drive + fit), s", *(f"{r['wall_s']:.1f}" for r in rows))
     return table
 
 
