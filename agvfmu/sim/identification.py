@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares  # type: ignore[import-untyped]
 
 from ..core import Response, RoverModel, Vehicle, wrap_angle
 from ..core.response import compose_pose, relative_pose
@@ -213,7 +213,10 @@ class Identification:
     response : Response
         The fitted response (pose delay and rate included).
     standard_errors : dict of str to float
-        One standard error per fitted parameter, in its unit.
+        One standard error per fitted parameter, in its unit: statistical only. When a setpoint
+        acts within the vehicle's own control loop is not in it (a setpoint waits up to one
+        loop period, 10 ms on the simulated rover, 20 ms on Rover's 50 Hz loop): that shifts
+        the dead times by up to a period, the same for the whole run.
     speed_rms, yaw_rate_rms : float
         Rms of the speed (m/s) and yaw-rate (rad/s) residuals at the optimum.
     noise_position_std, noise_heading_std, noise_speed_std, noise_yaw_rate_std : float
@@ -394,7 +397,7 @@ def _fit_speed(
     base: Response, trace: Callable[[Response], ModelTrace], measured: np.ndarray, top_speed: float
 ) -> _ChannelFit:
     def residual(response: Response) -> np.ndarray:
-        return trace(response).v - measured
+        return np.asarray(trace(response).v - measured, dtype=float)
 
     coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
     starts = [
@@ -417,7 +420,7 @@ def _fit_yaw(
     notes: list[str],
 ) -> _ChannelFit:
     def residual(response: Response) -> np.ndarray:
-        return trace(response).omega - measured
+        return np.asarray(trace(response).omega - measured, dtype=float)
 
     coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
     lower = {
@@ -560,4 +563,4 @@ def _excursion(poses: Sequence[PoseSample]) -> float:
     if not poses:
         return 0.0
     origin = (poses[0].x, poses[0].y, poses[0].theta)
-    return max(max(abs(d) for d in relative_pose(origin, (p.x, p.y, p.theta))[:2]) for p in poses)
+    return float(max(max(abs(d) for d in relative_pose(origin, (p.x, p.y, p.theta))[:2]) for p in poses))
