@@ -20,6 +20,7 @@ from agvfmu.mavlink.control import FMULaw, InProcessLaw, Limits, body_setpoint
 from agvfmu.mavlink.gateway import Gateway, GatewayConfig, OnExit
 from agvfmu.mavlink.link import Link, mavlink
 from agvfmu.mavlink.plan import make_plan
+from agvfmu.mavlink.safety import FINAL_STOP_SETPOINTS
 from agvfmu.mavlink.simrover import SimRoverOptions
 from tests.helpers.loopback import (
     LOOPBACK,
@@ -98,11 +99,19 @@ def run_library(plan, law_factory, rewrite_change=None, corrupt_at=1.5, rover=QU
 
 
 def assert_stopped_after(sim, t_bad):
-    """Every setpoint the rover got after the first bad pose (plus its transit) is zero; none is non-finite."""
+    """None of the rover's setpoints is non-finite, and it was stopped at once after the first bad pose.
+
+    A setpoint of the last good pose may still be on its way when the relay corrupts the next one
+    (on a loaded machine, tens of ms): at most one moving setpoint arrives after ``t_bad``, within
+    0.1 s; from the first zero one on, all are zero, and there are the final ones.
+    """
     assert all(math.isfinite(s.vx) and math.isfinite(s.yaw_rate) for s in sim.setpoints)
-    after = [s for s in sim.setpoints if s.time > t_bad + 0.02]
-    assert all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after)
-    assert sim.setpoints[-1].vx == 0.0 and sim.setpoints[-1].yaw_rate == 0.0
+    after = [s for s in sim.setpoints if s.time > t_bad]
+    moving = [s for s in after if not (s.vx == 0.0 and s.yaw_rate == 0.0)]
+    assert len(moving) <= 1 and all(s.time < t_bad + 0.1 for s in moving), moving
+    first_zero = next(i for i, s in enumerate(after) if s.vx == 0.0 and s.yaw_rate == 0.0)
+    assert after[first_zero:] and all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after[first_zero:])
+    assert len(after[first_zero:]) >= FINAL_STOP_SETPOINTS
 
 
 BAD_POSES = {

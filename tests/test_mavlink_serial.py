@@ -11,7 +11,7 @@ import pytest
 from agvfmu.core import Response
 from agvfmu.mavlink.ardupilot import HOLD
 from agvfmu.mavlink.simrover import SimRoverOptions
-from tests.helpers.loopback import gateway_process, pty_pair, rover_thread, summary_of
+from tests.helpers.loopback import gateway_process, line_speed, pty_pair, rover_thread, summary_of
 
 ROVER = SimRoverOptions(ready_delay=0.3, response=Response(speed_dead_time=0.1, yaw_dead_time=0.05))
 GAINS = 'name = "field"\n[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n'
@@ -29,12 +29,16 @@ def test_gateway_and_rover_over_joined_pseudo_terminals(tmp_path, form):
             with gateway_process(args) as gateway:
                 out, err = gateway.communicate(timeout=40)
             time.sleep(0.5)
+            # a pseudo-terminal carries any speed, but keeps the one set on it: the gateway's
+            # port was opened at the baud rate asked for (not pyserial's or the link's default)
+            speeds = line_speed(gateway_end), line_speed(rover_end)
     assert gateway.returncode == 0, out + err
     summary = summary_of(out)
     assert summary["reason"] == "tracked 3 s" and summary["engaged"]
     assert summary["pose_rate"] == 25.0 and summary["bad_data"] == 0
     assert sum(s.acted_on and s.vx != 0.0 for s in sim.setpoints) > 50  # it drove, over the wire
     assert sim.setpoints[-1].vx == 0.0 and sim.mode == HOLD
+    assert speeds == ((57600, 57600), (57600, 57600))
 
 
 @pytest.mark.parametrize(

@@ -132,3 +132,64 @@ def test_timeouts():
     with pytest.raises(GatewayError, match=r"within 30 s \(it said: PreArm: EKF3 waiting\)"):
         vehicle.poll(31.01)
     identified(arm=True, arm_timeout=30.0).poll(31.01, prepare=False)  # engaged: no arm timeout
+
+
+def text(words, severity=mavlink.MAV_SEVERITY_CRITICAL, chunk_id=0, seq=0):
+    return through_the_wire(mavlink.MAVLink_statustext_message(severity, words.encode(), chunk_id, seq))
+
+
+def refused_arm(vehicle, at):
+    assert kinds(vehicle.poll(at - 1.0))[-1][0] == mavlink.MAV_CMD_DO_SET_MODE  # GUIDED first
+    vehicle.handle(heartbeat(GUIDED), at - 0.9)
+    assert kinds(vehicle.poll(at))[-1] == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)  # then arming
+    ack = mavlink.MAVLink_command_ack_message(
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_RESULT_FAILED, 0, 0, 1, 191
+    )
+    vehicle.handle(through_the_wire(ack), at)
+
+
+def test_a_refused_arm_is_reported_with_the_reason_that_follows_its_ack(caplog):
+    # ArduPilot acknowledges the refusal first and says why just after; what it said before
+    # (here the EKF's start-up line, as on the real vehicle) is not the reason
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    vehicle = identified(arm=True)
+    vehicle.handle(text("EKF3 IMU1 initialised", mavlink.MAV_SEVERITY_INFO), 1.5)
+    refused_arm(vehicle, 3.0)
+    assert vehicle.refusal == ""  # waiting for the reason
+    vehicle.handle(text("Arm: Throttle too high"), 3.05)
+    assert vehicle.refusal == "vehicle refused arming (result 4): Arm: Throttle too high"
+    reported = [r.getMessage() for r in caplog.records if r.getMessage().startswith("vehicle refused")]
+    assert reported == [vehicle.refusal]
+
+
+def test_a_refusal_reason_just_before_the_ack_counts_and_none_is_said_when_none_came():
+    vehicle = identified(arm=True)
+    vehicle.handle(text("PreArm: Hardware safety switch"), 2.8)
+    refused_arm(vehicle, 3.0)
+    vehicle.poll(3.9)
+    assert vehicle.refusal == ""  # the reason may still come
+    vehicle.poll(4.0)
+    assert vehicle.refusal == "vehicle refused arming (result 4): PreArm: Hardware safety switch"
+    # a reason given long before this refusal is not its reason
+    vehicle = identified(arm=True)
+    vehicle.handle(text("PreArm: Hardware safety switch"), 1.0)
+    refused_arm(vehicle, 3.0)
+    vehicle.poll(4.0)
+    assert vehicle.refusal == "vehicle refused arming (result 4), no reason given"
+
+
+def test_a_chunked_text_of_exactly_two_chunks_is_shown_once_no_chunk_follows(caplog):
+    # 100 characters: two full chunks and no short last one to end the text
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    vehicle = identified()
+    words = "PreArm: " + "y" * 92
+    vehicle.handle(text(words[:50], chunk_id=9, seq=0), 1.0)
+    vehicle.handle(text(words[50:], chunk_id=9, seq=1), 1.1)
+    vehicle.poll(1.5)
+    assert vehicle.last_text == ""  # a third chunk may still come
+    vehicle.poll(1.6)
+    assert vehicle.last_text == words
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("vehicle says")]
+    assert said == [f"vehicle says: {words}"]
+    vehicle.poll(3.0)
+    assert len([r for r in caplog.records if r.getMessage().startswith("vehicle says")]) == 1

@@ -14,6 +14,7 @@ import select
 import socket
 import subprocess
 import sys
+import termios
 import threading
 import time
 import tty
@@ -27,7 +28,7 @@ from agvfmu.mavlink.simrover import SimRover, SimRoverOptions
 
 __all__ = [
     "LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of", "wait_for", "through_the_wire",
-    "Relay", "relay_thread", "packet", "pty_pair",
+    "Relay", "relay_thread", "packet", "pty_pair", "line_speed",
 ]  # fmt: skip
 
 LOOPBACK = "127.0.0.1"
@@ -209,6 +210,7 @@ def pty_pair() -> Iterator[tuple[str, str]]:
         tty.setraw(fd)
     names = (os.ttyname(slave_a), os.ttyname(slave_b))
     # the slaves stay open here so that a master never reads EIO while a side reopens
+    _pty_slaves.update({names[0]: slave_a, names[1]: slave_b})
     stop = threading.Event()
 
     def copy() -> None:
@@ -230,5 +232,26 @@ def pty_pair() -> Iterator[tuple[str, str]]:
     finally:
         stop.set()
         thread.join(timeout=2.0)
+        for name in names:
+            _pty_slaves.pop(name, None)
         for fd in (master_a, master_b, slave_a, slave_b):
             os.close(fd)
+
+
+_pty_slaves: dict[str, int] = {}  # device -> the open slave of a :func:`pty_pair`
+
+
+def line_speed(device: str) -> tuple[int, int]:
+    """(input, output) speed, baud, a program set on a device of an open :func:`pty_pair`.
+
+    A pseudo-terminal carries bytes at any speed, but it keeps the speed its opener set (as
+    termios constants; read here from the pair's own open slave): that is how a test sees
+    which baud rate a serial link asked for.
+    """
+    attributes = termios.tcgetattr(_pty_slaves[device])
+    speeds = {
+        getattr(termios, name): int(name[1:])
+        for name in dir(termios)
+        if name[1:].isdigit() and name[0] == "B"
+    }
+    return speeds[attributes[4]], speeds[attributes[5]]
