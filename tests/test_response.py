@@ -123,7 +123,7 @@ def test_command_for_inverts_the_delivery_in_steady_state() -> None:
         assert model.velocity == pytest.approx((v, omega))
     # bounded: never more than the yaw-rate limit, never amplified without end at rest
     assert command_for(car, 0.0, 0.5, 0.0, 0.5, yaw_rate_max=1.0)[1] == 1.0
-    assert command_for(car, 0.0, 0.1, 0.0, 0.5)[1] == pytest.approx(0.1 / (0.8 * 0.25))
+    assert command_for(car, 0.0, 0.1, 0.0, 0.5)[1] == pytest.approx(0.1 / (0.8 * 0.1))
 
 
 def test_command_for_keeps_the_speed_a_tight_turn_needs() -> None:

@@ -158,6 +158,7 @@ def gateway(
 ) -> None:
     """Drive a MAVLink vehicle (ArduPilot Rover, GUIDED) along a trajectory with the backstepping law."""
     from ..core.params import FIELD_GAINS
+    from ..mavlink.compensate import check_turns
     from ..mavlink.control import FMULaw, InProcessLaw
     from ..mavlink.gateway import Gateway, GatewayConfig
     from ..mavlink.link import Link, load_signing_key
@@ -170,6 +171,7 @@ def gateway(
         response = load_vehicle(vehicle).response if vehicle is not None else None
         if predict and response is None:
             raise ValueError("--predict needs --vehicle FILE (the vehicle's measured response)")
+        check_turns(plan.reference(), response)
         track_time = plan.scenario.stop_time if duration is None else duration
         config = GatewayConfig(
             rate=rate, pose_rate=pose_rate, duration=track_time,

@@ -129,7 +129,7 @@ class Response:
         return self.pose_delay + min(self.speed_dead_time, self.yaw_dead_time)
 
     def lead_model(self) -> tuple[float, Response]:
-        """The predictor's lead (the shorter dead time, s) and the response with it taken out of both channels."""
+        """The predictor's lead (the shorter dead time, s) and the response with it out of both channels."""
         lead = min(self.speed_dead_time, self.yaw_dead_time)
         return lead, replace(
             self, speed_dead_time=self.speed_dead_time - lead, yaw_dead_time=self.yaw_dead_time - lead
@@ -187,7 +187,7 @@ def command_for(
     speed_now: float,
     v_ref: float,
     yaw_rate_max: float = 0.0,
-    delivery_floor: float = 0.25,
+    delivery_floor: float = 0.1,
 ) -> tuple[float, float]:
     """The setpoint (v, omega) to ask so that the vehicle delivers the law's (v, omega): the inverse response.
 

@@ -21,9 +21,11 @@ from dataclasses import dataclass
 
 from ..core import DelayPredictor, Response
 from ..core.response import ChannelAlignment, command_for
+from ..core.trajectory import Reference, tightest_turn
 from .frames import Pose
+from .vehicle import GatewayError
 
-__all__ = ["Compensator", "LawInput"]
+__all__ = ["Compensator", "LawInput", "check_turns"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +34,23 @@ class LawInput:
 
     pose: Pose
     lead: float
+
+
+def check_turns(reference: Reference, response: Response | None) -> None:
+    """Refuse a reference that turns tighter than the vehicle's minimum turning radius.
+
+    Raises
+    ------
+    GatewayError
+        Naming both radii; nothing has been sent to the vehicle.
+    """
+    radius = response.turn_radius_min if response is not None else 0.0
+    tightest = tightest_turn(reference)
+    if radius > 0.0 and tightest < radius:
+        raise GatewayError(
+            f"the trajectory turns on a radius of {tightest:.3g} m, tighter than the vehicle's minimum "
+            f"turning radius of {radius:.3g} m (its vehicle file): refused before engaging"
+        )
 
 
 class Compensator:

@@ -38,10 +38,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..core import ReferenceSample, Response, TrackerOutput
-from ..core.trajectory import Reference, tightest_turn
+from ..core.trajectory import Reference
 from .ardupilot import Setpoint, mode_name
 from .clock import ControlClock, ReferenceClock, Tick
-from .compensate import Compensator
+from .compensate import Compensator, check_turns
 from .control import Law, Limits, body_setpoint
 from .flightlog import LOG_COLUMNS, FlightLog
 from .frames import Pose, yaw_rate_from_omega
@@ -253,13 +253,7 @@ class Gateway:
         self._log = FlightLog(log_path)
         self.compensator = Compensator(c.response, c.predict)
         self._sample_time = 0.0  # the reference time of the latest sample the law was given, s
-        radius = c.response.turn_radius_min if c.response is not None else 0.0
-        tightest = tightest_turn(plan.reference())
-        if radius > 0.0 and tightest < radius:
-            raise GatewayError(
-                f"the trajectory turns on a radius of {tightest:.3g} m, tighter than the vehicle's "
-                f"minimum turning radius of {radius:.3g} m (its vehicle file): refused before engaging"
-            )
+        check_turns(plan.reference(), c.response)
 
     # -- public -------------------------------------------------------------------------
 

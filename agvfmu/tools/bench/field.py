@@ -14,6 +14,7 @@ gateway's flight log (``--log``), so a prediction cannot flatter itself.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import math
 import os
@@ -22,14 +23,23 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["FieldCase", "FieldOutcome", "run_case", "run_cases", "true_errors", "FAMILY", "main"]
+__all__ = [
+    "FieldCase",
+    "FieldOutcome",
+    "start_rover",
+    "run_case",
+    "run_cases",
+    "true_errors",
+    "FAMILY",
+    "main",
+]
 
 _BOUND = re.compile(r"bound to 127\.0\.0\.1:(\d+)")
 
@@ -116,16 +126,15 @@ def _command(*args: str) -> list[str]:
     return [sys.executable, "-m", "agvfmu", *args]
 
 
-def run_case(case: FieldCase, workdir: Path, timeout_margin: float = 40.0) -> FieldOutcome:
-    """Run one case: start the rover, wait for its port, run the gateway to its end, read the log."""
-    log_path = workdir / f"{case.name}-{case.gains}-{abs(hash(case)) % 10**8}.csv".replace(" ", "_")
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+@contextlib.contextmanager
+def start_rover(options: Sequence[str]) -> Iterator[int]:
+    """``agvfmu simrover`` with these options on a free loopback TCP port: yields the port, stops it after."""
     rover = subprocess.Popen(
-        _command("simrover", "--connect", "tcpin:127.0.0.1:0", "--ready-delay", "0.5", *case.rover),
+        _command("simrover", "--connect", "tcpin:127.0.0.1:0", "--ready-delay", "0.5", *options),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=env,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         assert rover.stdout is not None
@@ -134,32 +143,42 @@ def run_case(case: FieldCase, workdir: Path, timeout_margin: float = 40.0) -> Fi
         if bound is None:
             rover.kill()
             _, err = rover.communicate(timeout=10)
-            return FieldOutcome(case, -1, f"simrover did not start: {line.strip()} {err.strip()}")
-        gateway = subprocess.run(
-            _command(
-                "gateway",
-                "--connect",
-                f"tcp:127.0.0.1:{bound.group(1)}",
-                "--trajectory",
-                case.trajectory,
-                "--duration",
-                f"{case.duration:g}",
-                "--arm",
-                "--log",
-                str(log_path),
-                *case.gateway,
-            ),  # fmt: skip
-            capture_output=True,
-            text=True,
-            timeout=case.duration + timeout_margin,
-            env=env,
-        )
+            raise RuntimeError(f"simrover did not start: {line.strip()} {err.strip()}")
+        yield int(bound.group(1))
     finally:
         rover.terminate()
         try:
             rover.communicate(timeout=10)
         except subprocess.TimeoutExpired:
             rover.kill()
+
+
+def run_case(case: FieldCase, workdir: Path, timeout_margin: float = 40.0) -> FieldOutcome:
+    """Run one case: start the rover, wait for its port, run the gateway to its end, read the log."""
+    log_path = workdir / f"{case.name}-{case.gains}-{abs(hash(case)) % 10**8}.csv".replace(" ", "_")
+    try:
+        with start_rover(case.rover) as port:
+            gateway = subprocess.run(
+                _command(
+                    "gateway",
+                    "--connect",
+                    f"tcp:127.0.0.1:{port}",
+                    "--trajectory",
+                    case.trajectory,
+                    "--duration",
+                    f"{case.duration:g}",
+                    "--arm",
+                    "--log",
+                    str(log_path),
+                    *case.gateway,
+                ),  # fmt: skip
+                capture_output=True,
+                text=True,
+                timeout=case.duration + timeout_margin,
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+    except RuntimeError as error:
+        return FieldOutcome(case, -1, str(error))
     reason = ""
     for text in (gateway.stdout + gateway.stderr).splitlines():
         if "gateway finished:" in text or text.startswith("error:"):
