@@ -223,7 +223,8 @@ class SimRover:
         self.statustexts: list[str] = []
         self._text_id = 0
         self.pose_sent: list[float] = []  # monotonic times of the pose messages sent
-        self._target = (0.0, 0.0)  # v m/s, omega rad/s (CCW)
+        self._target = (0.0, 0.0)  # v m/s, omega rad/s (CCW): the latest setpoint's
+        self._acting = (0.0, 0.0)  # what this physics tick acts on: the target when it began
         self._last_setpoint: float | None = None
         self._timed_out = False
         self._streams = {msg_id: _Stream(1.0) for msg_id in _STREAMED}
@@ -303,10 +304,12 @@ class SimRover:
         if self.mode == GUIDED and self.armed and self._last_setpoint is not None:
             if not self._timed_out and t - self._last_setpoint > o.setpoint_timeout:
                 self._timed_out = True
-                self._target = (0.0, 0.0)
+                self._target = self._acting = (0.0, 0.0)
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
-        v, omega = self._target if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
+        # a setpoint that arrived during this tick acts from the next one, as in Rover's loop
+        v, omega = self._acting if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
         self.model.step(t - self._boot, h, v, omega)
+        self._acting = self._target
         x, y, theta = self.model.pose
         speed, yaw_rate = self.model.velocity
         self.motion.append(MotionRecord(t + h, x, y, theta, speed, yaw_rate, self.mode, self.armed))
