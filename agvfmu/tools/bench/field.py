@@ -25,10 +25,15 @@ import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+
+from ...core import Response
+from ...mavlink.simrover import ACKERMANN, SKID_STEER
+from ...paths import models_dir
+from ...sim.vehiclefile import VehicleFile, write_vehicle
 
 __all__ = [
     "FieldCase",
@@ -38,6 +43,9 @@ __all__ = [
     "run_cases",
     "true_errors",
     "FAMILY",
+    "vehicle_file",
+    "rover_options",
+    "tune_for",
     "main",
 ]
 
@@ -210,21 +218,57 @@ def run_cases(cases: Sequence[FieldCase], workdir: Path | None = None, jobs: int
             return list(pool.map(lambda case: run_case(case, folder), cases))
 
 
-FAMILY: dict[str, tuple[str, ...]] = {
-    "skid (DESIGN §8)": (),
-    "ideal": ("--speed-dead-time", "0", "--yaw-dead-time", "0", "--speed-lag", "0", "--yaw-lag", "0",
-              "--accel", "0"),
-    "slow 0.35 s, lag 0.3 s": ("--speed-dead-time", "0.35", "--yaw-dead-time", "0.35", "--speed-lag", "0.3",
-                               "--yaw-lag", "0.3"),
-    "0.35 s, 0.5 m/s^2": ("--speed-dead-time", "0.35", "--yaw-dead-time", "0.2", "--accel", "0.5"),
-    "lag 0.3 s, 2 m/s^2": ("--speed-dead-time", "0.1", "--yaw-dead-time", "0.05", "--speed-lag", "0.3",
-                           "--yaw-lag", "0.2", "--accel", "2"),
-    "yaw slower than speed": ("--speed-dead-time", "0.1", "--yaw-dead-time", "0.3", "--yaw-lag", "0.1"),
-    "0.9 speed, 0.8 yaw": ("--speed-gain", "0.9", "--yaw-gain", "0.8"),
-    "ackermann": ("--frame", "ackermann"),
-}  # fmt: skip
-"""The field family: `agvfmu simrover` options of vehicle responses within dead times 0-0.35 s, lags
-0-0.3 s and 0.5-2 m/s^2, with the car-like frame among them."""
+_R = Response
+FAMILY: dict[str, Response] = {
+    "skid (DESIGN §8)": SKID_STEER,
+    "ideal": _R(),
+    "slow 0.35 s, lag 0.3 s": _R(speed_dead_time=0.35, yaw_dead_time=0.35, speed_lag=0.3, yaw_lag=0.3),
+    "0.35 s, 0.5 m/s^2": _R(speed_dead_time=0.35, yaw_dead_time=0.2, accel_max=0.5),
+    "lag 0.3 s, 2 m/s^2": _R(
+        speed_dead_time=0.1, yaw_dead_time=0.05, speed_lag=0.3, yaw_lag=0.2, accel_max=2.0
+    ),
+    "yaw slower than speed": _R(speed_dead_time=0.1, yaw_dead_time=0.3, yaw_lag=0.1),
+    "0.9 speed, 0.8 yaw": replace(SKID_STEER, speed_gain=0.9, yaw_gain=0.8),
+    "ackermann": ACKERMANN,
+}
+"""The field family: vehicle responses within dead times 0-0.35 s, lags 0-0.3 s and 0.5-2 m/s^2,
+with unequal channels, under-delivery and the car-like frame among them."""
+
+
+def vehicle_file(response: Response, folder: Path, name: str) -> Path:
+    """A vehicle file holding ``response`` (the truth of a simulated rover), in ``folder``."""
+    path = folder / (re.sub(r"[^A-Za-z0-9._-]+", "_", name) + ".toml")
+    return write_vehicle(path, VehicleFile.from_response(response, name=name, source="agvfmu bench field"))
+
+
+def rover_options(response: Response, folder: Path, name: str) -> tuple[str, ...]:
+    """``agvfmu simrover`` options that simulate ``response``."""
+    return ("--vehicle", str(vehicle_file(response, folder, name)))
+
+
+def tune_for(vehicle: Path, predict: bool, folder: Path, budget: int) -> Path:
+    """``agvfmu tune`` of the warehouse route for a vehicle file (prediction on or off); the tuned file."""
+    out = folder / f"{vehicle.stem}-{'predict' if predict else 'plain'}"
+    done = subprocess.run(
+        _command(
+            "tune",
+            str(models_dir() / "warehouse-route.toml"),
+            "--vehicle",
+            str(vehicle),
+            "--predict" if predict else "--no-predict",
+            "--budget",
+            str(budget),
+            "--serial",
+            "--out",
+            str(out),
+        ),  # fmt: skip
+        capture_output=True,
+        text=True,
+    )
+    if done.returncode != 0:
+        raise RuntimeError(f"agvfmu tune failed for {vehicle.name}: {done.stderr.strip()[-500:]}")
+    (tuned,) = out.glob("*-tuned.toml")
+    return tuned
 
 
 def _format(outcomes: Sequence[FieldOutcome]) -> str:
@@ -244,33 +288,38 @@ def _format(outcomes: Sequence[FieldOutcome]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="the paper circle only, 3 responses")
+    parser.add_argument("--all", action="store_true", help="every member of the family (default: three)")
     parser.add_argument("--jobs", type=int, default=4, help="cases at once (each is two processes)")
-    parser.add_argument(
-        "--gains", action="append", default=[], metavar="NAME=ARGS",
-        help="a gain set: name and gateway options, e.g. 'paper=--gains models/paper-circle.toml'",
-    )  # fmt: skip
+    parser.add_argument("--budget", type=int, default=160, help="agvfmu tune's budget per tuned gain set")
     args = parser.parse_args(argv)
-    gain_sets = {"default": ()}
-    for spec in args.gains:
-        name, _, options = spec.partition("=")
-        gain_sets[name] = tuple(options.split())
-    trajectories = [("paper-circle", 20.0, 10.0)]
-    if not args.quick:
-        trajectories.append(("warehouse-route", 36.0, 8.0))
-    family = dict(list(FAMILY.items())[:3]) if args.quick else FAMILY
-    cases = [
-        FieldCase(name, trajectory, duration, settle, rover, gateway, gains)
-        for trajectory, duration, settle in trajectories
-        for name, rover in family.items()
-        for gains, gateway in gain_sets.items()
-    ]
+    names = list(FAMILY) if args.all else ["skid (DESIGN §8)", "slow 0.35 s, lag 0.3 s", "ackermann"]
+    trajectories = [("paper-circle", 20.0, 10.0), ("warehouse-route", 34.0, 8.0)]
     started = time.monotonic()
-    outcomes = run_cases(cases, jobs=args.jobs)
-    print(_format(outcomes))
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        cases = []
+        for name in names:
+            vehicle = vehicle_file(FAMILY[name], folder, name)
+            plain, predicted = (tune_for(vehicle, predict, folder, args.budget) for predict in (False, True))
+            gain_sets = {
+                "paper": ("--gains", str(models_dir() / "paper-circle.toml")),
+                "default": (),
+                "tuned": ("--gains", str(plain), "--vehicle", str(vehicle), "--no-predict"),
+                "tuned + prediction": ("--gains", str(predicted), "--vehicle", str(vehicle), "--predict"),
+            }
+            cases += [
+                FieldCase(name, trajectory, duration, settle, ("--vehicle", str(vehicle)), gateway, gains)
+                for trajectory, duration, settle in trajectories
+                for gains, gateway in gain_sets.items()
+            ]
+        tuned_at = time.monotonic()
+        outcomes = run_cases(cases, folder, jobs=args.jobs)
+    print(_format(sorted(outcomes, key=lambda o: (o.case.trajectory, names.index(o.case.name)))))
     print(
-        f"\n{len(cases)} cases in {time.monotonic() - started:.0f} s, {args.jobs} at a time, "
-        f"on {os.cpu_count()} CPUs"
+        f"\n{len(cases)} runs in {time.monotonic() - tuned_at:.0f} s ({args.jobs} at a time) after "
+        f"{tuned_at - started:.0f} s of tuning (budget {args.budget}), on {os.cpu_count()} CPUs; "
+        "errors after 10 s (circle) / 8 s (route); 'tuned' = agvfmu tune on the warehouse route "
+        "with the vehicle file, then gateway --vehicle"
     )
     return 0
 
