@@ -32,8 +32,10 @@ prediction: :class:`BatchPrediction` runs the predictor's lead model as a second
 :class:`BatchRover` fed with the applied commands, keeps a ring of its poses on the grid, and
 puts its motion from ``t - horizon`` to ``t`` (:func:`~agvfmu.core.response.relative_pose`)
 on the measured pose (:func:`~agvfmu.core.response.compose_pose`); the reference is sampled
-at ``t + lead``. Pose delays and prediction horizons must be whole numbers of steps here (the
-ring holds grid poses); the per-run loop takes any.
+at ``t + lead``. As in the per-run loop and the gateway, the quicker channel's command is held
+back to the slower channel's dead time (a ring of past commands) and the predictor's model is
+the aligned response. Pose delays, prediction horizons and the alignment's holds must be
+whole numbers of steps here (the rings hold grid values); the per-run loop takes any.
 
 A run that diverges (a non-finite command or pose, or a pose error beyond
 :data:`agvfmu.sim.simulation.DIVERGENCE_BOUND`, the per-run loops' bound) is flagged in
@@ -54,7 +56,7 @@ import numpy as np
 from ..core import ConstantCurvature, PlantOptions, ReferenceSample, Response, track, wheel_speeds
 from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
-from ..core.response import compose_pose, delivered_yaw_rate, relative_pose
+from ..core.response import ChannelAlignment, compose_pose, delivered_yaw_rate, relative_pose
 from ..core.trajectory import Reference
 from .scenarios import Scenario
 from .simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
@@ -452,7 +454,7 @@ def _whole_steps(seconds: np.ndarray, h: float, what: str) -> np.ndarray:
         bad = float(seconds[np.argmax(np.abs(steps * h - seconds))])
         raise ValueError(
             f"{what} {bad!r} s is not a whole number of {h!r} s steps: the batch simulator keeps "
-            "poses on the grid only (use the per-run simulation, or a step that divides it)"
+            "poses and commands on the grid only (use the per-run simulation, or a step that divides it)"
         )
     return steps.astype(np.int64)
 
@@ -678,25 +680,40 @@ class BatchRoverPlant:
 class BatchPrediction:
     """The tracker's delay prediction for N runs: :class:`~agvfmu.sim.rover.TrackerPrediction` over arrays.
 
-    Run i's predictor model is ``runs.predictor_responses()[i]``; its lead model (the shorter
-    dead time taken out, :meth:`~agvfmu.core.response.Response.lead_model`) is a
-    :class:`BatchRover` from the origin, fed with the applied commands. The prediction at t_k is
-    the measured pose followed by the lead model's motion from t_k - horizon to t_k; runs
-    without ``predict`` see the measured pose (and ``lead`` 0).
+    Run i's predictor model is ``runs.predictor_responses()[i]`` with its channels aligned
+    (:class:`~agvfmu.core.response.ChannelAlignment`: the quicker channel held back to the
+    slower one's dead time, :attr:`holds` steps of it per channel); its lead model (the dead
+    time taken out, :meth:`~agvfmu.core.response.Response.lead_model`) is a :class:`BatchRover`
+    from the origin, fed with the applied commands. The prediction at t_k is the measured pose
+    followed by the lead model's motion from t_k - horizon to t_k. :meth:`applied` returns what
+    the plant is sent: the alignment's delay line is a ring of past body commands, the held
+    channel read ``holds`` steps back (the initial velocity before the first is old enough).
+    Runs without ``predict`` see the measured pose (and ``lead`` 0) and are sent their own
+    commands.
     """
 
     def __init__(self, runs: BatchRuns, t0: float, h: float) -> None:
         assert runs.predict is not None
         self.on = runs.predict.astype(bool)
-        responses = runs.predictor_responses()
+        o = runs.options
+        alignments = [ChannelAlignment(r) for r in runs.predictor_responses()]
+        responses = [a.response for a in alignments]
         leads, models = zip(*(r.lead_model() for r in responses), strict=True)
         self.lead = np.where(self.on, np.array(leads, dtype=float), 0.0)
         self.pose_delay = np.array([r.pose_delay for r in responses])
         self.horizon = np.array([r.prediction_horizon for r in responses])
         self.steps = _whole_steps(np.where(self.on, self.horizon, 0.0), h, "the prediction horizon")
+        held = np.array([a.holds for a in alignments], dtype=float).T  # (2, N): speed, yaw
+        self.holds = np.stack(
+            [_whole_steps(np.where(self.on, held[c], 0.0), h, "the channel alignment's hold") for c in (0, 1)]
+        )
+        self.shifted = np.any(self.holds > 0, axis=0)
+        self.ring_size = int(np.max(self.holds)) + 1
+        self.commands = np.zeros((2, self.ring_size, runs.size))
+        self.initial = np.stack([o["v0"], o["omega0"]])
+        self.columns = np.arange(runs.size)
         self.h, self.t0 = h, t0
         self.vehicle = runs.tracker
-        o = runs.options
         origin = np.zeros((runs.size, 3))
         self.model = BatchRover(models, origin, o["v0"], o["omega0"], t0, h, int(np.max(self.steps)) + 1)
 
@@ -709,10 +726,24 @@ class BatchPrediction:
         predicted = compose_pose(tuple(measured), motion, np.cos, np.sin)
         return tuple(np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
 
-    def applied(self, k: int, omega_left: np.ndarray, omega_right: np.ndarray) -> None:
-        """The wheel speeds (rad/s) the trackers applied at t_k, as the body setpoints they make."""
+    def applied(
+        self, k: int, omega_left: np.ndarray, omega_right: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The wheel speeds (rad/s) the trackers applied at t_k in; the wheel speeds to send out.
+
+        The lead model is given their body setpoints; a run whose channels are aligned is sent
+        the aligned setpoint as wheel speeds of its tracker's geometry, the others their input.
+        """
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         self.model.step(k, v, omega)
+        if not np.any(self.shifted):
+            return omega_left, omega_right
+        self.commands[:, k % self.ring_size] = v, omega
+        back = k - self.holds  # (2, N): the step whose command each channel sends now
+        stored = self.commands[np.arange(2)[:, None], np.maximum(back, 0) % self.ring_size, self.columns]
+        sent = np.where(back >= 0, stored, self.initial)
+        left, right = wheel_speeds(sent[0], sent[1], self.vehicle)
+        return np.where(self.shifted, left, omega_left), np.where(self.shifted, right, omega_right)
 
 
 @dataclass(frozen=True)
@@ -872,7 +903,8 @@ def simulate_batch(
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
                 if prediction is not None:
-                    prediction.applied(k, left, right)
+                    left, right = prediction.applied(k, left, right)
+                    left, right = np.where(diverged, 0.0, left), np.where(diverged, 0.0, right)
                 plant.step(k, left, right)
     final = errors
     return BatchResult(

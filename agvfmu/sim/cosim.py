@@ -11,7 +11,8 @@ Per communication point t_k = t0 + k h (time is counted, never accumulated):
 With the tracker's delay prediction (``predict``, see :mod:`agvfmu.sim.rover`), the master
 puts a :class:`~agvfmu.sim.rover.TrackerPrediction` between the plant and the tracker: the
 tracker's pose inputs are the pose predicted at t_k + lead from the plant's measured pose and
-the tracker's own applied wheel speeds, and AGVReference runs ``lead`` seconds ahead (it is
+the tracker's own applied wheel speeds, AGVPlant is given the wheel speeds the prediction's
+channel alignment sends for them, and AGVReference runs ``lead`` seconds ahead (it is
 set up at t0 + lead and stepped on t_k + lead), so the tracker sees the reference at the
 predicted instant, as in the in-process loop. A scenario with a vehicle response runs AGVPlant
 with the nearest wheel options (the vehicle file's ``[plant]``, or
@@ -278,7 +279,7 @@ def _run(
             if not emit(row, flag) or k == k_stop:
                 break
             if prediction is not None:
-                prediction.applied(t, left, right)
+                left, right = prediction.applied(t, left, right)
             current = plant
             set_wheels(wheels_in, [left, right])
             for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):

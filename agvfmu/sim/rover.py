@@ -11,6 +11,13 @@ drawn as :class:`~agvfmu.core.plant.DiffDrivePlant` draws it).
 :class:`~agvfmu.core.response.DelayPredictor` fed with the commands the tracker applied (the
 body velocity of its saturated wheel speeds), which turns the measured pose at t into the
 predicted pose at t + lead; the tracker is then handed the reference at t + lead.
+
+As the gateway does (:class:`agvfmu.mavlink.compensate.Compensator`), the prediction holds the
+quicker channel's command back to the slower channel's dead time
+(:class:`~agvfmu.core.response.ChannelAlignment`): the predictor is fed the commands going in
+to the alignment, its model is the aligned response (both channels with the slower dead time,
+so its lead is that dead time and the prediction is exact on the model), and the plant is sent
+what comes out of it. The loop ``agvfmu tune --vehicle`` tunes is then the gateway's.
 """
 
 from __future__ import annotations
@@ -18,8 +25,8 @@ from __future__ import annotations
 import random
 
 from ..core import PlantOptions, Response, Vehicle
-from ..core.kinematics import body_velocity
-from ..core.response import DelayPredictor, RoverModel
+from ..core.kinematics import body_velocity, wheel_speeds
+from ..core.response import ChannelAlignment, DelayPredictor, RoverModel
 
 __all__ = ["RoverPlant", "TrackerPrediction"]
 
@@ -99,26 +106,47 @@ class TrackerPrediction:
     response : Response
         The predictor's model of the vehicle (its pose delay included).
     vehicle : Vehicle
-        The tracker's geometry: its wheel speeds -> the body setpoint the predictor sees.
+        The tracker's geometry: its wheel speeds -> the body setpoint the predictor sees, and
+        the aligned body setpoint -> the wheel speeds sent.
     v0, omega0 : float
-        The vehicle's speed (m/s) and yaw rate (rad/s) at t0.
+        The vehicle's speed (m/s) and yaw rate (rad/s) at t0; also what the alignment sends
+        for a held channel until the first command is old enough.
     t0 : float
         Time of the first command, s.
+
+    Attributes
+    ----------
+    alignment : ChannelAlignment
+        The delay line holding the quicker channel back (``holds``: s per channel).
+    predictor : DelayPredictor
+        Over ``alignment.response``.
+    lead : float
+        s past t that the predicted pose stands for: the slower dead time.
     """
 
     def __init__(
         self, response: Response, vehicle: Vehicle, v0: float = 0.0, omega0: float = 0.0, t0: float = 0.0
     ) -> None:
         self.vehicle = vehicle
-        self.predictor = DelayPredictor(response, t0, v0, omega0)
+        self.alignment = ChannelAlignment(response, v0, omega0)
+        self.predictor = DelayPredictor(self.alignment.response, t0, v0, omega0)
         self.lead = self.predictor.lead
         self.pose_delay = response.pose_delay
+        self.aligned = any(hold > 0.0 for hold in self.alignment.holds)
 
     def predict(self, measured: tuple[float, float, float], t: float) -> tuple[float, float, float]:
         """The pose at t + lead from the pose that arrived at t (measured at t - pose_delay)."""
         return self.predictor.predict(measured, t - self.pose_delay, t)
 
-    def applied(self, t: float, omega_left: float, omega_right: float) -> None:
-        """The wheel speeds (rad/s) the tracker applied at t, as the body setpoint they make."""
+    def applied(self, t: float, omega_left: float, omega_right: float) -> tuple[float, float]:
+        """The wheel speeds (rad/s) the tracker applied at t in; the wheel speeds to send at t out.
+
+        The predictor is given their body setpoint; what is sent is the alignment's output
+        for it, as wheel speeds of the tracker's geometry (the input itself when both
+        channels have the same dead time: nothing is held).
+        """
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         self.predictor.command(t, v, omega)
+        if not self.aligned:
+            return omega_left, omega_right
+        return wheel_speeds(*self.alignment.send(t, v, omega), self.vehicle)

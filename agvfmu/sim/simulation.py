@@ -302,7 +302,8 @@ def simulate(
     (:meth:`~agvfmu.sim.scenarios.Scenario.make_prediction`) and the reference at t + lead;
     a row then holds that reference, the measured pose (as without prediction) and the
     tracker's errors (predicted pose against that reference), so its errors are those the
-    law acts on.
+    law acts on. The row's wheel speeds are the tracker's; the plant is sent them through the
+    prediction's channel alignment (:meth:`~agvfmu.sim.rover.TrackerPrediction.applied`).
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
@@ -335,9 +336,10 @@ def simulate(
             if not record.add(row, out.saturated):
                 break
             if k < n:
+                wheels = (out.omega_left, out.omega_right)
                 if prediction is not None:
-                    prediction.applied(t, out.omega_left, out.omega_right)
-                plant.step(t, h, out.omega_left, out.omega_right)
+                    wheels = prediction.applied(t, *wheels)
+                plant.step(t, h, *wheels)
     except BaseException:
         record.abort()
         raise
