@@ -272,6 +272,7 @@ def test_tuning_options_are_checked():
     [
         (["tune", "no-such-scenario", "--serial"], "no scenario"),
         (["tune", "paper-circle", "--budget", "0", "--serial"], "budget"),
+        (["tune", "paper-circle", "--position-spread", "-1", "--serial"], "--position-spread must be"),
         (["tune", "paper-circle", "--scheduler", "127.0.0.1:1"], "tcp://HOST:PORT"),
         (["tune", "paper-circle", "--scheduler", "tcp://127.0.0.1:1", "--budget", "4"], "cannot reach"),
     ],
@@ -286,9 +287,13 @@ def test_bad_tune_input_is_one_readable_line(args, message, tmp_path):
 def test_tune_command_writes_the_three_files(tmp_path):
     done = CliRunner().invoke(
         app,
-        ["tune", "paper-circle", "--budget", "32", "--family-size", "3", "--serial", "--out", str(tmp_path)],
-    )
+        ["tune", "paper-circle", "--budget", "32", "--family-size", "3", "--serial", "--out", str(tmp_path),
+         "--position-spread", "0.3", "--heading-spread", "0.4"],
+    )  # fmt: skip
     assert done.exit_code == 0, done.output
     for name in ("paper-circle-tuned.toml", "paper-circle-tuning.md", "paper-circle-tuning.png"):
         assert (tmp_path / name).is_file(), name
     assert "% lower" in done.output
+    # the family's start spread is the one asked for (kills: --position-spread not passed on)
+    report = (tmp_path / "paper-circle-tuning.md").read_text(encoding="utf-8")
+    assert "0.3 m in x and y and 0.4 rad in theta" in report

@@ -171,6 +171,12 @@ def tune(
     family_size: int = typer.Option(
         8, "--family-size", help="Runs per candidate (scenario + perturbed starts)."
     ),
+    position_spread: float = typer.Option(
+        0.1, "--position-spread", help="Largest offset of the perturbed starts in x and y, m."
+    ),
+    heading_spread: float = typer.Option(
+        0.2, "--heading-spread", help="Largest offset of the perturbed starts' heading, rad."
+    ),
     wheel_limit: float | None = typer.Option(
         None, "--wheel-limit", help="Tracker wheel-speed limit in rad/s [default: the scenario's, else 20]."
     ),
@@ -214,7 +220,13 @@ def tune(
             spec = spec.replace(plant=overrides)
         try:
             options = TuningOptions(
-                budget=budget, seed=seed, family_size=family_size, wheel_limit=wheel_limit, predict=predict
+                budget=budget,
+                seed=seed,
+                family_size=family_size,
+                position_spread=position_spread,
+                heading_spread=heading_spread,
+                wheel_limit=wheel_limit,
+                predict=predict,
             )
         except ValueError as error:  # name the flag, not the field
             raise ValueError(

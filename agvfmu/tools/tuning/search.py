@@ -65,9 +65,10 @@ __all__ = [
     "tune",
 ]
 
-LOG10_BOUNDS = ((-1.0, 1.3), (-1.0, 1.3), (-1.0, 2.0), (-1.0, 1.7))
-"""Search box of log10(k1), log10(k2), log10(k3), log10(k4): k1, k2 in [0.1, 20], k3 in
-[0.1, 100], k4 in [0.1, 50]."""
+LOG10_BOUNDS = ((-2.0, 1.3), (-1.0, 1.3), (-1.0, 2.0), (-1.0, 1.7))
+"""Search box of log10(k1), log10(k2), log10(k3), log10(k4): k1 in [0.01, 20], k2 in [0.1, 20],
+k3 in [0.1, 100], k4 in [0.1, 50]. k1 (1/s, the along-track error's rate) reaches further down
+than the others, so that a search that ends at 0.1 is not the box's edge."""
 
 DEFAULT_WHEEL_LIMIT = 20.0
 """Wheel-speed limit (rad/s) used when neither the options nor the scenario give one."""
