@@ -7,6 +7,7 @@ The bad poses are put on the wire by a relay between the rover and the gateway
 rover are the real ones.
 """
 
+import logging
 import math
 import socket
 import threading
@@ -265,3 +266,34 @@ def test_the_yaw_rate_is_limited_by_the_vehicles_turn_rate(tmp_path):
     assert result.yaw_rate_max == pytest.approx(cap)
     acted = [abs(s.yaw_rate) for s in sim.setpoints if s.acted_on]
     assert acted and max(acted) <= cap + 1e-6 and max(acted) > 0.9 * cap  # the limit acted
+
+
+def test_a_pause_starts_the_pinned_time_again(field, caplog):
+    # the speed limit (0.05 m/s against the arc's 0.3 m/s) holds every command at its limit; the
+    # rover's poses stop for 0.9 s every 1.5 s, so each stretch of tracking (0.6 s of poses and
+    # 0.5 s until the pose is stale) is shorter than the pinned time, and all of them are longer
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", QUICK, duration=30.0) as sim:
+            config = GatewayConfig(arm=True, speed_max=0.05, pinned_time=1.5, max_error=5.0)
+            gateway = Gateway(link, field, InProcessLaw(field.scenario), config)
+            outcome = {}
+            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
+            thread.start()
+            assert wait_for(lambda: gateway._result.engaged, 15.0)
+            for _ in range(3):
+                time.sleep(0.6)
+                sim.send_poses(False)
+                time.sleep(0.9)
+                sim.send_poses(True)
+            time.sleep(0.6)
+            gateway.request_stop("done")
+            thread.join(timeout=10.0)
+    result = outcome["result"]
+    assert result.fault is None and result.reason == "done", result.fault
+    stops = [r for r in caplog.records if r.getMessage() == "zero setpoints: stopped: pose stale"]
+    assert len(stops) == 3  # three pauses, each a stop
+    moving = [s for s in sim.setpoints if s.vx != 0.0]
+    assert moving and max(abs(s.vx) for s in moving) <= 0.05 + 1e-9  # at the limit all along
+    assert moving[-1].time - moving[0].time > 4.0  # pinned for far longer than 1.5 s in all
