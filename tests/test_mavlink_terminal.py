@@ -199,6 +199,7 @@ def test_the_status_line_and_the_log_lines_do_not_overwrite_each_other(tmp_path)
     final, finished, summary = others
     assert lines[-3:] == [final, finished, summary]
     assert STATUS.search(final) and final.startswith("stopped: tracked 3 s")
+    assert " HOLD armed  x_e " in final  # the mode it was left in (its ACK said so), not GUIDED
     assert "v +0.00 m/s  ω +0.00 rad/s" in final and "(zero setpoints sent)" in final
     assert finished == "gateway finished: tracked 3 s (zero setpoints sent, vehicle HOLD)"
     assert summary.startswith('summary: {"reason": "tracked 3 s"')

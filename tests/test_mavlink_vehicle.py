@@ -7,7 +7,7 @@ import pytest
 
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL
 from agvfmu.mavlink.link import mavlink
-from agvfmu.mavlink.vehicle import GatewayError, VehicleTracker
+from agvfmu.mavlink.vehicle import GatewayError, OnExit, VehicleTracker
 from tests.helpers.loopback import through_the_wire
 
 ROVER = (1, 1)
@@ -193,3 +193,25 @@ def test_a_chunked_text_of_exactly_two_chunks_is_shown_once_no_chunk_follows(cap
     assert said == [f"vehicle says: {words}"]
     vehicle.poll(3.0)
     assert len([r for r in caplog.records if r.getMessage().startswith("vehicle says")]) == 1
+
+
+def accepted(command):
+    return through_the_wire(
+        mavlink.MAVLink_command_ack_message(command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191)
+    )
+
+
+@pytest.mark.parametrize("on_exit", [OnExit.HOLD, OnExit.DISARM])
+def test_the_exit_taken_is_the_state_at_once(on_exit):
+    # the vehicle's ACK says it took the exit's HOLD (or disarming): that is its state from then on,
+    # not the GUIDED its last HEARTBEAT said (the gateway ends before the next one)
+    vehicle = identified(arm=True)
+    vehicle.poll(1.0)
+    vehicle.handle(accepted(mavlink.MAV_CMD_DO_SET_MODE), 1.1)
+    vehicle.handle(heartbeat(GUIDED, ARMED), 1.2)
+    assert vehicle.switched_to_guided and vehicle.guided_and_armed
+    wanted, message = vehicle.exit_command(on_exit)
+    assert not vehicle.exit_done(wanted, message.command)
+    vehicle.handle(accepted(message.command), 5.0)
+    assert vehicle.exit_done(wanted, message.command)
+    assert (vehicle.mode, vehicle.armed) == ((HOLD, True) if on_exit is OnExit.HOLD else (GUIDED, False))

@@ -194,7 +194,12 @@ class VehicleTracker:
             self.acks[int(msg.command)] = int(msg.result)
             arming = msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
             if msg.result == mavlink.MAV_RESULT_ACCEPTED:
-                if arming and self._asked_arm:
+                # the exit's HOLD or disarming taken: the vehicle is in it now, before a HEARTBEAT says so
+                if self._asking == "HOLD" and not arming:
+                    self.mode = HOLD
+                elif self._asking == "disarmed" and arming:
+                    self.armed = False
+                elif arming and self._asked_arm:
                     self.armed_by_gateway = True
                 elif not arming and self._asked_guided:
                     self.switched_to_guided = True
