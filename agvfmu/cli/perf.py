@@ -171,11 +171,22 @@ def tune(
     family_size: int = typer.Option(
         8, "--family-size", help="Runs per candidate (scenario + perturbed starts)."
     ),
+    also: list[str] | None = typer.Option(
+        None,
+        "--also",
+        help="Another scenario (name or .toml) whose reference and start join the family, with this "
+        "scenario's vehicle responses and limits; repeatable.",
+    ),
     position_spread: float = typer.Option(
         0.1, "--position-spread", help="Largest offset of the perturbed starts in x and y, m."
     ),
     heading_spread: float = typer.Option(
         0.2, "--heading-spread", help="Largest offset of the perturbed starts' heading, rad."
+    ),
+    convergence_weight: float = typer.Option(
+        0.0,
+        "--convergence-weight",
+        help="Cost weight of the position error's integral after 10 s, 1/(m s) [default: none].",
     ),
     wheel_limit: float | None = typer.Option(
         None, "--wheel-limit", help="Tracker wheel-speed limit in rad/s [default: the scenario's, else 20]."
@@ -204,7 +215,7 @@ def tune(
 ) -> None:
     """Tune k1..k4 for a scenario family; write SCENARIO-tuned.toml, SCENARIO-tuning.md and .png."""
     from ..sim.scenarios import load_scenario
-    from ..tools.tuning import TuningOptions, summary, write_outputs
+    from ..tools.tuning import TuningOptions, summary, tuning_legs, write_outputs
     from ..tools.tuning import tune as run_tuning
 
     try:
@@ -218,6 +229,7 @@ def tune(
         overrides = _plant_overrides(dead_time, wheel_lag, wheel_accel_max)
         if overrides:
             spec = spec.replace(plant=overrides)
+        legs = tuning_legs(spec, [load_scenario(name) for name in also or ()])[1:]
         try:
             options = TuningOptions(
                 budget=budget,
@@ -225,6 +237,7 @@ def tune(
                 family_size=family_size,
                 position_spread=position_spread,
                 heading_spread=heading_spread,
+                convergence_weight=convergence_weight,
                 wheel_limit=wheel_limit,
                 predict=predict,
             )
@@ -248,10 +261,10 @@ def tune(
             task = bar.add_task(f"tuning {spec.name}: evaluations", total=total)
             advance = lambda count: bar.advance(task, count)  # noqa: E731
             if serial:
-                result = run_tuning(spec, options, None, advance)
+                result = run_tuning(spec, options, None, advance, legs)
             else:
                 with _dask_client(scheduler, workers) as client:
-                    result = run_tuning(spec, options, client, advance)
+                    result = run_tuning(spec, options, client, advance, legs)
         paths = write_outputs(result, out)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None

@@ -778,6 +778,10 @@ class BatchResult:
         Shape (N, n + 1, len(COLUMNS)) when kept: run i's rows as :class:`SimulationResult`.
     saturated : numpy.ndarray or None
         Shape (N, n + 1), the tracker's saturation flags, when trajectories are kept.
+    iae_late : numpy.ndarray
+        Integral of the position error hypot(x_e, y_e) from ``late_after`` on (m s,
+        trapezoidal over the communication points from the first at or after it; zeros when
+        the run ends before it).
     """
 
     time: np.ndarray
@@ -798,6 +802,7 @@ class BatchResult:
     diverged: np.ndarray
     trajectories: np.ndarray | None = None
     saturated: np.ndarray | None = None
+    iae_late: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -831,6 +836,7 @@ def simulate_batch(
     stop_time: float,
     keep_trajectories: bool = False,
     noise_seed: int | None = None,
+    late_after: float = math.inf,
 ) -> BatchResult:
     """Run N closed loops at once on t_k = k h, k = 0..n, as :func:`agvfmu.simulation.simulate` does.
 
@@ -845,6 +851,8 @@ def simulate_batch(
         Keep every run's rows (N x (n + 1) x 16 floats: mind the memory for large N).
     noise_seed : int, optional
         Seed of the batch's noise generator (default: from the runs' ``noise_seed`` values).
+    late_after : float
+        Start of :attr:`BatchResult.iae_late`'s integral, s.
     """
     h = float(step)
     n = step_count(stop_time, h)
@@ -862,6 +870,8 @@ def simulate_batch(
     last_outside = np.full((3, size), -1, dtype=np.int64)
     iae = np.zeros((3, size))
     effort = np.zeros(size)
+    iae_late = np.zeros(size)
+    late_start = int(np.searchsorted(time, late_after - 1e-9 * h)) if math.isfinite(late_after) else n + 1
     peak_v, peak_omega, peak_wheel = np.zeros(size), np.zeros(size), np.zeros(size)
     saturated_steps = np.zeros(size)
     diverged = np.zeros(size, dtype=bool)
@@ -882,6 +892,9 @@ def simulate_batch(
             deviation = (out.omega_left - ref_left) ** 2 + (out.omega_right - ref_right) ** 2
             weight = 0.5 * h if k in (0, n) else h
             iae += weight * abs_errors
+            if k >= late_start:
+                late_weight = 0.5 * h if k in (late_start, n) else h
+                iae_late += late_weight * np.hypot(errors[0], errors[1])
             effort += weight * deviation
             peak_v = np.fmax(peak_v, np.abs(out.v_cmd))
             peak_omega = np.fmax(peak_omega, np.abs(out.omega_cmd))
@@ -926,4 +939,5 @@ def simulate_batch(
         diverged=diverged,
         trajectories=rows,
         saturated=flags,
+        iae_late=iae_late,
     )

@@ -23,6 +23,7 @@ from .search import (
     simulate_family,
     tracking_costs,
     tune,
+    tuning_legs,
 )
 
 __all__ = [
@@ -39,6 +40,7 @@ __all__ = [
     "simulate_family",
     "tracking_costs",
     "tune",
+    "tuning_legs",
     "changes",
     "report_markdown",
     "summary",

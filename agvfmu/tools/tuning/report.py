@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .search import LOG10_BOUNDS, GainReport, TuningResult
+from .search import LOG10_BOUNDS, GainReport, TuningOptions, TuningResult
 
 __all__ = ["Change", "changes", "headline", "verdict", "summary", "report_markdown"]
 
@@ -166,9 +166,10 @@ def _members(result: TuningResult) -> str:
         return ""
     base, tuned = _member_rows(result.baseline), _member_rows(result.tuned)
     after = result.options.converged_after
+    legs = " (a member *on LEG*: on that scenario, from its start)" if result.legs else ""
     lines = [
-        f"Per vehicle response, from the scenario's start, after t = {after:g} s: max / rms position "
-        "error, max |theta_e|, peak wheel speed, peak |omega_cmd|.",
+        f"Per vehicle response, from the scenario's start{legs}, after t = {after:g} s: max / rms "
+        "position error, max |theta_e|, peak wheel speed, peak |omega_cmd|.",
         "",
         "| member | scenario's gains | tuned gains |",
         "|---|---|---|",
@@ -186,6 +187,28 @@ def _family_text(result: TuningResult) -> str:
              "a diverged run adds the divergence cost to the family cost):"]  # fmt: skip
     lines += [f"  - {m.name}: {m.response}" for m in scenario.family]
     return "\n".join(lines)
+
+
+def _late_term(o: TuningOptions) -> str:
+    if o.convergence_weight <= 0.0:
+        return ""
+    return f" + {o.convergence_weight:g} * IAE(position error after {o.converged_after:g} s)"
+
+
+def _legs_text(result: TuningResult) -> str:
+    if not result.legs:
+        return ""
+    o = result.options
+    lines = ["- Further scenarios in the family (each with the same vehicle responses, limits and "
+             "prediction, from its own start and as many perturbed copies):"]  # fmt: skip
+    for leg in result.legs:
+        r, p = leg.reference, leg.plant
+        lines.append(
+            f"  - {leg.name} ({leg.title}): route `{r.get('route', '')!r}`, v_ref0 = {r['v_ref0']} m/s, "
+            f"omega_ref0 = {r['omega_ref0']} rad/s; start x0, y0, theta0 = {p['x0']:g} m, {p['y0']:g} m, "
+            f"{p['theta0']:.4g} rad; runs of {o.stop_for(leg)} s at h = {o.step_for(leg)} s."
+        )
+    return "\n".join(lines) + "\n"
 
 
 def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
@@ -216,7 +239,7 @@ def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
 {_row("scenario's (paper's)", base)}
 {_row("tuned", tuned)}
 
-The tracking cost is the family mean of IAE + {o.effort_weight:g} * effort, without the limit
+The tracking cost is the family mean of IAE + {o.effort_weight:g} * effort{_late_term(o)}, without the limit
 terms; the penalty is what those terms add to it in the family cost (n/a where a run diverged).
 "Diverged runs with the scenario's own tracker limit" count the family's runs that diverge
 with `wheel_speed_max = {own_limit}` (0 = none) in place of {result.wheel_limit} rad/s.
@@ -239,10 +262,10 @@ table is what the FMUs and the gateway take).
 - Tracker delay prediction: {"on" if o.predict_for(result.scenario) else "off"}.
 {_family_text(result)}
 - Runs of {o.stop_for(result.scenario)} s at h = {o.step_for(result.scenario)} s.
-
+{_legs_text(result)}
 ## Cost
 
-Per run, `J = IAE(x_e) + IAE(y_e) + IAE(theta_e) + {o.effort_weight:g} * effort
+Per run, `J = IAE(x_e) + IAE(y_e) + IAE(theta_e) + {o.effort_weight:g} * effort{_late_term(o)}
 + {o.saturation_weight:g} * saturation_time (+ {o.saturation_cost:g} if saturation_time > 0)`:
 integrals of the absolute errors (m s and rad s, one radian counted as one metre), the
 integral of the squared deviation of the applied wheel speeds from the reference's own wheel
@@ -258,7 +281,7 @@ comparison.
 
 scipy's differential evolution over log10(k1..k4) in {LOG10_BOUNDS}, seed {o.seed},
 {o.population} candidates per generation, {len(result.history)} generations,
-{result.evaluations} candidate evaluations ({result.evaluations * o.family_size} closed-loop runs),
+{result.evaluations} candidate evaluations ({result.evaluations * len(tuned.run_costs)} closed-loop runs),
 the scenario's gains in the first population, batches of {o.batch_size} runs for the batch
 simulator. Best family cost by generation: {", ".join(f"{c:.4f}" for c in result.history)}.
 """

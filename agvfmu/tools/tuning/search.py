@@ -13,6 +13,14 @@ top of the mean, so a divergence in any member dominates it. ``predict`` tunes t
 the tracker's delay prediction (each member's response as the predictor's model), the loop
 that will run on the vehicle.
 
+Further scenarios (*legs*, :func:`tuning_legs`) can join the family: each candidate is then
+also costed from each leg's own start (and its perturbed copies), on its own reference and
+time grid, with the first scenario's responses, limits and prediction, and the family cost is
+the mean over every run of every leg. Gains for a vehicle that runs several trajectories (the
+gateway's defaults: the warehouse route at 0.5 m/s and the paper's circle at 0.2 m/s, where
+the law's lateral stiffness, which scales with the reference speed, is much lower) are tuned
+on all of them at once.
+
 The search is :func:`scipy.optimize.differential_evolution` over log10(k1..k4) within
 :data:`LOG10_BOUNDS`, seeded, with the scenario's gains placed in the first population, and
 with ``vectorized=True``: each generation's whole population is one call, whose runs
@@ -52,6 +60,7 @@ __all__ = [
     "TuningResult",
     "family_poses",
     "family_members",
+    "tuning_legs",
     "family_cost",
     "MemberErrors",
     "run_costs",
@@ -83,6 +92,7 @@ _NON_NEGATIVE = (
     "saturation_weight",
     "saturation_cost",
     "diverged_cost",
+    "convergence_weight",
 )
 
 Mapper = Callable[[Callable[..., Any], Sequence[tuple[Any, ...]], Callable[[int], None]], list[Any]]
@@ -127,7 +137,13 @@ class TuningOptions:
     predict : bool or None
         Tune with the tracker's delay prediction on (None: the scenario's ``predict``).
     converged_after : float
-        The per-member errors of the report are measured from this time on, s.
+        The per-member errors of the report are measured from this time on, s; so is the
+        convergence term of the cost.
+    convergence_weight : float
+        Weight of the convergence term of the cost, 1/(m s): the integral of the position
+        error from ``converged_after`` on (m s), so that an error that is still there then
+        (slow convergence from a start offset, a steady error) costs more than its share of
+        the whole run's IAE.
     """
 
     budget: int = 640
@@ -146,6 +162,7 @@ class TuningOptions:
     step: float | None = None
     predict: bool | None = None
     converged_after: float = 10.0
+    convergence_weight: float = 0.0
 
     def __post_init__(self) -> None:
         checks = (
@@ -191,6 +208,27 @@ def family_members(scenario: Scenario) -> tuple[tuple[str, Response | None], ...
     return ((scenario.name, scenario.response),)
 
 
+def tuning_legs(scenario: Scenario, others: Sequence[Scenario]) -> tuple[Scenario, ...]:
+    """The scenario and each of ``others`` as a leg of its tuning family.
+
+    A leg keeps its own name, reference, start (``x0``, ``y0``, ``theta0``, ``v0``,
+    ``omega0``) and time grid, and takes the first scenario's vehicle: its response and
+    ``[[family]]`` members, its tracker's and motors' wheel-speed limits, and its prediction.
+    """
+    legs = [scenario]
+    for other in others:
+        leg = other.replace(
+            tracker={"wheel_speed_max": scenario.tracker["wheel_speed_max"]},
+            plant={k: scenario.plant[k] for k in ("wheel_speed_max", "wheel_radius", "track_width")},
+        )
+        legs.append(
+            dataclasses.replace(
+                leg, response=scenario.response, family=scenario.family, predict=scenario.predict
+            )
+        )
+    return tuple(legs)
+
+
 def _family_runs(scenario: Scenario, options: TuningOptions) -> tuple[np.ndarray, list[Response | None]]:
     """Each run of one candidate: member-major, the poses of :func:`family_poses` for each member."""
     poses = family_poses(scenario, options)
@@ -220,6 +258,7 @@ def run_costs(result: BatchResult, options: TuningOptions) -> np.ndarray:
     """The cost of each run (the quantity tuning minimises, averaged over the family).
 
     ``J = IAE(x_e) + IAE(y_e) + IAE(theta_e) + effort_weight * effort
+    + convergence_weight * IAE(hypot(x_e, y_e), from converged_after on)
     + saturation_weight * saturation_time (+ saturation_cost if saturation_time > 0)``
 
     IAE is the integral of the absolute error over the run (m s, m s, rad s: one radian
@@ -242,9 +281,13 @@ def run_costs(result: BatchResult, options: TuningOptions) -> np.ndarray:
 
 def tracking_costs(result: BatchResult, options: TuningOptions) -> np.ndarray:
     """The tracking part of each run's cost, without the limit terms: ``IAE(x_e) + IAE(y_e) +
-    IAE(theta_e) + effort_weight * effort`` (m s, one radian counted as one metre); inf for a
-    run that diverged."""
+    IAE(theta_e) + effort_weight * effort + convergence_weight * late IAE`` (m s, one radian
+    counted as one metre); inf for a run that diverged."""
     tracking = result.iae_x + result.iae_y + result.iae_theta + options.effort_weight * result.effort
+    if options.convergence_weight > 0.0:
+        if result.iae_late is None:
+            raise ValueError("the convergence term needs the batch's late IAE (simulate_family)")
+        tracking = tracking + options.convergence_weight * result.iae_late
     return np.where(result.diverged, np.inf, tracking)
 
 
@@ -280,6 +323,7 @@ def simulate_family(
         options.step_for(scenario),
         options.stop_for(scenario),
         keep_trajectories=keep_trajectories,
+        late_after=options.converged_after,
     )
 
 
@@ -339,28 +383,47 @@ def evaluate_gains(
     options: TuningOptions,
     mapper: Mapper = serial_mapper,
     progress: Callable[[float], None] | None = None,
+    legs: Sequence[Scenario] = (),
 ) -> np.ndarray:
-    """Family cost (mean run cost) of each gain set, gains shape (S, 4) -> costs shape (S,)."""
+    """Family cost (mean run cost) of each gain set, gains shape (S, 4) -> costs shape (S,).
+
+    ``legs`` are further scenarios of the family (from :func:`tuning_legs`, the scenario
+    itself excluded): their runs join the mean.
+    """
     gains = np.atleast_2d(np.asarray(gains, dtype=float))
-    poses, responses = _family_runs(scenario, options)
-    family = poses.shape[0]
-    all_gains = np.repeat(gains, family, axis=0)
-    all_poses = np.tile(poses, (gains.shape[0], 1))
-    all_responses = responses * gains.shape[0]
     size = options.batch_size
-    batches = [
-        (scenario, all_gains[i : i + size], all_poses[i : i + size], options, all_responses[i : i + size])
-        for i in range(0, all_gains.shape[0], size)
-    ]
+    batches: list[tuple[Any, ...]] = []
+    spans = []  # per leg: its first batch, its number of batches, its runs per candidate
+    for leg in (scenario, *legs):
+        poses, responses = _family_runs(leg, options)
+        family = poses.shape[0]
+        all_gains = np.repeat(gains, family, axis=0)
+        all_poses = np.tile(poses, (gains.shape[0], 1))
+        all_responses = responses * gains.shape[0]
+        first = len(batches)
+        batches += [
+            (leg, all_gains[i : i + size], all_poses[i : i + size], options, all_responses[i : i + size])
+            for i in range(0, all_gains.shape[0], size)
+        ]
+        spans.append((first, len(batches) - first, family))
+    runs_per_candidate = sum(family for _, _, family in spans)
 
     def done(i: int) -> None:
         if progress is not None:
-            progress(batches[i][1].shape[0] / family)
+            progress(batches[i][1].shape[0] / runs_per_candidate)
 
     parts = mapper(_evaluate_batch, batches, done)
-    costs = np.concatenate([c for c, _ in parts]).reshape(gains.shape[0], family)
-    diverged = np.concatenate([d for _, d in parts]).reshape(gains.shape[0], family)
-    return np.array([family_cost(c, d, options, scenario) for c, d in zip(costs, diverged, strict=True)])
+    costs, diverged = [], []
+    for first, count, family in spans:
+        leg_parts = parts[first : first + count]
+        costs.append(np.concatenate([c for c, _ in leg_parts]).reshape(gains.shape[0], family))
+        diverged.append(np.concatenate([d for _, d in leg_parts]).reshape(gains.shape[0], family))
+    return np.array(
+        [
+            family_cost(c, d, options, scenario)
+            for c, d in zip(np.hstack(costs), np.hstack(diverged), strict=True)
+        ]
+    )
 
 
 @dataclass(frozen=True)
@@ -501,6 +564,8 @@ class TuningResult:
     baseline: GainReport
     history: tuple[float, ...] = field(default=())
     evaluations: int = 0
+    legs: tuple[Scenario, ...] = ()
+    """The family's further scenarios (:func:`tuning_legs`, the scenario itself excluded)."""
 
     @property
     def improvement(self) -> float:
@@ -527,31 +592,48 @@ class TuningResult:
         )
 
 
-def gain_report(scenario: Scenario, gains: Sequence[float], options: TuningOptions) -> GainReport:
-    """Simulate the family with one gain set and summarise it."""
-    poses, responses = _family_runs(scenario, options)
-    rows = np.tile(np.asarray(gains, dtype=float), (poses.shape[0], 1))
-    result = simulate_family(scenario, rows, poses, options, responses=responses)
-    costs = run_costs(result, options)
-    # the same family with the scenario's own tracker limit (0 = none) instead of the tuning's
-    own = float(scenario.tracker["wheel_speed_max"])
-    unlimited = simulate_family(scenario, rows, poses, options, limit=own, responses=responses)
+def gain_report(
+    scenario: Scenario, gains: Sequence[float], options: TuningOptions, legs: Sequence[Scenario] = ()
+) -> GainReport:
+    """Simulate the family (and its further ``legs``) with one gain set and summarise it."""
+    results, unlimited = [], []
+    for leg in (scenario, *legs):
+        poses, responses = _family_runs(leg, options)
+        rows = np.tile(np.asarray(gains, dtype=float), (poses.shape[0], 1))
+        results.append(simulate_family(leg, rows, poses, options, responses=responses))
+        # the same family with the scenario's own tracker limit (0 = none) instead of the tuning's
+        own = float(leg.tracker["wheel_speed_max"])
+        unlimited.append(simulate_family(leg, rows, poses, options, limit=own, responses=responses))
+
+    def joined(name: str) -> np.ndarray:
+        return np.concatenate([getattr(r, name) for r in results])
+
+    costs = np.concatenate([run_costs(r, options) for r in results])
+    diverged = joined("diverged")
+    nominal = results[0]
+    members = member_errors(scenario, gains, options)
+    names = [name for name, _ in family_members(scenario)]
+    for leg in legs:
+        members += tuple(
+            dataclasses.replace(found, name=f"{name} on {leg.name}")
+            for found, name in zip(member_errors(leg, gains, options), names, strict=True)
+        )
     return GainReport(
         gains=tuple(float(g) for g in gains),  # type: ignore[arg-type]
-        cost=family_cost(costs, result.diverged, options, scenario),
+        cost=family_cost(costs, diverged, options, scenario),
         run_costs=tuple(float(c) for c in costs),
-        settling_x=float(result.settling_x[0]),
-        settling_y=float(result.settling_y[0]),
-        settling_theta=float(result.settling_theta[0]),
-        worst_settling=float(np.max(result.settling)),
-        peak_wheel=float(np.max(result.peak_wheel)),
-        saturation_time=float(np.max(result.saturation_time)),
-        diverged=int(np.count_nonzero(result.diverged)),
-        iae=float(np.mean(result.iae_x + result.iae_y + result.iae_theta)),
-        effort=float(np.mean(result.effort)),
-        tracking_cost=float(np.mean(tracking_costs(result, options))),
-        diverged_without_limit=int(np.count_nonzero(unlimited.diverged)),
-        members=member_errors(scenario, gains, options),
+        settling_x=float(nominal.settling_x[0]),
+        settling_y=float(nominal.settling_y[0]),
+        settling_theta=float(nominal.settling_theta[0]),
+        worst_settling=float(max(np.max(r.settling) for r in results)),
+        peak_wheel=float(np.max(joined("peak_wheel"))),
+        saturation_time=float(np.max(joined("saturation_time"))),
+        diverged=int(np.count_nonzero(diverged)),
+        iae=float(np.mean(joined("iae_x") + joined("iae_y") + joined("iae_theta"))),
+        effort=float(np.mean(joined("effort"))),
+        tracking_cost=float(np.mean(np.concatenate([tracking_costs(r, options) for r in results]))),
+        diverged_without_limit=int(sum(np.count_nonzero(r.diverged) for r in unlimited)),
+        members=members,
     )
 
 
@@ -560,6 +642,7 @@ def tune(
     options: TuningOptions | None = None,
     client: Any = None,
     progress: Callable[[float], None] | None = None,
+    legs: Sequence[Scenario] = (),
 ) -> TuningResult:
     """Search k1..k4 minimising the family cost of :func:`run_costs` (mean over the family).
 
@@ -573,6 +656,9 @@ def tune(
         Run the batches on its cluster; None runs them in this process, in order.
     progress : callable, optional
         Called with the number of candidate evaluations each finished batch completes.
+    legs : sequence of Scenario
+        Further scenarios of the family, as :func:`tuning_legs` makes them (the scenario
+        itself excluded).
     """
     from scipy.optimize import differential_evolution
 
@@ -590,7 +676,7 @@ def tune(
         nonlocal evaluations
         gains = 10.0 ** np.atleast_2d(log_gains.T)
         evaluations += gains.shape[0]
-        return evaluate_gains(scenario, gains, options, mapper, progress)
+        return evaluate_gains(scenario, gains, options, mapper, progress, legs)
 
     def record(intermediate_result: Any) -> None:  # scipy passes it by this name
         history.append(float(intermediate_result.fun))
@@ -609,6 +695,6 @@ def tune(
         updating="deferred",
         callback=record,
     )
-    tuned = gain_report(scenario, [float(g) for g in 10.0**found.x], options)
-    baseline = gain_report(scenario, start, options)
-    return TuningResult(scenario, options, limit, tuned, baseline, tuple(history), evaluations)
+    tuned = gain_report(scenario, [float(g) for g in 10.0**found.x], options, legs)
+    baseline = gain_report(scenario, start, options, legs)
+    return TuningResult(scenario, options, limit, tuned, baseline, tuple(history), evaluations, tuple(legs))
