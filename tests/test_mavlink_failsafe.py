@@ -7,6 +7,7 @@ The bad poses are put on the wire by a relay between the rover and the gateway
 rover are the real ones.
 """
 
+import csv
 import logging
 import math
 import socket
@@ -297,3 +298,22 @@ def test_a_pause_starts_the_pinned_time_again(field, caplog):
     moving = [s for s in sim.setpoints if s.vx != 0.0]
     assert moving and max(abs(s.vx) for s in moving) <= 0.05 + 1e-9  # at the limit all along
     assert moving[-1].time - moving[0].time > 4.0  # pinned for far longer than 1.5 s in all
+
+
+def test_a_large_heading_error_before_convergence_is_no_fault(tmp_path):
+    # the rover faces west, the reference (absolute) goes east from under it: the law turns it round,
+    # with a heading error near pi at the start, which is no fault as it has not converged yet
+    rover = SimRoverOptions(ready_delay=0.3, yaw=-math.pi / 2, response=QUICK.response)
+    plan = make_plan("line v=0.2", gains_file(tmp_path))
+    log_path = tmp_path / "run.csv"
+    port = free_port()
+    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
+        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0):
+            config = GatewayConfig(duration=3.0, arm=True, absolute=True, pinned_time=30.0, max_error=5.0)
+            result = Gateway(link, plan, InProcessLaw(plan.scenario), config, log_path).run()
+    assert result.fault is None and result.reason == "tracked 3 s", result.fault
+    with log_path.open() as stream:
+        heading_errors = [
+            abs(float(r["theta_e"])) for r in csv.DictReader(stream) if r["state"] == "tracking"
+        ]
+    assert heading_errors[0] > 3.0 and min(heading_errors) < 1.0  # it was turned round
