@@ -54,7 +54,8 @@ def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp
 
     def late_heartbeats(msg, now):
         # the rover's HEARTBEATs of its first 2.5 s are lost; its 1 Hz poses come through meanwhile
-        start.append(now)
+        if not start:
+            start.append(now)
         return [] if msg.get_type() == "HEARTBEAT" and now < start[0] + 2.5 else None
 
     words = "Rover: " + "z" * 93  # 100 characters: two full chunks, no short one to end the text
