@@ -199,8 +199,8 @@ def gateway(
                 with _live_status(runner, handler):
                     result = runner.run()
             finally:
-                for s, handler in previous.items():
-                    signal.signal(s, handler)
+                for s, old in previous.items():
+                    signal.signal(s, old)
     except (AgvfmuError, ValueError, OSError) as error:
         raise fail(str(error)) from None
     finally:
