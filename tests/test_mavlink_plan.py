@@ -103,3 +103,20 @@ def test_cli_bad_input_exits_nonzero_with_one_line(args, words):
     done = subprocess.run([sys.executable, "-m", "agvfmu", *args], capture_output=True, text=True, timeout=60)
     assert done.returncode != 0
     assert words in done.stderr and "Traceback" not in done.stderr
+
+
+def test_the_gateways_default_gains_are_the_committed_tuning_result():
+    """FIELD_GAINS are what the committed field-family tuning wrote, and the gateway's plan takes them."""
+    import dataclasses
+
+    from agvfmu.core.params import FIELD_GAINS
+    from agvfmu.mavlink.plan import gains_from_file, make_plan
+    from agvfmu.paths import models_dir
+
+    tuned = gains_from_file(models_dir() / "tuning" / "field-family-tuned.toml")
+    assert {k: tuned[k] for k in ("k1", "k2", "k3", "k4")} == dataclasses.asdict(FIELD_GAINS)
+    report = (models_dir() / "tuning" / "field-family-tuning.md").read_text()
+    assert f"{FIELD_GAINS.k1:.4g}, {FIELD_GAINS.k2:.4g}, {FIELD_GAINS.k3:.4g}, {FIELD_GAINS.k4:.4g}" in report
+    plan = make_plan("paper-circle", None, FIELD_GAINS)
+    assert plan.scenario.gains() == FIELD_GAINS
+    assert make_plan("paper-circle").scenario.gains() != FIELD_GAINS  # the scenario's own, when not asked

@@ -182,3 +182,16 @@ def test_aligned_channels_make_the_prediction_exact_to_the_slower_dead_time() ->
     for (_, v, _, v_out, omega_out), earlier in zip(sent[3:], sent, strict=False):
         assert v_out == v and omega_out == earlier[2]
     assert sent[0][4] == 0.0  # nothing old enough yet: the initial yaw rate
+
+
+def test_on_grid_rounds_the_delays_to_whole_steps() -> None:
+    measured = Response(speed_dead_time=0.2472, yaw_dead_time=0.0923, pose_delay=0.0004, speed_lag=0.1)
+    gridded = measured.on_grid(0.01)
+    assert (gridded.speed_dead_time, gridded.yaw_dead_time, gridded.pose_delay) == pytest.approx(
+        (0.25, 0.09, 0.0)
+    )
+    assert gridded.speed_lag == 0.1
+    for value in (gridded.speed_dead_time, gridded.yaw_dead_time, gridded.prediction_horizon):
+        assert abs(value / 0.01 - round(value / 0.01)) < 1e-9
+    with pytest.raises(ValueError, match="step"):
+        measured.on_grid(0.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -226,6 +227,22 @@ def tune(
 
             spec = spec.with_vehicle(load_vehicle(vehicle), str(vehicle))
             predict = True if predict is None else predict
+            measured = spec.response
+            assert measured is not None
+            # the batch simulator keeps poses and held commands on its grid, and one sub-step per
+            # step is enough for the channels (exact for a lag or a limit alone)
+            gridded = dataclasses.replace(
+                measured.on_grid(spec.step), internal_step=max(measured.internal_step, spec.step)
+            )
+            if gridded != measured:
+                spec = dataclasses.replace(spec, response=gridded)
+                console.print(
+                    f"note: tuning on the {spec.step:g} s grid: pose delay {measured.pose_delay:.4g} -> "
+                    f"{gridded.pose_delay:.4g} s, dead times {measured.speed_dead_time:.4g} / "
+                    f"{measured.yaw_dead_time:.4g} -> {gridded.speed_dead_time:.4g} / "
+                    f"{gridded.yaw_dead_time:.4g} s (speed / yaw)",
+                    highlight=False,
+                )
         overrides = _plant_overrides(dead_time, wheel_lag, wheel_accel_max)
         if overrides:
             spec = spec.replace(plant=overrides)

@@ -97,6 +97,11 @@ PAPER_CIRCLE_GAINS = Gains(k1=1.4, k2=1.4, k3=25.0, k4=5.0)
 DEFAULT_GAINS = PAPER_CIRCLE_GAINS
 """The gains every tool starts from when none are given: the paper's circle gains."""
 
-FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
-"""The gains the MAVLink gateway drives a vehicle with when none are given: chosen for a field
-family of vehicle responses, not for the paper's ideal robot (see models/tuning/)."""
+FIELD_GAINS = Gains(
+    k1=0.15564071056714784, k2=0.43469636592526506, k3=2.277454294839821, k4=3.897165260293645
+)
+"""The gains the MAVLink gateway drives a vehicle with when none are given: tuned by ``agvfmu tune
+models/tuning/field-family.toml`` (the command is in that file) over nine vehicle responses (dead
+times 0-0.35 s, lags 0-0.3 s, 0.5-2 m/s^2, a car-like frame) on the warehouse route at 0.5 m/s and
+the paper circle at 0.2 m/s, from starts up to 0.5 m and 0.5 rad off; the report that produced
+them is models/tuning/field-family-tuning.md (its tuned file, field-family-tuned.toml, holds them)."""

@@ -114,6 +114,24 @@ class Response:
             accel_max=options.wheel_accel_max * wheel_radius,
         )
 
+    def on_grid(self, step: float) -> Response:
+        """The nearest response whose pose delay and dead times are whole numbers of ``step`` s.
+
+        For simulators that keep poses, predictions and held commands on a time grid (the
+        batch): the prediction horizon (pose delay + dead time) and the channel-alignment hold
+        (the difference of the dead times) are then whole steps too. Each moves by at most
+        ``step / 2``.
+        """
+        check_finite("Response.on_grid", "step", step)
+        if step <= 0.0:
+            raise ValueError(f"Response.on_grid: step must be > 0, got {step!r}")
+        return replace(
+            self,
+            pose_delay=round(self.pose_delay / step) * step,
+            speed_dead_time=round(self.speed_dead_time / step) * step,
+            yaw_dead_time=round(self.yaw_dead_time / step) * step,
+        )
+
     @property
     def car_like(self) -> bool:
         """True when the vehicle cannot turn in place."""

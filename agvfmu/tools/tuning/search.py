@@ -681,6 +681,9 @@ def tune(
     def record(intermediate_result: Any) -> None:  # scipy passes it by this name
         history.append(float(intermediate_result.fun))
 
+    # the scenario's own gains first: a family the batch simulator cannot run fails here, with
+    # its own message, not inside the search (which would wrap it in one of its own)
+    baseline = gain_report(scenario, start, options, legs)
     found = differential_evolution(
         cost,
         LOG10_BOUNDS,
@@ -696,5 +699,4 @@ def tune(
         callback=record,
     )
     tuned = gain_report(scenario, [float(g) for g in 10.0**found.x], options, legs)
-    baseline = gain_report(scenario, start, options, legs)
     return TuningResult(scenario, options, limit, tuned, baseline, tuple(history), evaluations, tuple(legs))
