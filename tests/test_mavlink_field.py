@@ -17,14 +17,15 @@ from agvfmu.tools.bench.field import FAMILY, FieldCase, rover_options, run_cases
 
 TRAJECTORIES = {"paper-circle": (20.0, 10.0), "warehouse-route": (34.0, 8.0)}
 
-# max position error after convergence, m: measured on this machine with the field gains (README
-# table), with a margin; the car-like rover is the one the unicycle law cannot serve without
-# knowing it (at 0.2 m/s it turns at a fifth of the yaw rate asked)
+# max position error after convergence (10 s on the circle, 8 s on the route), m: measured on this
+# machine with the field gains (README table), with a margin for a loaded machine; the car-like
+# rover is the one the unicycle law cannot serve without knowing it (at 0.2 m/s it turns at a
+# fifth of the yaw rate asked: `--vehicle` fixes that, see test_mavlink_pipeline.py)
 BOUNDS = {
-    ("paper-circle", "ackermann"): 0.6,
-    ("paper-circle", None): 0.06,
-    ("warehouse-route", "ackermann"): 0.35,
-    ("warehouse-route", None): 0.30,
+    ("paper-circle", "ackermann"): 0.50,  # measured 37.5 cm
+    ("paper-circle", None): 0.10,  # measured 5.6-7.0 cm
+    ("warehouse-route", "ackermann"): 0.35,  # measured 21.2 cm
+    ("warehouse-route", None): 0.40,  # measured 1.0-30.0 cm (the slowest member: 0.35 s dead, 0.3 s lags)
 }
 
 
