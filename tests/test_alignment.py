@@ -27,6 +27,8 @@ SKID = Response(
     speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03, pose_delay=0.05
 )
 YAW_SLOWER = Response(speed_dead_time=0.1, speed_lag=0.05, yaw_dead_time=0.3, yaw_lag=0.1, pose_delay=0.02)
+CAR_LIKE = dataclasses.replace(SKID, yaw_full_speed=1.0, turn_radius_min=0.5)
+UNDER_DELIVERING = dataclasses.replace(SKID, speed_gain=0.9, yaw_gain=0.8)
 VEHICLE = Vehicle(wheel_radius=0.1, track_width=0.5)
 GAINS = {"k1": 1.0, "k2": 1.0, "k3": 4.0, "k4": 2.0, "wheel_speed_max": 15.0}
 
@@ -56,11 +58,37 @@ def test_the_simulators_prediction_is_the_gateways_compensator(response: Respons
         worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
         v, omega = _commands(k)
         sent = gateway.command(v, omega, t, v, 0.0)
-        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE)), VEHICLE)
+        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), v), VEHICLE)
         worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
         held += abs(sent[0] - v) + abs(sent[1] - omega) > 1e-6
     assert worst_pose < 1e-9 and worst_command < 1e-9
     assert held > 250  # the quicker channel really was held back
+
+
+@pytest.mark.parametrize("response", [CAR_LIKE, UNDER_DELIVERING], ids=["car-like", "gains-0.9-0.8"])
+def test_the_simulators_map_commands_as_the_gateway_does(response: Response) -> None:
+    # kills: TrackerPrediction.applied not mapping; mapping at the law's own speed instead of
+    # the predictor's; the predictor fed the unmapped command; the reference speed ignored
+    rng = np.random.default_rng(4)
+    h, t0, v0, omega0, v_ref = 0.02, 5.0, 0.2, -0.1, 0.5
+    gateway = Compensator(response, predict=True)
+    gateway.start(t0, v0, omega0)
+    simulator = TrackerPrediction(response, VEHICLE, v0, omega0, t0)
+    worst_pose = worst_command = 0.0
+    speed_changed = 0
+    for k in range(300):
+        t = t0 + k * h
+        measured = tuple(rng.uniform(-2.0, 2.0, 3))
+        seen = gateway.law_input(Pose(*measured), t, t).pose
+        predicted = simulator.predict(measured, t)
+        worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
+        v, omega = _commands(k)
+        sent = gateway.command(v, omega, t, v_ref, 0.0)
+        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), v_ref), VEHICLE)
+        worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
+        speed_changed += abs(sent[0] - v) > 1e-3  # the speed channel is not held: this is the mapping
+    assert worst_pose < 1e-9 and worst_command < 1e-9
+    assert speed_changed > (290 if response.speed_gain != 1.0 else 50)
 
 
 def test_the_in_process_prediction_is_exact_on_its_model_at_the_slower_dead_time() -> None:
@@ -79,7 +107,7 @@ def test_the_in_process_prediction_is_exact_on_its_model_at_the_slower_dead_time
         if t >= prediction.predictor.horizon:  # before, the model is extended back from its start
             predicted[k + steps_ahead] = prediction.predict(plant.measured_pose, t)
         left, right = wheel_speeds(*_commands(k), VEHICLE)
-        plant.step(t, h, *prediction.applied(t, left, right))
+        plant.step(t, h, *prediction.applied(t, left, right, 0.5))
     assert len(predicted) > 500 and worst < 1e-9
 
 

@@ -37,6 +37,7 @@ __all__ = [
     "ChannelAlignment",
     "delivered_yaw_rate",
     "command_for",
+    "command_equations",
     "compose_pose",
     "relative_pose",
 ]
@@ -216,19 +217,54 @@ def command_for(
     drive (``|omega| > |v| / turn_radius_min``), the speed is kept up to what the turn needs,
     but never above the reference's own speed ``v_ref`` (m/s), in the reference's direction
     when the law asks none: a car that slows down to turn only turns less.
+
+    The equations are :func:`command_equations`'; this is their call on floats.
+    """
+    v_ask, omega_ask = command_equations(
+        response, v, omega, speed_now, v_ref, yaw_rate_max, delivery_floor,
+        abs, min, max, math.copysign, select_scalar,
+    )  # fmt: skip
+    return float(v_ask), float(omega_ask)
+
+
+def command_equations(
+    response: Any,
+    v: Any,
+    omega: Any,
+    speed_now: Any,
+    v_ref: Any,
+    yaw_rate_max: Any,
+    delivery_floor: float,
+    absolute: Callable[[Any], Any],
+    minimum: Callable[[Any, Any], Any],
+    maximum: Callable[[Any, Any], Any],
+    copysign: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+    any_true: Callable[[Any], bool] = bool,
+) -> tuple[Any, Any]:
+    """:func:`command_for`'s equations, over the operations they are handed.
+
+    Floats: ``abs``, ``min``, ``max``, ``math.copysign``, a scalar select (what
+    :func:`command_for` passes); arrays of runs: ``np.abs``, ``np.minimum``, ``np.maximum``,
+    ``np.copysign``, ``np.where``, ``np.any``, with the fields of ``response`` (and
+    ``yaw_rate_max``, rad/s) arrays of shape (N,), 0 meaning "none" run by run. Returns the
+    speed (m/s) and yaw rate (rad/s) to ask.
     """
     v_ask = v / response.speed_gain
     fraction = response.yaw_gain
-    if response.yaw_full_speed > 0.0:
-        fraction *= max(min(abs(speed_now) / response.yaw_full_speed, 1.0), delivery_floor)
+    full = response.yaw_full_speed
+    if any_true(full > 0.0):
+        delivered = maximum(minimum(absolute(speed_now) / select(full > 0.0, full, 1.0), 1.0), delivery_floor)
+        fraction = fraction * select(full > 0.0, delivered, 1.0)
     omega_ask = omega / fraction
-    if yaw_rate_max > 0.0:
-        omega_ask = min(max(omega_ask, -yaw_rate_max), yaw_rate_max)
-    if response.turn_radius_min > 0.0:
-        needed = min(abs(omega) * response.turn_radius_min, abs(v_ref)) / response.speed_gain
-        if abs(v_ask) < needed:
-            direction = v_ask if v_ask != 0.0 else (v_ref if v_ref != 0.0 else 1.0)
-            v_ask = math.copysign(needed, direction)
+    if any_true(yaw_rate_max > 0.0):
+        bounded = minimum(maximum(omega_ask, -yaw_rate_max), yaw_rate_max)
+        omega_ask = select(yaw_rate_max > 0.0, bounded, omega_ask)
+    radius = response.turn_radius_min
+    if any_true(radius > 0.0):
+        needed = minimum(absolute(omega) * radius, absolute(v_ref)) / response.speed_gain
+        direction = select(v_ask != 0.0, v_ask, select(v_ref != 0.0, v_ref, 1.0))
+        v_ask = select((radius > 0.0) & (absolute(v_ask) < needed), copysign(needed, direction), v_ask)
     return v_ask, omega_ask
 
 

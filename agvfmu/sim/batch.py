@@ -32,10 +32,13 @@ prediction: :class:`BatchPrediction` runs the predictor's lead model as a second
 :class:`BatchRover` fed with the applied commands, keeps a ring of its poses on the grid, and
 puts its motion from ``t - horizon`` to ``t`` (:func:`~agvfmu.core.response.relative_pose`)
 on the measured pose (:func:`~agvfmu.core.response.compose_pose`); the reference is sampled
-at ``t + lead``. As in the per-run loop and the gateway, the quicker channel's command is held
-back to the slower channel's dead time (a ring of past commands) and the predictor's model is
-the aligned response. Pose delays, prediction horizons and the alignment's holds must be
-whole numbers of steps here (the rings hold grid values); the per-run loop takes any.
+at ``t + lead``. As in the per-run loop and the gateway, in the same order, the applied command
+is first mapped through the vehicle's delivery (:func:`~agvfmu.core.response.command_equations`,
+the equations of :func:`~agvfmu.core.response.command_for`, on arrays), the predictor fed the
+mapped command, and the quicker channel's command held back to the slower channel's dead time
+(a ring of past commands); the predictor's model is the aligned response. Pose delays,
+prediction horizons and the alignment's holds must be whole numbers of steps here (the rings
+hold grid values); the per-run loop takes any.
 
 A run that diverges (a non-finite command or pose, or a pose error beyond
 :data:`agvfmu.sim.simulation.DIVERGENCE_BOUND`, the per-run loops' bound) is flagged in
@@ -56,7 +59,13 @@ import numpy as np
 from ..core import ConstantCurvature, PlantOptions, ReferenceSample, Response, track, wheel_speeds
 from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
-from ..core.response import ChannelAlignment, compose_pose, delivered_yaw_rate, relative_pose
+from ..core.response import (
+    ChannelAlignment,
+    command_equations,
+    compose_pose,
+    delivered_yaw_rate,
+    relative_pose,
+)
 from ..core.trajectory import Reference
 from .scenarios import Scenario
 from .simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, Metrics, SimulationResult, step_count
@@ -688,8 +697,10 @@ class BatchPrediction:
     followed by the lead model's motion from t_k - horizon to t_k. :meth:`applied` returns what
     the plant is sent: the alignment's delay line is a ring of past body commands, the held
     channel read ``holds`` steps back (the initial velocity before the first is old enough).
-    Runs without ``predict`` see the measured pose (and ``lead`` 0) and are sent their own
-    commands.
+    Before that, a run's command is mapped through its vehicle's delivery as
+    :meth:`~agvfmu.sim.rover.TrackerPrediction.applied` maps it (the same equations, no yaw-rate
+    bound), and the lead model is fed the mapped command. Runs without ``predict`` see the
+    measured pose (and ``lead`` 0) and are sent their own commands, unmapped.
     """
 
     def __init__(self, runs: BatchRuns, t0: float, h: float) -> None:
@@ -708,6 +719,11 @@ class BatchPrediction:
             [_whole_steps(np.where(self.on, held[c], 0.0), h, "the channel alignment's hold") for c in (0, 1)]
         )
         self.shifted = np.any(self.holds > 0, axis=0)
+        self.delivery = _ResponseArrays(responses)
+        d = self.delivery
+        self.mapped = self.on & ((d.yaw_full_speed > 0.0) | (d.turn_radius_min > 0.0)
+                                 | (d.speed_gain != 1.0) | (d.yaw_gain != 1.0))  # fmt: skip
+        self.sends = self.shifted | self.mapped  # runs not sent their input as it is
         self.ring_size = int(np.max(self.holds)) + 1
         self.commands = np.zeros((2, self.ring_size, runs.size))
         self.initial = np.stack([o["v0"], o["omega0"]])
@@ -727,23 +743,35 @@ class BatchPrediction:
         return tuple(np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
 
     def applied(
-        self, k: int, omega_left: np.ndarray, omega_right: np.ndarray
+        self, k: int, omega_left: np.ndarray, omega_right: np.ndarray, v_ref: Any
     ) -> tuple[np.ndarray, np.ndarray]:
         """The wheel speeds (rad/s) the trackers applied at t_k in; the wheel speeds to send out.
 
-        The lead model is given their body setpoints; a run whose channels are aligned is sent
-        the aligned setpoint as wheel speeds of its tracker's geometry, the others their input.
+        Their body setpoints are mapped through each vehicle's delivery (at the lead model's
+        speed now, the speed at t_k + lead, and the reference speed ``v_ref``, m/s, shape (N,)
+        or a scalar) and the lead model is given the mapped setpoints; a run whose channels are
+        aligned or whose command is mapped is sent the (aligned) setpoint as wheel speeds of
+        its tracker's geometry, the others their input.
         """
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        if np.any(self.mapped):
+            v_ask, omega_ask = command_equations(
+                self.delivery, v, omega, self.model.v, np.asarray(v_ref, dtype=float), 0.0, 0.1,
+                np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
+            )  # fmt: skip
+            v, omega = np.where(self.mapped, v_ask, v), np.where(self.mapped, omega_ask, omega)
         self.model.step(k, v, omega)
-        if not np.any(self.shifted):
+        if not np.any(self.sends):
             return omega_left, omega_right
+        if not np.any(self.shifted):
+            left, right = wheel_speeds(v, omega, self.vehicle)
+            return np.where(self.sends, left, omega_left), np.where(self.sends, right, omega_right)
         self.commands[:, k % self.ring_size] = v, omega
         back = k - self.holds  # (2, N): the step whose command each channel sends now
         stored = self.commands[np.arange(2)[:, None], np.maximum(back, 0) % self.ring_size, self.columns]
         sent = np.where(back >= 0, stored, self.initial)
         left, right = wheel_speeds(sent[0], sent[1], self.vehicle)
-        return np.where(self.shifted, left, omega_left), np.where(self.shifted, right, omega_right)
+        return np.where(self.sends, left, omega_left), np.where(self.sends, right, omega_right)
 
 
 @dataclass(frozen=True)
@@ -916,7 +944,7 @@ def simulate_batch(
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
                 if prediction is not None:
-                    left, right = prediction.applied(k, left, right)
+                    left, right = prediction.applied(k, left, right, ref.v)
                     left, right = np.where(diverged, 0.0, left), np.where(diverged, 0.0, right)
                 plant.step(k, left, right)
     final = errors

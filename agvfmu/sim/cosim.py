@@ -11,13 +11,15 @@ Per communication point t_k = t0 + k h (time is counted, never accumulated):
 With the tracker's delay prediction (``predict``, see :mod:`agvfmu.sim.rover`), the master
 puts a :class:`~agvfmu.sim.rover.TrackerPrediction` between the plant and the tracker: the
 tracker's pose inputs are the pose predicted at t_k + lead from the plant's measured pose and
-the tracker's own applied wheel speeds, AGVPlant is given the wheel speeds the prediction's
-channel alignment sends for them, and AGVReference runs ``lead`` seconds ahead (it is
-set up at t0 + lead and stepped on t_k + lead), so the tracker sees the reference at the
-predicted instant, as in the in-process loop. A scenario with a vehicle response runs AGVPlant
-with the nearest wheel options (the vehicle file's ``[plant]``, or
+the tracker's own applied wheel speeds, AGVPlant is given the wheel speeds the prediction sends
+for them (mapped through the response's delivery with the reference's speed, then channel-
+aligned: :meth:`~agvfmu.sim.rover.TrackerPrediction.applied`), and AGVReference runs ``lead``
+seconds ahead (it is set up at t0 + lead and stepped on t_k + lead), so the tracker sees the
+reference at the predicted instant, as in the in-process loop. A scenario with a vehicle
+response runs AGVPlant with the nearest wheel options (the vehicle file's ``[plant]``, or
 :meth:`~agvfmu.core.response.Response.plant_options`), which the run says once, in the log and
-in the result's ``notes``.
+in the result's ``notes``; the tracker's prediction and mapping are still the response's (the
+tracker's knowledge of the vehicle), not that nearest model's.
 
 Parameters are applied by name from the model descriptions (an unknown name is an error);
 every FMI call that fails raises :class:`~agvfmu.errors.CoSimulationError` carrying the FMU's
@@ -50,6 +52,7 @@ _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
 _PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
+_V_REF = REFERENCE_SIGNALS.index("v_ref")  # the reference speed the mapping keeps to
 _WHEEL_OPTIONS = ("dead_time", "wheel_lag", "wheel_accel_max")
 _log = logging.getLogger(__name__)
 
@@ -279,7 +282,7 @@ def _run(
             if not emit(row, flag) or k == k_stop:
                 break
             if prediction is not None:
-                left, right = prediction.applied(t, left, right)
+                left, right = prediction.applied(t, left, right, r[_V_REF])
             current = plant
             set_wheels(wheels_in, [left, right])
             for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):

@@ -12,12 +12,26 @@ drawn as :class:`~agvfmu.core.plant.DiffDrivePlant` draws it).
 body velocity of its saturated wheel speeds), which turns the measured pose at t into the
 predicted pose at t + lead; the tracker is then handed the reference at t + lead.
 
-As the gateway does (:class:`agvfmu.mavlink.compensate.Compensator`), the prediction holds the
-quicker channel's command back to the slower channel's dead time
-(:class:`~agvfmu.core.response.ChannelAlignment`): the predictor is fed the commands going in
-to the alignment, its model is the aligned response (both channels with the slower dead time,
-so its lead is that dead time and the prediction is exact on the model), and the plant is sent
-what comes out of it. The loop ``agvfmu tune --vehicle`` tunes is then the gateway's.
+As the gateway does (:class:`agvfmu.mavlink.compensate.Compensator`), in the same order, the
+tracker that predicts also knows the vehicle's delivery: its command is first mapped to what
+makes the vehicle deliver it (:func:`~agvfmu.core.response.command_for`: the inverse of the
+speed and yaw-rate gains and of the car-like low-speed fall-off, at the speed the predictor
+gives for the instant the command acts; the speed kept where a car-like vehicle needs it to
+turn, up to the reference's speed); the predictor is fed that mapped command, and the
+quicker channel is then held back to the slower channel's dead time
+(:class:`~agvfmu.core.response.ChannelAlignment`): its model is the aligned response (both
+channels with the slower dead time, so its lead is that dead time and the prediction is exact
+on the model), and the plant is sent what comes out of it. The loop ``agvfmu tune --vehicle``
+tunes is then the gateway's.
+
+Two differences from the gateway, both of limits: the gateway bounds the mapped yaw rate by
+the vehicle's turn-rate limit (``yaw_rate_max``, from the vehicle's parameters); a simulator
+has no such parameter, so its default is 0 (none). The gateway clips the mapped speed to its
+speed limit after the predictor has been fed; here the plant clips the wheel speeds it is sent
+to ``wheel_speed_max``, equally after (the predictor is not told of either clip). The
+gateway's ``--vehicle FILE --no-predict`` (the mapping without prediction, the law's own speed
+standing for the vehicle's) has no simulator twin: a simulated tracker maps only when it
+predicts.
 """
 
 from __future__ import annotations
@@ -26,7 +40,7 @@ import random
 
 from ..core import PlantOptions, Response, Vehicle
 from ..core.kinematics import body_velocity, wheel_speeds
-from ..core.response import ChannelAlignment, DelayPredictor, RoverModel
+from ..core.response import ChannelAlignment, DelayPredictor, RoverModel, command_for
 
 __all__ = ["RoverPlant", "TrackerPrediction"]
 
@@ -104,15 +118,19 @@ class TrackerPrediction:
     Parameters
     ----------
     response : Response
-        The predictor's model of the vehicle (its pose delay included).
+        The tracker's model of the vehicle (its pose delay included): the predictor's, and the
+        delivery its commands are mapped through.
     vehicle : Vehicle
-        The tracker's geometry: its wheel speeds -> the body setpoint the predictor sees, and
-        the aligned body setpoint -> the wheel speeds sent.
+        The tracker's geometry: its wheel speeds -> the body setpoint, and the body setpoint
+        sent -> the wheel speeds sent.
     v0, omega0 : float
         The vehicle's speed (m/s) and yaw rate (rad/s) at t0; also what the alignment sends
         for a held channel until the first command is old enough.
     t0 : float
         Time of the first command, s.
+    yaw_rate_max : float
+        Bound on the mapped yaw rate, rad/s (0 = none: a simulator knows no turn-rate limit
+        of its vehicle, the gateway reads the vehicle's own).
 
     Attributes
     ----------
@@ -122,31 +140,51 @@ class TrackerPrediction:
         Over ``alignment.response``.
     lead : float
         s past t that the predicted pose stands for: the slower dead time.
+    mapped : bool
+        True when the mapping changes commands (gains other than 1, or a car-like vehicle).
     """
 
     def __init__(
-        self, response: Response, vehicle: Vehicle, v0: float = 0.0, omega0: float = 0.0, t0: float = 0.0
+        self,
+        response: Response,
+        vehicle: Vehicle,
+        v0: float = 0.0,
+        omega0: float = 0.0,
+        t0: float = 0.0,
+        yaw_rate_max: float = 0.0,
     ) -> None:
         self.vehicle = vehicle
+        self.response = response
+        self.yaw_rate_max = yaw_rate_max
         self.alignment = ChannelAlignment(response, v0, omega0)
         self.predictor = DelayPredictor(self.alignment.response, t0, v0, omega0)
         self.lead = self.predictor.lead
         self.pose_delay = response.pose_delay
         self.aligned = any(hold > 0.0 for hold in self.alignment.holds)
+        self.mapped = response.car_like or response.speed_gain != 1.0 or response.yaw_gain != 1.0
 
     def predict(self, measured: tuple[float, float, float], t: float) -> tuple[float, float, float]:
         """The pose at t + lead from the pose that arrived at t (measured at t - pose_delay)."""
         return self.predictor.predict(measured, t - self.pose_delay, t)
 
-    def applied(self, t: float, omega_left: float, omega_right: float) -> tuple[float, float]:
+    def applied(self, t: float, omega_left: float, omega_right: float, v_ref: float) -> tuple[float, float]:
         """The wheel speeds (rad/s) the tracker applied at t in; the wheel speeds to send at t out.
 
-        The predictor is given their body setpoint; what is sent is the alignment's output
-        for it, as wheel speeds of the tracker's geometry (the input itself when both
-        channels have the same dead time: nothing is held).
+        Their body setpoint is mapped through the vehicle's delivery
+        (:func:`~agvfmu.core.response.command_for`, at the predictor's speed for t + lead and
+        the reference's speed ``v_ref``, m/s), the predictor is given the mapped setpoint, and
+        what is sent is the alignment's output for it, as wheel speeds of the tracker's
+        geometry (the input itself when the mapping changes nothing and both channels have
+        the same dead time).
         """
-        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
-        self.predictor.command(t, v, omega)
-        if not self.aligned:
+        if not (self.mapped or self.aligned):
+            self.predictor.command(t, *body_velocity(omega_left, omega_right, self.vehicle))
             return omega_left, omega_right
-        return wheel_speeds(*self.alignment.send(t, v, omega), self.vehicle)
+        v, omega = body_velocity(omega_left, omega_right, self.vehicle)
+        if self.mapped:
+            speed = self.predictor.velocity(t)[0]
+            v, omega = command_for(self.response, v, omega, speed, v_ref, self.yaw_rate_max)
+        self.predictor.command(t, v, omega)
+        if self.aligned:
+            v, omega = self.alignment.send(t, v, omega)
+        return wheel_speeds(v, omega, self.vehicle)

@@ -302,8 +302,10 @@ def simulate(
     (:meth:`~agvfmu.sim.scenarios.Scenario.make_prediction`) and the reference at t + lead;
     a row then holds that reference, the measured pose (as without prediction) and the
     tracker's errors (predicted pose against that reference), so its errors are those the
-    law acts on. The row's wheel speeds are the tracker's; the plant is sent them through the
-    prediction's channel alignment (:meth:`~agvfmu.sim.rover.TrackerPrediction.applied`).
+    law acts on. The row's wheel speeds are the tracker's; the plant is sent them mapped
+    through the vehicle's delivery (gains, car-like steering, with the row's reference speed)
+    and through the prediction's channel alignment, as the gateway sends its setpoints
+    (:meth:`~agvfmu.sim.rover.TrackerPrediction.applied`).
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
@@ -338,7 +340,7 @@ def simulate(
             if k < n:
                 wheels = (out.omega_left, out.omega_right)
                 if prediction is not None:
-                    wheels = prediction.applied(t, *wheels)
+                    wheels = prediction.applied(t, *wheels, ref.v)
                 plant.step(t, h, *wheels)
     except BaseException:
         record.abort()
