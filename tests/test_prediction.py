@@ -11,9 +11,11 @@ import pytest
 
 from agvfmu.core import Response
 from agvfmu.errors import ScenarioError
+from agvfmu.mavlink.simrover import ACKERMANN, SKID_STEER
 from agvfmu.sim.batch import BatchRuns, simulate_batch
 from agvfmu.sim.cosim import cosimulate
-from agvfmu.sim.scenarios import load_scenario, scenario_from_dict
+from agvfmu.sim.rover import TrackerPrediction
+from agvfmu.sim.scenarios import Scenario, load_scenario, scenario_from_dict
 from agvfmu.sim.simulation import simulate
 from agvfmu.sim.vehiclefile import VehicleFile, write_vehicle
 
@@ -47,6 +49,60 @@ def test_batch_equals_the_per_run_loop_with_responses_and_prediction(predict: bo
         alone = simulate(scenario)
         assert alone.diverged_at is None
         assert np.max(np.abs(batch.trajectories[i] - alone.data)) < 1e-9
+
+
+def test_batch_maps_car_like_commands_as_the_per_run_loop() -> None:
+    # kills: BatchPrediction.applied not mapping, mapping at the law's speed instead of the lead
+    # model's, mapping the runs that do not predict, the reference speed not passed
+    car = dataclasses.replace(CAR, speed_gain=1.0, yaw_dead_time=0.2)  # aligned: only the mapping sends
+    batches = (
+        [_scenario("warehouse-route", car, True), _scenario("warehouse-route", car, False)],
+        [
+            dataclasses.replace(_scenario("paper-circle", ACKERMANN, True), name="circle"),
+            dataclasses.replace(_scenario("paper-circle", ACKERMANN, False), name="circle, unknown"),
+            _scenario("warehouse-route", car, True),  # in a batch whose other runs hold a channel
+        ],
+    )
+    for scenarios in batches:
+        batch = simulate_batch(BatchRuns.from_scenarios(scenarios), 0.01, 12.0, keep_trajectories=True)
+        assert batch.trajectories is not None
+        for i, scenario in enumerate(scenarios):
+            alone = simulate(scenario)
+            assert alone.diverged_at is None
+            assert np.max(np.abs(batch.trajectories[i] - alone.data)) < 1e-9
+
+
+def _true_error_after(scenario, run, after: float) -> float:
+    """The largest distance (m) from the vehicle's pose to the reference at the same instant, after ``after`` s."""
+    reference = scenario.make_reference()
+    times = run["time"]
+    x, y = np.array([reference.sample(float(t))[:2] for t in times]).T
+    late = times >= after
+    return float(np.max(np.hypot(run["x"] - x, run["y"] - y)[late]))
+
+
+@dataclasses.dataclass(frozen=True)
+class _KnowsTheSkidSteer(Scenario):
+    """A tracker that predicts over the skid steer's channels but knows nothing of car-like steering."""
+
+    def make_prediction(self) -> TrackerPrediction:
+        return TrackerPrediction(SKID_STEER, self.tracker_vehicle(), self.plant["v0"], self.plant["omega0"])
+
+
+def test_the_mapping_tracks_the_ackermann_rover_on_the_paper_circle() -> None:
+    # kills: TrackerPrediction not mapping (0.39 m); the circle unmapped as the gateway without a
+    # vehicle file runs it: 0.41 m (0.40 m through the gateway over loopback)
+    gains = {"k1": 0.5, "k2": 1.0, "k3": 4.0, "k4": 3.0}
+    scenario = dataclasses.replace(
+        load_scenario("paper-circle").replace(tracker=gains), response=ACKERMANN, stop_time=20.0
+    )
+    assert ACKERMANN.pose_delay == 0.0  # the measured pose is the pose now
+    mapped = _true_error_after(scenario, simulate(scenario, predict=True), 10.0)
+    unknown = _true_error_after(scenario, simulate(scenario, predict=False), 10.0)
+    skid = _KnowsTheSkidSteer(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(scenario)})
+    unmapped = _true_error_after(skid, simulate(skid, predict=True), 10.0)
+    assert mapped < 0.012  # measured 0.66 cm (1.2 cm through the gateway over loopback)
+    assert unknown > 0.3 and unmapped > 0.3
 
 
 def test_batch_prediction_over_the_wheel_plant_equals_the_per_run_loop() -> None:

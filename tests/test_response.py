@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import random
+from types import SimpleNamespace
 
 import pytest
 
@@ -195,3 +197,38 @@ def test_on_grid_rounds_the_delays_to_whole_steps() -> None:
         assert abs(value / 0.01 - round(value / 0.01)) < 1e-9
     with pytest.raises(ValueError, match="step"):
         measured.on_grid(0.0)
+
+
+def test_command_equations_on_arrays_are_command_for_run_by_run() -> None:
+    # kills: a run's low-speed fall-off, yaw-rate bound or kept speed applied to the runs whose
+    # response has none (a "none" that is not run by run)
+    import numpy as np
+
+    from agvfmu.core.response import command_equations, command_for
+
+    responses = [
+        Response(),
+        Response(speed_gain=0.9, yaw_gain=0.8),
+        Response(yaw_full_speed=1.0),
+        Response(turn_radius_min=0.5),
+        Response(speed_gain=0.9, yaw_gain=0.5, yaw_full_speed=1.0, turn_radius_min=0.5),
+    ]
+    rng = random.Random(5)
+    cases = [
+        (r, rng.uniform(-0.3, 0.8), rng.uniform(-2.0, 2.0), rng.uniform(-0.2, 1.2), rng.choice([0.5, -0.3, 0.0]),
+         rng.choice([0.0, 1.0]))
+        for _ in range(40) for r in responses
+    ]  # fmt: skip
+    columns = list(zip(*cases, strict=True))
+    arrays = SimpleNamespace(
+        **{f.name: np.array([getattr(r, f.name) for r in columns[0]]) for f in dataclasses.fields(Response)}
+    )
+    v, omega, speed, v_ref, yaw_max = (np.array(c) for c in columns[1:])
+    v_ask, omega_ask = command_equations(
+        arrays, v, omega, speed, v_ref, yaw_max, 0.1,
+        np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
+    )  # fmt: skip
+    expected = np.array([command_for(r, a, b, c, d, e) for r, a, b, c, d, e in cases])
+    assert np.array_equal(np.stack([v_ask, omega_ask], 1), expected)
+    assert np.sum(np.abs(expected[:, 1] - omega) > 1e-3) > 100  # the yaw rate mapped in most cases
+    assert np.sum(np.abs(expected[:, 0] - v) > 1e-3) > 40  # the speed too (gains, kept for a turn)

@@ -262,9 +262,9 @@ def command_equations(
         omega_ask = select(yaw_rate_max > 0.0, bounded, omega_ask)
     radius = response.turn_radius_min
     if any_true(radius > 0.0):
-        needed = minimum(absolute(omega) * radius, absolute(v_ref)) / response.speed_gain
+        needed = minimum(absolute(omega) * radius, absolute(v_ref)) / response.speed_gain  # 0: no radius
         direction = select(v_ask != 0.0, v_ask, select(v_ref != 0.0, v_ref, 1.0))
-        v_ask = select((radius > 0.0) & (absolute(v_ask) < needed), copysign(needed, direction), v_ask)
+        v_ask = select(absolute(v_ask) < needed, copysign(needed, direction), v_ask)
     return v_ask, omega_ask
 
 
