@@ -141,9 +141,13 @@ class _NearestWheelPlant(Scenario):
         return DiffDrivePlant(*pose, self.plant_vehicle(), wheel)
 
 
-def test_cosim_sends_the_aligned_wheel_speeds_as_the_in_process_loop(fmu_dir) -> None:
-    # kills: the co-simulation master setting AGVPlant's inputs to the tracker's own wheel speeds
-    scenario = _scenario(dataclasses.replace(SKID, pose_delay=0.0), True, 5.0)
+@pytest.mark.parametrize("response", [SKID, CAR_LIKE], ids=["skid", "car-like"])
+def test_cosim_sends_the_aligned_wheel_speeds_as_the_in_process_loop(fmu_dir, response: Response) -> None:
+    # kills: the co-simulation master setting AGVPlant's inputs to the tracker's own wheel speeds;
+    # (car-like) the master mapping with the reference's yaw rate or 0 for its speed
+    scenario = _scenario(dataclasses.replace(response, pose_delay=0.0), True, 5.0).replace(
+        reference={"v_ref0": 0.3}  # not the circle's 0.2 rad/s: the master must pass the speed
+    )
     fmus = {name: fmu_dir / f"{name}.fmu" for name in ("AGVReference", "AGVTracker", "AGVPlant")}
     co = cosimulate(scenario, fmus=fmus)
     nearest = _NearestWheelPlant(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(scenario)})
