@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from agvfmu.core import DiffDrivePlant, PlantOptions, Response, Vehicle
+from agvfmu.core import DiffDrivePlant, PlantOptions, ReferenceSample, Response, Vehicle
 from agvfmu.core.kinematics import body_velocity, wheel_speeds
 from agvfmu.mavlink.compensate import Compensator
 from agvfmu.mavlink.frames import Pose
@@ -57,8 +57,9 @@ def test_the_simulators_prediction_is_the_gateways_compensator(response: Respons
         predicted = simulator.predict(measured, t)
         worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
         v, omega = _commands(k)
-        sent = gateway.command(v, omega, t, v, 0.0)
-        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), v), VEHICLE)
+        reference = ReferenceSample(0.0, 0.0, 0.0, v, 0.0, 0.3 * math.sin(k / 9), -0.2 * math.cos(k / 7))
+        sent = gateway.command(v, omega, t, reference, 0.0)
+        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), reference), VEHICLE)
         worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
         held += abs(sent[0] - v) + abs(sent[1] - omega) > 1e-6
     assert worst_pose < 1e-9 and worst_command < 1e-9
@@ -83,8 +84,9 @@ def test_the_simulators_map_commands_as_the_gateway_does(response: Response) -> 
         predicted = simulator.predict(measured, t)
         worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
         v, omega = _commands(k)
-        sent = gateway.command(v, omega, t, v_ref, 0.0)
-        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), v_ref), VEHICLE)
+        reference = ReferenceSample(0.0, 0.0, 0.0, v_ref, 0.0, 0.3 * math.sin(k / 9), -0.2 * math.cos(k / 7))
+        sent = gateway.command(v, omega, t, reference, 0.0)
+        sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), reference), VEHICLE)
         worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
         speed_changed += abs(sent[0] - v) > 1e-3  # the speed channel is not held: this is the mapping
     assert worst_pose < 1e-9 and worst_command < 1e-9
@@ -107,7 +109,7 @@ def test_the_in_process_prediction_is_exact_on_its_model_at_the_slower_dead_time
         if t >= prediction.predictor.horizon:  # before, the model is extended back from its start
             predicted[k + steps_ahead] = prediction.predict(plant.measured_pose, t)
         left, right = wheel_speeds(*_commands(k), VEHICLE)
-        plant.step(t, h, *prediction.applied(t, left, right, 0.5))
+        plant.step(t, h, *prediction.applied(t, left, right, ReferenceSample(0, 0, 0, 0.5, 0, 0.2, 0.1)))
     assert len(predicted) > 500 and worst < 1e-9
 
 

@@ -232,3 +232,20 @@ def test_command_equations_on_arrays_are_command_for_run_by_run() -> None:
     assert np.array_equal(np.stack([v_ask, omega_ask], 1), expected)
     assert np.sum(np.abs(expected[:, 1] - omega) > 1e-3) > 100  # the yaw rate mapped in most cases
     assert np.sum(np.abs(expected[:, 0] - v) > 1e-3) > 40  # the speed too (gains, kept for a turn)
+
+
+def test_command_for_feeds_each_lag_forward() -> None:
+    """A lagged channel asked v + lag * dv follows a ramp of v without falling behind."""
+    from agvfmu.core.response import command_for
+
+    laggy = Response(speed_lag=0.3, yaw_lag=0.2)
+    assert command_for(laggy, 0.5, 0.2, 0.5, 0.5, dv_ref=0.4, domega_ref=-0.5) == pytest.approx((0.62, 0.1))
+    model, plain = RoverModel(0.0, 0.0, 0.0, laggy), RoverModel(0.0, 0.0, 0.0, laggy)
+    h, ramp = 0.01, 0.4  # m/s^2
+    for k in range(300):
+        t = k * h
+        model.step(t, h, *command_for(laggy, ramp * t, 0.0, 0.0, ramp * t, dv_ref=ramp))
+        plain.step(t, h, ramp * t, 0.0)
+    # after the lag's transient the fed-forward channel is on the ramp; the plain one 0.3 s behind
+    assert model.velocity[0] == pytest.approx(ramp * 3.0, abs=5e-3)  # h/2 of zero-order hold
+    assert plain.velocity[0] == pytest.approx(ramp * (3.0 - 0.3), abs=5e-3)

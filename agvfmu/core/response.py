@@ -207,10 +207,15 @@ def command_for(
     v_ref: float,
     yaw_rate_max: float = 0.0,
     delivery_floor: float = 0.1,
+    dv_ref: float = 0.0,
+    domega_ref: float = 0.0,
 ) -> tuple[float, float]:
     """The setpoint (v, omega) to ask so that the vehicle delivers the law's (v, omega): the inverse response.
 
-    Speed divided by ``speed_gain``; yaw rate divided by what the vehicle delivers at
+    First each channel's lag is fed forward: the reference's own rates ``dv_ref`` (m/s^2) and
+    ``domega_ref`` (rad/s^2) times ``speed_lag`` and ``yaw_lag`` are added (a first-order lag
+    then follows a ramp without falling behind; the dead time is the predictor's, the lag
+    this). Then the speed is divided by ``speed_gain``; yaw rate divided by what the vehicle delivers at
     ``speed_now`` (the inverse of :func:`delivered_yaw_rate`'s gain and low-speed fall-off,
     never amplified beyond ``1 / (yaw_gain * delivery_floor)``), then bounded by
     ``yaw_rate_max`` (rad/s, 0 = none). Where the law asks a turn tighter than the vehicle can
@@ -222,7 +227,7 @@ def command_for(
     """
     v_ask, omega_ask = command_equations(
         response, v, omega, speed_now, v_ref, yaw_rate_max, delivery_floor,
-        abs, min, max, math.copysign, select_scalar,
+        abs, min, max, math.copysign, select_scalar, bool, dv_ref, domega_ref,
     )  # fmt: skip
     return float(v_ask), float(omega_ask)
 
@@ -241,6 +246,8 @@ def command_equations(
     copysign: Callable[[Any, Any], Any],
     select: Callable[[Any, Any, Any], Any],
     any_true: Callable[[Any], bool] = bool,
+    dv_ref: Any = 0.0,
+    domega_ref: Any = 0.0,
 ) -> tuple[Any, Any]:
     """:func:`command_for`'s equations, over the operations they are handed.
 
@@ -250,6 +257,8 @@ def command_equations(
     ``yaw_rate_max``, rad/s) arrays of shape (N,), 0 meaning "none" run by run. Returns the
     speed (m/s) and yaw rate (rad/s) to ask.
     """
+    v = v + response.speed_lag * dv_ref  # each lag's feedforward: the reference's rates, a lag early
+    omega = omega + response.yaw_lag * domega_ref
     v_ask = v / response.speed_gain
     fraction = response.yaw_gain
     full = response.yaw_full_speed

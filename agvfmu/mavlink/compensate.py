@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..core import DelayPredictor, Response
+from ..core import DelayPredictor, ReferenceSample, Response
 from ..core.response import ChannelAlignment, command_for
 from ..core.trajectory import Reference, tightest_turn
 from .frames import Pose
@@ -100,18 +100,22 @@ class Compensator:
         return LawInput(Pose(*predictor.predict(measured, measured_at, now)), now + predictor.lead - arrival)
 
     def command(
-        self, v: float, omega: float, now: float, v_ref: float, yaw_rate_max: float
+        self, v: float, omega: float, now: float, reference: ReferenceSample, yaw_rate_max: float
     ) -> tuple[float, float]:
         """The setpoint to send at ``now`` (v m/s, omega rad/s CCW) for the law's (v, omega).
 
-        ``v_ref`` is the reference's speed (m/s), ``yaw_rate_max`` the yaw-rate limit (rad/s,
-        0 = none) the mapped command keeps to.
+        ``reference`` is the sample the law was given (its speed and rates: the car-like speed
+        floor and the lags' feedforward), ``yaw_rate_max`` the yaw-rate limit (rad/s, 0 = none)
+        the mapped command keeps to.
         """
         if self.response is None:
             return v, omega
         predictor = self._predictor
         speed = predictor.velocity(now)[0] if predictor is not None else v
-        v, omega = command_for(self.response, v, omega, speed, v_ref, yaw_rate_max)
+        v, omega = command_for(
+            self.response, v, omega, speed, reference.v, yaw_rate_max,
+            dv_ref=reference.dv, domega_ref=reference.domega,
+        )  # fmt: skip
         if predictor is None or self._alignment is None:
             return v, omega
         predictor.command(now, v, omega)

@@ -413,7 +413,7 @@ class Gateway:
             pose, lead = law_input.pose, law_input.lead
             sample = self._reference_sample(latest.arrival, lead)
             output = self.law(sample, pose)
-            setpoint, fault = self._command(now, output, limits, sample.v)
+            setpoint, fault = self._command(now, output, limits, sample)
             if fault is not None:
                 self._fail(fault)
                 decision = Decision(Action.STOP, fault)
@@ -451,7 +451,7 @@ class Gateway:
         return fault
 
     def _command(
-        self, now: float, output: TrackerOutput, limits: Limits, v_ref: float
+        self, now: float, output: TrackerOutput, limits: Limits, reference: ReferenceSample
     ) -> tuple[Setpoint | None, str | None]:
         """The setpoint of the law's output within the limits, or the fault that forbids it.
 
@@ -466,7 +466,7 @@ class Gateway:
         if fault is not None:
             return None, fault
         if self.compensator.active:
-            v, omega = self.compensator.command(v, omega, now, v_ref, limits.yaw_rate_max)
+            v, omega = self.compensator.command(v, omega, now, reference, limits.yaw_rate_max)
             if limits.speed_max > 0.0:
                 v = min(max(v, -limits.speed_max), limits.speed_max)
         return Setpoint(v, yaw_rate_from_omega(omega)), None

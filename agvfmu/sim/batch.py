@@ -722,7 +722,8 @@ class BatchPrediction:
         self.delivery = _ResponseArrays(responses)
         d = self.delivery
         self.mapped = self.on & ((d.yaw_full_speed > 0.0) | (d.turn_radius_min > 0.0)
-                                 | (d.speed_gain != 1.0) | (d.yaw_gain != 1.0))  # fmt: skip
+                                 | (d.speed_gain != 1.0) | (d.yaw_gain != 1.0)
+                                 | (d.speed_lag > 0.0) | (d.yaw_lag > 0.0))  # fmt: skip
         self.sends = self.shifted | self.mapped  # runs not sent their input as it is
         self.ring_size = int(np.max(self.holds)) + 1
         self.commands = np.zeros((2, self.ring_size, runs.size))
@@ -743,7 +744,7 @@ class BatchPrediction:
         return tuple(np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
 
     def applied(
-        self, k: int, omega_left: np.ndarray, omega_right: np.ndarray, v_ref: Any
+        self, k: int, omega_left: np.ndarray, omega_right: np.ndarray, reference: ReferenceSample
     ) -> tuple[np.ndarray, np.ndarray]:
         """The wheel speeds (rad/s) the trackers applied at t_k in; the wheel speeds to send out.
 
@@ -756,8 +757,9 @@ class BatchPrediction:
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         if np.any(self.mapped):
             v_ask, omega_ask = command_equations(
-                self.delivery, v, omega, self.model.v, np.asarray(v_ref, dtype=float), 0.0, 0.1,
+                self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float), 0.0, 0.1,
                 np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
+                np.asarray(reference.dv, dtype=float), np.asarray(reference.domega, dtype=float),
             )  # fmt: skip
             v, omega = np.where(self.mapped, v_ask, v), np.where(self.mapped, omega_ask, omega)
         self.model.step(k, v, omega)
@@ -944,7 +946,7 @@ def simulate_batch(
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
                 if prediction is not None:
-                    left, right = prediction.applied(k, left, right, ref.v)
+                    left, right = prediction.applied(k, left, right, ref)
                     left, right = np.where(diverged, 0.0, left), np.where(diverged, 0.0, right)
                 plant.step(k, left, right)
     final = errors

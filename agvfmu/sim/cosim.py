@@ -37,6 +37,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+from ..core import ReferenceSample
 from ..fmi.instance import FMICallException, FMUInstance
 from ..fmi.interface import INTERFACES, POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER, WHEEL_SIGNALS
 from ..paths import default_build_dir
@@ -52,7 +53,6 @@ _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
 _PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
-_V_REF = REFERENCE_SIGNALS.index("v_ref")  # the reference speed the mapping keeps to
 _WHEEL_OPTIONS = ("dead_time", "wheel_lag", "wheel_accel_max")
 _log = logging.getLogger(__name__)
 
@@ -282,7 +282,7 @@ def _run(
             if not emit(row, flag) or k == k_stop:
                 break
             if prediction is not None:
-                left, right = prediction.applied(t, left, right, r[_V_REF])
+                left, right = prediction.applied(t, left, right, ReferenceSample(*r))
             current = plant
             set_wheels(wheels_in, [left, right])
             for instance, do_step in zip((ref, tracker, plant), steppers, strict=True):

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import random
 
-from ..core import PlantOptions, Response, Vehicle
+from ..core import PlantOptions, ReferenceSample, Response, Vehicle
 from ..core.kinematics import body_velocity, wheel_speeds
 from ..core.response import ChannelAlignment, DelayPredictor, RoverModel, command_for
 
@@ -161,18 +161,23 @@ class TrackerPrediction:
         self.lead = self.predictor.lead
         self.pose_delay = response.pose_delay
         self.aligned = any(hold > 0.0 for hold in self.alignment.holds)
-        self.mapped = response.car_like or response.speed_gain != 1.0 or response.yaw_gain != 1.0
+        self.mapped = (
+            response.car_like or response.speed_gain != 1.0 or response.yaw_gain != 1.0
+            or response.speed_lag > 0.0 or response.yaw_lag > 0.0
+        )  # fmt: skip
 
     def predict(self, measured: tuple[float, float, float], t: float) -> tuple[float, float, float]:
         """The pose at t + lead from the pose that arrived at t (measured at t - pose_delay)."""
         return self.predictor.predict(measured, t - self.pose_delay, t)
 
-    def applied(self, t: float, omega_left: float, omega_right: float, v_ref: float) -> tuple[float, float]:
+    def applied(
+        self, t: float, omega_left: float, omega_right: float, reference: ReferenceSample
+    ) -> tuple[float, float]:
         """The wheel speeds (rad/s) the tracker applied at t in; the wheel speeds to send at t out.
 
         Their body setpoint is mapped through the vehicle's delivery
         (:func:`~agvfmu.core.response.command_for`, at the predictor's speed for t + lead and
-        the reference's speed ``v_ref``, m/s), the predictor is given the mapped setpoint, and
+        the reference's speed and rates: the lags' feedforward), the predictor gets the mapped setpoint, and
         what is sent is the alignment's output for it, as wheel speeds of the tracker's
         geometry (the input itself when the mapping changes nothing and both channels have
         the same dead time).
@@ -183,7 +188,10 @@ class TrackerPrediction:
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         if self.mapped:
             speed = self.predictor.velocity(t)[0]
-            v, omega = command_for(self.response, v, omega, speed, v_ref, self.yaw_rate_max)
+            v, omega = command_for(
+                self.response, v, omega, speed, reference.v, self.yaw_rate_max,
+                dv_ref=reference.dv, domega_ref=reference.domega,
+            )  # fmt: skip
         self.predictor.command(t, v, omega)
         if self.aligned:
             v, omega = self.alignment.send(t, v, omega)

@@ -340,7 +340,7 @@ def simulate(
             if k < n:
                 wheels = (out.omega_left, out.omega_right)
                 if prediction is not None:
-                    wheels = prediction.applied(t, *wheels, ref.v)
+                    wheels = prediction.applied(t, *wheels, ref)
                 plant.step(t, h, *wheels)
     except BaseException:
         record.abort()
