@@ -18,10 +18,13 @@ import pytest
 
 from agvfmu.paths import models_dir
 from agvfmu.sim.vehiclefile import load_vehicle
-from agvfmu.tools.bench.field import FieldCase, run_cases, start_rover
+from agvfmu.tools.bench.field import FieldCase, run_cases, start_rover, true_errors
 
 BOUNDS = {"warehouse-route": 0.05, "paper-circle": 0.02}
-RUNS = {"paper-circle": (20.0, 10.0), "warehouse-route": (34.0, 8.0)}
+# (duration, settle) s: the route's ramp brings it onto the path by 8 s; the circle starts 0.58 m and
+# 30 degrees off and its tuned gains, kept clear of the speed limit, converge with a time constant
+# of about 3 s (measured: 55 cm at 0 s, 6.5 cm at 8 s, 1.9 cm at 10 s, 0.8 cm at 14 s)
+RUNS = {"paper-circle": (26.0, 14.0), "warehouse-route": (34.0, 8.0)}
 
 
 def _agvfmu(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
@@ -47,8 +50,9 @@ def tuned(identified: Path) -> Path:
     folder = identified.parent / "tuned"
     scenario = models_dir() / "warehouse-route.toml"
     done = _agvfmu(
-        "tune", str(scenario), "--vehicle", str(identified), "--predict", "--budget", "96",
-        "--family-size", "4", "--serial", "--out", str(folder), timeout=600,
+        "tune", str(scenario), "--also", "paper-circle", "--convergence-weight", "10", "--vehicle",
+        str(identified), "--predict", "--budget", "96", "--family-size", "4", "--serial", "--out", str(folder),
+        timeout=600,
     )  # fmt: skip
     assert done.returncode == 0, done.stdout + done.stderr
     (path,) = folder.glob("*-tuned.toml")
@@ -82,8 +86,11 @@ def test_prediction_with_identified_vehicle_and_tuned_gains(identified: Path, tu
         assert (plain.log["lead"][plain.log["state"] == "tracking"] == 0.0).all()
     # on the route, where the dead time shows, the prediction is what makes the difference
     assert (
-        by[("warehouse-route", "predict")].max_error < 0.7 * by[("warehouse-route", "no-predict")].max_error
+        by[("warehouse-route", "predict")].max_error < 0.3 * by[("warehouse-route", "no-predict")].max_error
     )
+    # and the circle has converged by 10 s already (below 5 cm)
+    when, error = true_errors(by[("paper-circle", "predict")].log)
+    assert error[when > 10.0].max() < 0.05
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +105,7 @@ def identified_car(tmp_path_factory) -> Path:
 
 
 def test_car_like_rover_with_identify_and_the_mapping(identified_car: Path) -> None:
-    """ArduPilot's default (Ackermann) frame: identified, mapped, predicted; default gains."""
+    """ArduPilot's default (Ackermann) frame: identified, mapped, predicted; the default gains."""
     response = load_vehicle(identified_car).response
     assert response.car_like and response.yaw_full_speed == pytest.approx(1.0, rel=0.1)
     cases = [
@@ -112,9 +119,10 @@ def test_car_like_rover_with_identify_and_the_mapping(identified_car: Path) -> N
     by = {(o.case.trajectory, o.case.gains): o for o in outcomes}
     for o in outcomes:
         assert o.returncode == 0, o.stderr[-2000:]
-    # measured on this machine: route 3.1 cm, circle 1.2 cm (unknown vehicle: 19 cm, 40 cm)
-    assert by[("warehouse-route", "identified")].max_error < 0.06
-    assert by[("paper-circle", "identified")].max_error < 0.04
+    # measured on this machine with the default gains: route 0.9 cm, circle 2.1 cm (the default
+    # gains converge slowly at 0.2 m/s); the vehicle unknown: 21 cm, 38 cm
+    assert by[("warehouse-route", "identified")].max_error < 0.05
+    assert by[("paper-circle", "identified")].max_error < 0.08
     for trajectory in RUNS:
         assert by[(trajectory, "identified")].max_error < 0.5 * by[(trajectory, "unknown")].max_error
 
