@@ -247,12 +247,16 @@ def rover_options(response: Response, folder: Path, name: str) -> tuple[str, ...
 
 
 def tune_for(vehicle: Path, predict: bool, folder: Path, budget: int) -> Path:
-    """``agvfmu tune`` of the warehouse route for a vehicle file (prediction on or off); the tuned file."""
+    """``agvfmu tune`` of the route and the circle for a vehicle file (prediction on or off): the result."""
     out = folder / f"{vehicle.stem}-{'predict' if predict else 'plain'}"
     done = subprocess.run(
         _command(
             "tune",
             str(models_dir() / "warehouse-route.toml"),
+            "--also",
+            "paper-circle",
+            "--convergence-weight",
+            "10",
             "--vehicle",
             str(vehicle),
             "--predict" if predict else "--no-predict",
@@ -293,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--budget", type=int, default=160, help="agvfmu tune's budget per tuned gain set")
     args = parser.parse_args(argv)
     names = list(FAMILY) if args.all else ["skid (DESIGN §8)", "slow 0.35 s, lag 0.3 s", "ackermann"]
-    trajectories = [("paper-circle", 20.0, 10.0), ("warehouse-route", 34.0, 8.0)]
+    trajectories = [("paper-circle", 26.0, 14.0), ("warehouse-route", 34.0, 8.0)]
     started = time.monotonic()
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
@@ -318,8 +322,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(
         f"\n{len(cases)} runs in {time.monotonic() - tuned_at:.0f} s ({args.jobs} at a time) after "
         f"{tuned_at - started:.0f} s of tuning (budget {args.budget}), on {os.cpu_count()} CPUs; "
-        "errors after 10 s (circle) / 8 s (route); 'tuned' = agvfmu tune on the warehouse route "
-        "with the vehicle file, then gateway --vehicle"
+        "errors after 14 s (circle) / 8 s (route); 'tuned' = agvfmu tune of the warehouse route "
+        "--also paper-circle --convergence-weight 10 with the vehicle file, then gateway --vehicle"
     )
     return 0
 
