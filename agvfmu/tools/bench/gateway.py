@@ -92,6 +92,13 @@ def pose_source(port: int, rate: float, seconds: float, results) -> None:  # typ
                         item.message.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 1, 191
                     )
                     link.send(ack)
+                elif kind == "PARAM_REQUEST_READ":  # the limits the gateway waits for, as Rover answers
+                    name = str(item.message.param_id).rstrip("\x00")
+                    value = {"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 120.0}.get(name)
+                    if value is not None:
+                        link.send(
+                            mav.param_value_encode(name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, 2, 0)
+                        )
                 elif kind == "SET_POSITION_TARGET_LOCAL_NED" and not math.isnan(last_pose_sent):
                     wire.append(item.arrival - last_pose_sent)
     link.close()
