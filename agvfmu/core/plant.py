@@ -42,7 +42,7 @@ from typing import Any
 from .kinematics import arc_displacement, body_velocity, select_scalar, wheel_speeds
 from .params import Vehicle, check_finite
 
-__all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response", "follow_dead_time"]
+__all__ = ["PlantOptions", "DiffDrivePlant", "wheel_response", "follow_dead_time", "pose_noise"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +208,22 @@ def follow_dead_time(
         s = until
 
 
+def pose_noise(rng: random.Random, options: PlantOptions) -> tuple[float, float, float]:
+    """One draw of the measurement noise on x, y (m) and theta (rad) of the options' std.
+
+    Drawn (x, y, theta, in that order) only when the options have noise, so a noise-free
+    plant leaves the generator untouched; (0, 0, 0) otherwise.
+    """
+    if options.noise_position_std > 0.0 or options.noise_heading_std > 0.0:
+        g = rng.gauss
+        return (
+            g(0.0, options.noise_position_std),
+            g(0.0, options.noise_position_std),
+            g(0.0, options.noise_heading_std),
+        )
+    return (0.0, 0.0, 0.0)
+
+
 def _wheel_response(w: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
     return wheel_response(
         w, target, dt, lag, accel, math.exp, math.copysign, select_scalar, lag > 0.0, accel > 0.0
@@ -251,14 +267,7 @@ class DiffDrivePlant:
     # -- measurement --------------------------------------------------------------------
 
     def _sample_noise(self) -> None:
-        o = self.options
-        if o.noise_position_std > 0.0 or o.noise_heading_std > 0.0:
-            g = self._rng.gauss
-            self._noise = (
-                g(0.0, o.noise_position_std),
-                g(0.0, o.noise_position_std),
-                g(0.0, o.noise_heading_std),
-            )
+        self._noise = pose_noise(self._rng, self.options)
 
     @property
     def measured_pose(self) -> tuple[float, float, float]:

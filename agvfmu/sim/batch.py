@@ -348,15 +348,7 @@ class BatchPlant:
         self._given = -1  # index of the latest command given
         self._due: np.ndarray | None = None  # acting time of command active + 1, s
         self.columns = np.arange(self.n)
-        self.noise_std = np.stack([o["noise_position_std"], o["noise_position_std"], o["noise_heading_std"]])
-        self.noisy = bool(np.any(self.noise_std > 0.0))
-        self.rng = rng
-        self.noise = np.zeros((3, self.n))
-        self._sample_noise()
-
-    def _sample_noise(self) -> None:
-        if self.noisy:
-            self.noise = self.rng.standard_normal((3, self.n)) * self.noise_std
+        self.noise = _PoseNoise(o, rng)
 
     def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose reported at t_k: :attr:`measured_pose` (the wheel plant has no pose delay)."""
@@ -370,9 +362,9 @@ class BatchPlant:
     @property
     def measured_pose(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pose as the sensor reports it (true pose plus this instant's noise), m, m, rad."""
-        if not self.noisy:
+        if not self.noise.noisy:
             return self.x, self.y, self.theta
-        return self.x + self.noise[0], self.y + self.noise[1], self.theta + self.noise[2]
+        return self.x + self.noise.values[0], self.y + self.noise.values[1], self.theta + self.noise.values[2]
 
     def _acts_at(self, j: np.ndarray) -> np.ndarray:
         return (self.t0 + j * self.h) + self.dead_time
@@ -396,7 +388,7 @@ class BatchPlant:
         if self.ideal:
             self.wheels = (omega_left, omega_right)
             self._move(omega_left, omega_right, np.full(self.n, end - t), None)
-            self._sample_noise()
+            self.noise.sample()
             return
         self.ring[0, k % self.ring_size] = omega_left
         self.ring[1, k % self.ring_size] = omega_right
@@ -405,7 +397,7 @@ class BatchPlant:
             t, end, self.h, self._next_due, self._promote, self._advance,
             np.any, np.minimum, np.where,
         )  # fmt: skip
-        self._sample_noise()
+        self.noise.sample()
 
     def _next_due(self) -> np.ndarray:
         if self._due is None:  # changes only when a command is given or promoted
@@ -454,6 +446,25 @@ class _ResponseArrays:
     def __init__(self, responses: Sequence[Response]) -> None:
         for key in _RESPONSE_KEYS:
             setattr(self, key, np.array([getattr(r, key) for r in responses], dtype=float))
+
+
+class _PoseNoise:
+    """The runs' measurement noise on x, y (m) and theta (rad): one draw per step, shape (3, N).
+
+    Both batch plants draw it alike (the generator is untouched when no run has noise).
+    """
+
+    def __init__(self, options: dict[str, np.ndarray], rng: np.random.Generator) -> None:
+        self.std = np.stack([options["noise_position_std"], options["noise_position_std"],
+                             options["noise_heading_std"]])  # fmt: skip
+        self.noisy = bool(np.any(self.std > 0.0))
+        self.rng = rng
+        self.values = np.zeros_like(self.std)
+        self.sample()
+
+    def sample(self) -> None:
+        if self.noisy:
+            self.values = self.rng.standard_normal(self.std.shape) * self.std
 
 
 def _whole_steps(seconds: np.ndarray, h: float, what: str) -> np.ndarray:
@@ -651,24 +662,16 @@ class BatchRoverPlant:
         self.rover = BatchRover(
             runs.responses, runs.pose0, o["v0"], o["omega0"], t0, h, int(np.max(self.delay_steps)) + 1
         )
-        self.noise_std = np.stack([o["noise_position_std"], o["noise_position_std"], o["noise_heading_std"]])
-        self.noisy = bool(np.any(self.noise_std > 0.0))
-        self.rng = rng
-        self.noise = np.zeros((3, self.n))
-        self._sample_noise()
-
-    def _sample_noise(self) -> None:
-        if self.noisy:
-            self.noise = self.rng.standard_normal((3, self.n)) * self.noise_std
+        self.noise = _PoseNoise(o, rng)
 
     def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose that arrives at t_k (the pose pose_delay earlier, with noise), m, m, rad."""
         rover = self.rover
         tau = (rover.t0 + k * self.h) - self.pose_delay
         x, y, theta = rover.pose_back(k, self.delay_steps, tau) if np.any(self.delay_steps) else rover.pose
-        if not self.noisy:
+        if not self.noise.noisy:
             return x, y, theta
-        return x + self.noise[0], y + self.noise[1], theta + self.noise[2]
+        return x + self.noise.values[0], y + self.noise.values[1], theta + self.noise.values[2]
 
     @property
     def velocity(self) -> tuple[np.ndarray, np.ndarray]:
@@ -683,7 +686,7 @@ class BatchRoverPlant:
             omega_right = np.clip(omega_right, -bound, bound)
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         self.rover.step(k, v, omega)
-        self._sample_noise()
+        self.noise.sample()
 
 
 class BatchPrediction:

@@ -40,6 +40,7 @@ import random
 
 from ..core import PlantOptions, ReferenceSample, Response, Vehicle
 from ..core.kinematics import body_velocity, wheel_speeds
+from ..core.plant import pose_noise
 from ..core.response import ChannelAlignment, DelayPredictor, RoverModel, command_for
 
 __all__ = ["RoverPlant", "TrackerPrediction"]
@@ -76,11 +77,7 @@ class RoverPlant:
         self._sample_noise()
 
     def _sample_noise(self) -> None:
-        o = self.options
-        if o.noise_position_std > 0.0 or o.noise_heading_std > 0.0:
-            g = self._rng.gauss
-            self._noise = (g(0.0, o.noise_position_std), g(0.0, o.noise_position_std),
-                           g(0.0, o.noise_heading_std))  # fmt: skip
+        self._noise = pose_noise(self._rng, self.options)  # drawn as DiffDrivePlant draws it
 
     @property
     def true_pose(self) -> tuple[float, float, float]:
