@@ -18,7 +18,7 @@ import pytest
 
 from agvfmu.paths import models_dir
 from agvfmu.sim.vehiclefile import load_vehicle
-from agvfmu.tools.bench.field import FieldCase, run_cases, start_rover, true_errors
+from agvfmu.tools.bench.field import FieldCase, FieldOutcome, run_cases, start_rover, true_errors
 
 BOUNDS = {"warehouse-route": 0.05, "paper-circle": 0.02}
 # (duration, settle) s: the route's ramp brings it onto the path by 8 s; the circle starts 0.58 m and
@@ -31,6 +31,16 @@ def _agvfmu(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "agvfmu", *args], capture_output=True, text=True, timeout=timeout
     )
+
+
+def _run(cases: list[FieldCase]) -> dict[tuple[str, str], FieldOutcome]:
+    """Run the cases (4 at a time), print their table, check each tracked to its end; by (trajectory, gains)."""
+    outcomes = run_cases(cases, jobs=4)
+    print("\n".join(f"{o.case.trajectory:16} {o.case.gains:11} max {o.max_error * 100:5.2f} cm  "
+                    f"rms {o.rms_error * 100:5.2f} cm  {o.reason}" for o in outcomes))  # fmt: skip
+    for o in outcomes:
+        assert o.returncode == 0, o.stderr[-2000:]
+    return {(o.case.trajectory, o.case.gains): o for o in outcomes}
 
 
 @pytest.fixture(scope="module")
@@ -73,12 +83,7 @@ def test_prediction_with_identified_vehicle_and_tuned_gains(identified: Path, tu
         for trajectory, (duration, settle) in RUNS.items()
         for flag in ("--predict", "--no-predict")
     ]  # fmt: skip
-    outcomes = run_cases(cases, jobs=4)
-    print("\n".join(f"{o.case.trajectory:16} {o.case.gains:11} max {o.max_error * 100:5.2f} cm  "
-                    f"rms {o.rms_error * 100:5.2f} cm  {o.reason}" for o in outcomes))  # fmt: skip
-    by = {(o.case.trajectory, o.case.gains): o for o in outcomes}
-    for o in outcomes:
-        assert o.returncode == 0, o.stderr[-2000:]
+    by = _run(cases)
     for trajectory, bound in BOUNDS.items():
         predicted, plain = by[(trajectory, "predict")], by[(trajectory, "no-predict")]
         assert predicted.max_error < bound, (trajectory, predicted.max_error)
@@ -113,12 +118,7 @@ def test_car_like_rover_with_identify_and_the_mapping(identified_car: Path) -> N
         for trajectory, (duration, settle) in RUNS.items()
         for name, gateway in (("identified", ("--vehicle", str(identified_car))), ("unknown", ()))
     ]
-    outcomes = run_cases(cases, jobs=4)
-    print("\n".join(f"{o.case.trajectory:16} {o.case.gains:11} max {o.max_error * 100:5.2f} cm  "
-                    f"rms {o.rms_error * 100:5.2f} cm  {o.reason}" for o in outcomes))  # fmt: skip
-    by = {(o.case.trajectory, o.case.gains): o for o in outcomes}
-    for o in outcomes:
-        assert o.returncode == 0, o.stderr[-2000:]
+    by = _run(cases)
     # measured on this machine with the default gains: route 0.9 cm, circle 2.1 cm (the default
     # gains converge slowly at 0.2 m/s); the vehicle unknown: 21 cm, 38 cm
     assert by[("warehouse-route", "identified")].max_error < 0.05
