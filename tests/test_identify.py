@@ -51,8 +51,11 @@ def _found(outcomes, name):
 def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, name):
     setting, found = _found(outcomes, name)
     truth, r = setting.response, found.response
-    for field in ("speed_dead_time", "yaw_dead_time", "pose_delay"):
-        assert getattr(r, field) == pytest.approx(getattr(truth, field), abs=0.020), field
+    # a setpoint acts from the rover's next physics tick (as on Rover): its dead times are the
+    # configured ones plus half a tick on average, the vehicle's delay as identify meets it
+    loop = 0.5 / SimRoverOptions().physics_rate
+    for field, extra in (("speed_dead_time", loop), ("yaw_dead_time", loop), ("pose_delay", 0.0)):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field) + extra, abs=0.020), field
     for field in ("speed_lag", "yaw_lag", "accel_max"):
         assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.10), field
     for field in ("speed_gain", "yaw_gain"):

@@ -120,3 +120,21 @@ def test_the_gateways_default_gains_are_the_committed_tuning_result():
     plan = make_plan("paper-circle", None, FIELD_GAINS)
     assert plan.scenario.gains() == FIELD_GAINS
     assert make_plan("paper-circle").scenario.gains() != FIELD_GAINS  # the scenario's own, when not asked
+
+
+def test_the_frames_velocity_conversions_invert_each_other():
+    """Forward speed and yaw rate to NED and back, with the signs of Rover's messages."""
+    import math
+
+    from agvfmu.mavlink.frames import (
+        ned_velocity,
+        omega_from_yawspeed,
+        speed_from_ned_velocity,
+        yawspeed_from_omega,
+    )
+
+    assert ned_velocity(1.0, 0.0) == pytest.approx((0.0, 1.0))  # heading east: vy (east) positive
+    for v, theta in ((0.7, 0.3), (-0.4, 2.9), (1.2, -1.7)):
+        assert speed_from_ned_velocity(*ned_velocity(v, theta), theta) == pytest.approx(v)
+    assert speed_from_ned_velocity(0.0, 1.0, math.pi) == pytest.approx(-1.0)  # reversing west
+    assert yawspeed_from_omega(0.5) == -0.5 and omega_from_yawspeed(yawspeed_from_omega(0.5)) == 0.5

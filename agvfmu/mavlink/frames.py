@@ -24,7 +24,9 @@ __all__ = [
     "yaw_rate_from_omega",
     "omega_from_yaw_rate",
     "yawspeed_from_omega",
+    "omega_from_yawspeed",
     "ned_velocity",
+    "speed_from_ned_velocity",
 ]
 
 _HALF_PI = 0.5 * math.pi
@@ -61,6 +63,11 @@ def yawspeed_from_omega(omega_rad_s: float) -> float:
     return -omega_rad_s
 
 
+def omega_from_yawspeed(yawspeed_rad_s: float) -> float:
+    """Tracker yaw rate (CCW positive) of an ATTITUDE.yawspeed (CW positive)."""
+    return -yawspeed_rad_s
+
+
 def yaw_rate_from_omega(omega_rad_s: float) -> float:
     """SET_POSITION_TARGET_LOCAL_NED.yaw_rate (CW positive) for a tracker yaw rate (CCW positive)."""
     return -omega_rad_s
@@ -74,3 +81,12 @@ def omega_from_yaw_rate(yaw_rate_rad_s: float) -> float:
 def ned_velocity(v_m_s: float, theta_rad: float) -> tuple[float, float]:
     """LOCAL_POSITION_NED vx (north), vy (east) of forward speed v along heading theta."""
     return v_m_s * math.sin(theta_rad), v_m_s * math.cos(theta_rad)
+
+
+def speed_from_ned_velocity(vn_m_s: float, ve_m_s: float, theta_rad: float) -> float:
+    """Forward speed (m/s, negative in reverse) of a LOCAL_POSITION_NED vx, vy at heading theta.
+
+    The velocity's component along the heading: the inverse of :func:`ned_velocity` for a
+    vehicle that does not slip sideways.
+    """
+    return vn_m_s * math.sin(theta_rad) + ve_m_s * math.cos(theta_rad)

@@ -35,7 +35,7 @@ from ..core.response import relative_pose
 from ..errors import AgvfmuError
 from ..sim.identification import PoseSample, Recording, SetpointSample
 from .ardupilot import GUIDED, Setpoint, mode_name
-from .frames import ned_velocity, omega_from_yaw_rate, yaw_rate_from_omega
+from .frames import omega_from_yawspeed, speed_from_ned_velocity, yaw_rate_from_omega
 from .link import Link, Received, mavlink
 from .pose import PoseAssembler
 from .streams import StreamRateNegotiator
@@ -492,12 +492,10 @@ class Identifier:
         latest = self.poses.latest
         assert latest is not None
         pose = latest.pose
-        north, east = ned_velocity(1.0, pose.theta)  # the heading's direction in NED
-        vn, ve = self._ned_velocity
         self.pose_samples.append(
             PoseSample(
-                latest.arrival, latest.stamp_ms, pose.x, pose.y, pose.theta, vn * north + ve * east,
-                omega_from_yaw_rate(self._yawspeed),  # ATTITUDE.yawspeed is clockwise, as yaw_rate
+                latest.arrival, latest.stamp_ms, pose.x, pose.y, pose.theta,
+                speed_from_ned_velocity(*self._ned_velocity, pose.theta), omega_from_yawspeed(self._yawspeed),
             )
         )  # fmt: skip
 
