@@ -43,3 +43,15 @@ def tracker_path(request, fmu_dir, native_dir) -> Path:
         "native-fmi2": native_dir / FMU_FILES["2.0"],
         "native-fmi3": native_dir / FMU_FILES["3.0"],
     }[request.param]
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``sitl`` are skipped, saying why, when no ArduPilot SITL is given (tests/helpers/sitl.py)."""
+    from tests.helpers.sitl import SKIP_REASON, sitl_folder
+
+    if sitl_folder() is not None:
+        return
+    skip = pytest.mark.skip(reason=SKIP_REASON)
+    for item in items:
+        if "sitl" in item.keywords:
+            item.add_marker(skip)
