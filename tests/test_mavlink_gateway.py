@@ -1,23 +1,20 @@
-"""The gateway as a library, in a thread against the simulated rover over loopback UDP:
-arming through refusals, the stream-rate fallback, absolute placement, the vehicle's limits
-and the stop on an exception."""
+"""The gateway as a library against the simulated rover, in simulated time (an in-memory MAVLink
+link on a SimClock): arming through refusals, the stream-rate fallback, absolute placement, the
+vehicle's limits and the stop on an exception."""
 
 import csv
 import logging
 import math
-import threading
-import time
 
 import numpy as np
 import pytest
 
 from agvfmu.core import Response
 from agvfmu.mavlink.control import InProcessLaw
-from agvfmu.mavlink.gateway import Gateway, GatewayConfig
-from agvfmu.mavlink.link import Link
+from agvfmu.mavlink.gateway import GatewayConfig
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SimRoverOptions
-from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
+from agvfmu.mavlink.simrun import simulate_gateway
 
 _RESPONSE = Response(speed_dead_time=0.1, yaw_dead_time=0.1, speed_lag=0.05, yaw_lag=0.05)
 
@@ -31,16 +28,9 @@ def test_gateway_arms_falls_back_to_an_accepted_rate_and_respects_limits(tmp_pat
         rate=50.0, duration=3.0, arm=True, absolute=True, yaw_rate_max=0.8, pinned_time=10.0
     )
     log_path = tmp_path / "gateway.csv"
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", options, duration=30.0) as rover:
-            gateway = Gateway(link, plan, InProcessLaw(plan.scenario), config, log_path)
-            outcome = {}
-            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
-            thread.start()
-            thread.join(timeout=30.0)
-            assert not thread.is_alive()
-    result = outcome["result"]
+    run = simulate_gateway(plan, config, options, log_path=log_path, until=30.0)
+    assert run.error is None
+    result, rover = run.result, run.rover
     assert result.reason == "tracked 3 s" and result.engaged
     # 50 Hz was DENIED (the rover's maximum is 40 Hz), 40 Hz accepted
     assert result.pose_rate == 40.0
@@ -95,15 +85,12 @@ def test_an_exception_in_the_loop_sends_a_stop_first(tmp_path):
     options = SimRoverOptions(ready_delay=0.2, response=_RESPONSE)
     plan = make_plan("line v=0.4")
     log_path = tmp_path / "gateway.csv"
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", options, duration=30.0) as rover:
-            gateway = Gateway(
-                link, plan, FailingLaw(plan.scenario), GatewayConfig(duration=10.0, arm=True), log_path
-            )
-            with pytest.raises(RuntimeError, match="law failed"):
-                gateway.run()
-            time.sleep(1.0)
+    config = GatewayConfig(duration=10.0, arm=True)
+    run = simulate_gateway(
+        plan, config, options, law=FailingLaw(plan.scenario), log_path=log_path, until=30.0, after=1.0
+    )
+    assert isinstance(run.error, RuntimeError) and str(run.error) == "law failed"
+    rover = run.rover
     moving = [s for s in rover.setpoints if s.vx != 0.0]
     assert len(moving) == 29  # the evaluations before the failure
     after = [s for s in rover.setpoints if s.time > moving[-1].time]

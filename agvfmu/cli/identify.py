@@ -25,6 +25,9 @@ def identify(
     ),
     out: Path = typer.Option(..., "--out", help="The vehicle file to write (TOML)."),
     arm: bool = typer.Option(False, "--arm", help="Set GUIDED and arm the vehicle (else wait for a person)."),
+    allow_boat: bool = typer.Option(
+        False, "--allow-boat", help="Also drive an ArduPilot Rover that says it is a boat (SURFACE_BOAT)."
+    ),
     speed: float = typer.Option(_IDENTIFY.speed, "--speed", help="Largest speed asked, m/s."),
     yaw_rate: float = typer.Option(_IDENTIFY.yaw_rate, "--yaw-rate", help="Largest yaw rate asked, rad/s."),
     space: float = typer.Option(
@@ -61,7 +64,8 @@ def identify(
     try:
         output_file(out, "--out")
         config = IdentifyConfig(
-            speed=speed, yaw_rate=yaw_rate, space=space, arm=arm, connect_timeout=connect_timeout,
+            speed=speed, yaw_rate=yaw_rate, space=space, arm=arm, allow_boat=allow_boat,
+            connect_timeout=connect_timeout,
             arm_timeout=arm_timeout, system_id=system_id, component_id=component_id,
         )  # fmt: skip
         check_space(config, config.speed)

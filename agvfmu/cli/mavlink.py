@@ -99,6 +99,9 @@ def gateway(
         _GATEWAY.pose_rate, "--pose-rate", help="Pose stream rate to ask for, Hz [default: --rate]."
     ),
     arm: bool = typer.Option(False, "--arm", help="Set GUIDED and arm the vehicle (else wait for a person)."),
+    allow_boat: bool = typer.Option(
+        False, "--allow-boat", help="Also drive an ArduPilot Rover that says it is a boat (SURFACE_BOAT)."
+    ),
     absolute: bool = typer.Option(False, "--absolute", help="Reference in local NED as given, not relative."),
     log_file: Path | None = typer.Option(None, "--log", help="CSV, one row per control tick."),
     fmu: Path | None = typer.Option(None, "--fmu", help="Compute the commands with this AGVTracker.fmu."),
@@ -125,7 +128,7 @@ def gateway(
     yaw_rate_max: float = typer.Option(
         _GATEWAY.yaw_rate_max,
         "--yaw-rate-max",
-        help="Yaw-rate limit, rad/s [default: the vehicle's ATC_STR_RAT_MAX, else 2 rad/s].",
+        help="Yaw-rate limit, rad/s [default: the vehicle's ATC_STR_RAT_MAX; needed when that is 0].",
     ),
     max_error: float = typer.Option(
         _GATEWAY.max_error, "--max-error", help="End the run when the position error grows beyond, m."
@@ -175,7 +178,7 @@ def gateway(
         track_time = plan.scenario.stop_time if duration is None else duration
         config = GatewayConfig(
             rate=rate, pose_rate=pose_rate, duration=track_time,
-            arm=arm, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
+            arm=arm, allow_boat=allow_boat, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
             connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
             yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
             response=response, predict=response is not None if predict is None else predict,
@@ -211,7 +214,7 @@ def gateway(
         "fault": result.fault, "left_in": result.left_in, "pose_rate": result.pose_rate,
         "control_rate": result.control_rate, "speed_max": result.speed_max,
         "yaw_rate_max": result.yaw_rate_max, "foreign": result.foreign, "early": result.early,
-        "other_components": result.other_components, **result.counters,
+        "other_components": result.other_components, "old_poses": result.old_poses, **result.counters,
     }  # fmt: skip
     stopped = "zero setpoints sent, " if result.engaged else ""
     console.print(f"gateway finished: {result.reason} ({stopped}vehicle {result.left_in})", highlight=False)

@@ -1,4 +1,11 @@
-"""The gateway's two clocks: when a setpoint goes out, and what reference time a pose is at.
+"""Time for the MAVLink programs: where it is read and waited on, and the gateway's two clocks.
+
+:class:`Clock` is what the gateway, identify and the simulated rover read time from, sleep on and
+wait for input with: :data:`WALL` (``time.monotonic``, ``time.sleep``, ``select``) on a real link,
+or a :class:`~.simtime.SimClock` in simulated time. Nothing in those programs reads the time
+any other way.
+
+The gateway's two clocks: when a setpoint goes out, and what reference time a pose is at.
 
 :class:`ControlClock` paces the control loop in slots ``t_k = t_grid + k / rate`` on
 ``time.monotonic()`` (time counted, never accumulated). Each slot gets one setpoint: as soon
@@ -21,9 +28,45 @@ not jump over the time spent stopped.
 from __future__ import annotations
 
 import math
+import select
+import time
 from dataclasses import dataclass
+from typing import Any, Protocol
 
-__all__ = ["Tick", "ControlClock", "ReferenceClock"]
+__all__ = ["Clock", "WallClock", "WALL", "Tick", "ControlClock", "ReferenceClock"]
+
+
+class Clock(Protocol):
+    """Time in s, a sleep, and a wait for input on a transport."""
+
+    def monotonic(self) -> float: ...
+
+    def sleep(self, seconds: float) -> None: ...
+
+    def wait(self, waitable: Any, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for input on ``waitable`` (a transport); True when some is there."""
+        ...
+
+
+class WallClock:
+    """The real clock: ``time.monotonic``, ``time.sleep`` and ``select`` on the transport's file."""
+
+    def monotonic(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(max(0.0, seconds))
+
+    def wait(self, waitable: Any, timeout: float) -> bool:
+        try:
+            readable, _, _ = select.select([waitable.fileno()], [], [], max(0.0, timeout))
+        except (OSError, ValueError):
+            return False
+        return bool(readable)
+
+
+WALL = WallClock()
+"""The wall clock every program uses unless given another."""
 
 
 @dataclass(frozen=True)
@@ -59,8 +102,13 @@ class ControlClock:
         self.grid, self.served, self._served_by_arrival = now, -1, False
 
     def slot_at(self, t: float) -> int:
-        """Index of the slot that monotonic time ``t`` (s) falls in."""
-        return math.floor((t - self.grid) * self.rate)
+        """Index of the slot that time ``t`` (s) falls in.
+
+        A time that :meth:`deadline` names as a slot's start is in that slot, whatever the rounding
+        of ``grid + k * period`` (without the tolerance, a loop woken at a deadline could find itself
+        still in the slot before and wait for the same deadline again).
+        """
+        return math.floor((t - self.grid) * self.rate + 1e-9)
 
     def deadline(self, fresh: bool) -> float:
         """monotonic s by which the loop must look again: the end of the slot a tick is due in."""

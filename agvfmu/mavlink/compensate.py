@@ -99,27 +99,32 @@ class Compensator:
         measured_at = arrival - self.response.pose_delay
         return LawInput(Pose(*predictor.predict(measured, measured_at, now)), now + predictor.lead - arrival)
 
-    def command(
+    def map(
         self, v: float, omega: float, now: float, reference: ReferenceSample, yaw_rate_max: float
     ) -> tuple[float, float]:
-        """The setpoint to send at ``now`` (v m/s, omega rad/s CCW) for the law's (v, omega).
+        """What to ask of the vehicle (v m/s, omega rad/s CCW) at ``now`` so it delivers the law's (v, omega).
 
         ``reference`` is the sample the law was given (its speed and rates: the car-like speed
         floor and the lags' feedforward), ``yaw_rate_max`` the yaw-rate limit (rad/s, 0 = none)
-        the mapped command keeps to.
+        the mapped yaw rate keeps to. Without a response: unchanged.
         """
         if self.response is None:
             return v, omega
         predictor = self._predictor
         speed = predictor.velocity(now)[0] if predictor is not None else v
-        v, omega = command_for(
+        return command_for(
             self.response, v, omega, speed, reference.v, yaw_rate_max,
             dv_ref=reference.dv, domega_ref=reference.domega,
         )  # fmt: skip
-        if predictor is None or self._alignment is None:
+
+    def sent(self, now: float, v: float, omega: float) -> tuple[float, float]:
+        """The command (v m/s, omega rad/s) goes to the vehicle at ``now``: the predictor is told exactly
+        it, and the channels are aligned (the quicker one held back); returns what to put in the setpoint."""
+        predictor, alignment = self._predictor, self._alignment
+        if predictor is None or alignment is None:
             return v, omega
         predictor.command(now, v, omega)
-        return self._alignment.send(now, v, omega)
+        return alignment.send(now, v, omega)
 
     def stopped(self, now: float) -> None:
         """Zeros went out at ``now`` (on both channels at once): the model is told, the delay line emptied."""

@@ -18,7 +18,7 @@ from ..fmi.interface import TRACKER
 from ..sim.scenarios import Scenario
 from .frames import Pose
 
-__all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint", "non_finite"]
+__all__ = ["Law", "InProcessLaw", "FMULaw", "Limits", "body_setpoint", "limit_command", "non_finite"]
 
 _REAL_OUTPUTS = TRACKER.names("output", "Real")  # TrackerOutput's fields but saturated
 _BOOLEAN_OUTPUTS = TRACKER.names("output", "Boolean")
@@ -124,9 +124,18 @@ def body_setpoint(output: TrackerOutput, vehicle: Vehicle, limits: Limits) -> tu
     if not (math.isfinite(output.omega_left) and math.isfinite(output.omega_right)):
         raise ValueError(f"the tracker's wheel speeds are not finite: {non_finite(output)}")
     v, omega = body_velocity(output.omega_left, output.omega_right, vehicle)
+    v, omega, scale = limit_command(v, omega, limits)
+    return v, omega, scale < 1.0
+
+
+def limit_command(v: float, omega: float, limits: Limits) -> tuple[float, float, float]:
+    """(v, omega) scaled by one factor in (0, 1] so neither limit is exceeded; returns (v, omega, factor).
+
+    A limit of 0 is none. One factor on both keeps the curvature omega / v of the command.
+    """
     scale = 1.0
     if limits.speed_max > 0.0 and abs(v) > limits.speed_max:
         scale = limits.speed_max / abs(v)
     if limits.yaw_rate_max > 0.0 and abs(omega) * scale > limits.yaw_rate_max:
         scale = limits.yaw_rate_max / abs(omega)
-    return v * scale, omega * scale, scale < 1.0
+    return v * scale, omega * scale, scale

@@ -1,11 +1,12 @@
 """``agvfmu identify``'s excitation: drive a vehicle through steps of speed and yaw rate, and record it.
 
-:class:`Identifier` waits for the vehicle (:class:`~.vehicle.VehicleTracker`), asks for the pose
-streams at the highest rate granted (:class:`~.streams.StreamRateNegotiator`, 50 Hz down the
-ladder: 40 Hz on ArduPilot), measures the offset of the vehicle's clock with TIMESYNC (the
-exchange with the shortest round trip; ArduPilot answers a request with ``tc1`` = its boot
-time in ns and ``ts1`` echoed), puts the vehicle in GUIDED and arms it when asked, and then
-drives :func:`excitation`, recording every setpoint at its send time and every pose with its
+:class:`Identifier` works through a :class:`~.session.VehicleSession`, as the gateway does: the
+same refusal of anything that is not an ArduPilot Rover, the same limits (its ``speed`` and
+``yaw_rate``, within the vehicle's WP_SPEED and ATC_STR_RAT_MAX), the same pose checks (finite,
+no jump, in stamp order, fresh by arrival and by the vehicle's clock) and the same exit. It asks
+for the pose streams at the highest rate granted (50 Hz down the ladder: 40 Hz on ArduPilot),
+measures the offset of the vehicle's clock with TIMESYNC (the exchange with the shortest round
+trip), puts the vehicle in GUIDED and arms it when asked, and then drives :func:`excitation`, recording every setpoint at its send time and every pose with its
 arrival, its ``time_boot_ms``, position, heading, speed and yaw rate (a
 :class:`~agvfmu.sim.identification.Recording` for :func:`~agvfmu.sim.identification.identify_response`).
 
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -35,11 +35,11 @@ from ..core.response import relative_pose
 from ..errors import AgvfmuError
 from ..sim.identification import PoseSample, Recording, SetpointSample
 from .ardupilot import GUIDED, Setpoint, mode_name
-from .frames import omega_from_yawspeed, speed_from_ned_velocity, yaw_rate_from_omega
-from .link import Link, Received, mavlink
-from .pose import PoseAssembler
-from .streams import StreamRateNegotiator
-from .vehicle import OnExit, VehicleTracker
+from .frames import yaw_rate_from_omega
+from .link import Link, mavlink
+from .pose import StampedPose
+from .session import SessionConfig, VehicleSession
+from .vehicle import GatewayError, OnExit, VehicleTracker
 
 __all__ = [
     "IdentifyConfig",
@@ -60,11 +60,8 @@ log.addHandler(logging.NullHandler())
 SPACE_MARGIN = 0.75
 """Share of the square's half side the planned excitation may use (the rest: dead time, braking)."""
 
-_HEARTBEAT_PERIOD = 1.0  # s, our own HEARTBEAT
-_TIMESYNC_PERIOD = 0.05  # s between TIMESYNC requests
 _STOP_SETPOINTS = 3  # zero setpoints sent on exit, _STOP_PERIOD apart
 _STOP_PERIOD = 0.05  # s
-_HOLD_WAIT = 2.0  # s to see HOLD in a HEARTBEAT after asking for it
 _PROBE_TAIL = 0.4  # s: the probe's last poses that decide whether the vehicle turned
 _TURNED = 0.25  # share of the asked yaw rate a vehicle that turns in place shows at least
 
@@ -94,6 +91,8 @@ class IdentifyConfig:
         Side of the square around the start the vehicle must stay in.
     arm : bool
         Put the vehicle in GUIDED and arm it (else wait for a person to).
+    allow_boat : bool
+        Also drive an ArduPilot Rover that says it is a boat.
     pose_rate : float
         Pose rate asked first (lower ones are tried when the vehicle denies it).
     setpoint_rate : float
@@ -112,6 +111,7 @@ class IdentifyConfig:
     yaw_rate: float = 1.0
     space: float = 4.0
     arm: bool = False
+    allow_boat: bool = False
     pose_rate: float = 50.0
     setpoint_rate: float = 20.0
     connect_timeout: float = 10.0
@@ -130,6 +130,16 @@ class IdentifyConfig:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
         if self.timesync_count < 1:
             raise ValueError(f"timesync_count must be >= 1, got {self.timesync_count!r}")
+        self.session()
+
+    def session(self) -> SessionConfig:
+        """The vehicle session's part: the excitation's speed and yaw rate are the limits (within the vehicle's)."""
+        return SessionConfig(
+            arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed, yaw_rate_max=self.yaw_rate,
+            pose_rate=self.pose_rate, pose_stale=self.pose_stale, heartbeat_timeout=self.heartbeat_timeout,
+            connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout, system_id=self.system_id,
+            component_id=self.component_id,
+        )  # fmt: skip
 
 
 # -- the excitation ------------------------------------------------------------------------
@@ -218,25 +228,22 @@ class Identifier:
         self.config = config or IdentifyConfig()
         c = self.config
         check_space(c, c.speed)
-        self.vehicle = VehicleTracker(0.0, link.url, c.arm, c.connect_timeout, c.arm_timeout)
-        self.streams = StreamRateNegotiator(c.pose_rate)
-        self.poses = PoseAssembler()
+        self.session = VehicleSession(link, c.session(), on_pose=self._record_pose)
+        self.clock = link.clock
         self.speed = c.speed
         self.yaw_rate = c.yaw_rate
         self.pose_rate: float | None = None
         self.setpoints: list[SetpointSample] = []
         self.pose_samples: list[PoseSample] = []
         self.car_like = False
-        self._start = 0.0
-        self._heartbeats = 0
         self._stop_reason: str | None = None
         self._driven = False
         self._person = False  # a person (or a failsafe) changed the mode or disarmed while driving
-        self._ned_velocity = (0.0, 0.0)
-        self._yawspeed = 0.0
-        self._timesync_sent: dict[int, float] = {}
-        self._timesync: list[tuple[float, float, int]] = []  # (sent, received, vehicle ns)
-        self._timesync_last = -math.inf
+
+    @property
+    def vehicle(self) -> VehicleTracker:
+        """The session's vehicle tracker (identity, mode, armed, texts, parameters)."""
+        return self.session.vehicle
 
     # -- public -------------------------------------------------------------------------
 
@@ -250,12 +257,13 @@ class Identifier:
         Raises
         ------
         IdentifyError
-            The run was stopped: the pose left the square, went stale, the vehicle left GUIDED,
-            its heartbeat was lost, or :meth:`request_stop`.
+            The run was stopped: the pose left the square, went stale, jumped or was not finite,
+            the vehicle left GUIDED, its heartbeat was lost, or :meth:`request_stop`.
         GatewayError
-            No vehicle, or it did not enter GUIDED and arm in time.
+            No vehicle, a vehicle that is not a rover or whose limits are unknown, or it did not
+            enter GUIDED and arm in time.
         """
-        self._start = self.vehicle.started = time.monotonic()
+        self.session.start()
         try:
             self._prepare()
             self._drive()
@@ -270,59 +278,51 @@ class Identifier:
         )
 
     def clock_offset(self) -> tuple[float | None, float]:
-        """(local monotonic s of the vehicle's time 0, half the round trip s) from the best TIMESYNC."""
-        if not self._timesync:
-            return None, 0.0
-        sent, received, vehicle_ns = min(self._timesync, key=lambda s: s[1] - s[0])
-        return 0.5 * (sent + received) - vehicle_ns * 1e-9, 0.5 * (received - sent)
+        """(local s of the vehicle's time 0, half the round trip s) from the best TIMESYNC."""
+        return self.session.timesync.offset()
 
     # -- the phases -------------------------------------------------------------------------
 
     def _prepare(self) -> None:
-        c = self.config
+        c, session = self.config, self.session
         while True:
-            now = time.monotonic()
+            now = self.clock.monotonic()
             self._service(now)
             if self._stop_reason is not None:
                 raise IdentifyError(f"stopped before driving: {self._stop_reason}")
+            if session.fault is not None:
+                raise IdentifyError(f"stopped before driving: {session.fault}")
             if self._ready(now):
                 break
-            if not c.arm and self.vehicle.system is not None and now - self._start > c.arm_timeout:
+            if not c.arm and self.vehicle.system is not None and now - session.started > c.arm_timeout:
                 raise IdentifyError(
                     f"the vehicle was not put in GUIDED and armed within {c.arm_timeout:g} s (--arm does it)"
                 )
             self._receive(now + 0.02)
-        wp_speed = self.vehicle.wp_speed
-        if wp_speed is not None and 0.0 < wp_speed < self.speed:
-            log.info("speed %.3g m/s capped at the vehicle's WP_SPEED %.3g m/s", self.speed, wp_speed)
-            self.speed = wp_speed
-        turn_rate = self.vehicle.turn_rate_max
-        if turn_rate is not None and 0.0 < math.radians(turn_rate) < self.yaw_rate:
+        limits = session.limits
+        assert limits is not None  # _ready: known
+        if limits.speed_max < self.speed:
+            log.info("speed %.3g m/s capped at the vehicle's WP_SPEED %.3g m/s", self.speed, limits.speed_max)
+            self.speed = limits.speed_max
+        if limits.yaw_rate_max < self.yaw_rate:
             log.info(
                 "yaw rate %.3g rad/s capped at the vehicle's ATC_STR_RAT_MAX %.3g deg/s",
-                self.yaw_rate,
-                turn_rate,
-            )
-            self.yaw_rate = math.radians(turn_rate)
-        if not self._timesync:
+                self.yaw_rate, math.degrees(limits.yaw_rate_max),
+            )  # fmt: skip
+            self.yaw_rate = limits.yaw_rate_max
+        if not session.timesync.samples:
             log.warning("the vehicle answered no TIMESYNC: the pose delay cannot be measured")
 
     def _ready(self, now: float) -> bool:
-        v = self.vehicle
-        if v.system is None or not v.guided_and_armed or self.streams.pending:
+        session = self.session
+        if session.motion_cause(now) is not None or not session.timesync.settled:
             return False
-        if (
-            len(self._timesync) < self.config.timesync_count
-            and len(self._timesync_sent) < 3 * self.config.timesync_count
-        ):
-            return False
-        if not (v.param_settled("WP_SPEED", now) and v.param_settled("ATC_STR_RAT_MAX", now)):
-            return False  # the limits' replies may be on the way
+        self.pose_rate = session.pose_rate(now)
         wanted = 0.8 * (self.pose_rate or 1.0)
-        return self.poses.age(now) < self.config.pose_stale and self.poses.rate(now) >= wanted
+        return session.poses.rate(now) >= wanted
 
     def _drive(self) -> None:
-        latest = self.poses.latest
+        latest = self.session.poses.latest
         assert latest is not None  # _ready saw a fresh pose
         origin = (latest.pose.x, latest.pose.y, latest.pose.theta)
         v, w = self.speed, self.yaw_rate
@@ -330,16 +330,17 @@ class Identifier:
         probed = len(plan)
         log.info("driving the excitation (%.3g m/s, %.3g rad/s, %.3g m square)", v, w, self.config.space)
         period = 1.0 / self.config.setpoint_rate
-        begin = time.monotonic()
+        begin = self.clock.monotonic()
         k = 0
         while k < len(plan):
             segment = plan[k]
             end = begin + segment.duration
+            self._check(begin, origin)
             self._send(segment.v, segment.omega)
             self._driven = True
             repeats = 1
             while True:
-                now = time.monotonic()
+                now = self.clock.monotonic()
                 if now >= end:
                     break
                 self._service(now)
@@ -361,7 +362,7 @@ class Identifier:
                 plan += main_segments(v, w, self.car_like)
         log.info(
             "excitation done in %.1f s",
-            time.monotonic() - (self.setpoints[0].time if self.setpoints else 0.0),
+            self.clock.monotonic() - (self.setpoints[0].time if self.setpoints else 0.0),
         )
 
     def _probe_says_car_like(self, end: float, yaw_rate: float) -> bool:
@@ -371,19 +372,18 @@ class Identifier:
         return sum(abs(w) for w in tail) / len(tail) < _TURNED * abs(yaw_rate)
 
     def _check(self, now: float, origin: tuple[float, float, float]) -> None:
-        """Why driving must stop now (raises IdentifyError), or nothing."""
-        c, v = self.config, self.vehicle
+        """Why driving must stop now (raises IdentifyError), or nothing: the session's policy, then the square."""
+        c, session, v = self.config, self.session, self.vehicle
         if self._stop_reason is not None:
             raise IdentifyError(f"stopped: {self._stop_reason}")
-        if v.heartbeat_age(now) > c.heartbeat_timeout:
-            raise IdentifyError("stopped: the vehicle's heartbeat was lost")
-        if self.poses.age(now) > c.pose_stale:
-            raise IdentifyError(f"stopped: no pose for {c.pose_stale:g} s")
-        if v.mode != GUIDED or not v.armed:
-            self._person = True
-            state = "disarmed" if not v.armed else f"switched to {mode_name(v.mode)}"
-            raise IdentifyError(f"stopped: the vehicle was {state} during the excitation")
-        latest = self.poses.latest
+        cause = session.motion_cause(now)
+        if cause is not None:
+            if session.fault is None and (v.mode != GUIDED or not v.armed):
+                self._person = True
+                state = "disarmed" if not v.armed else f"switched to {mode_name(v.mode)}"
+                raise IdentifyError(f"stopped: the vehicle was {state} during the excitation")
+            raise IdentifyError(f"stopped: {cause}")
+        latest = session.poses.latest
         assert latest is not None
         ahead, left, _ = relative_pose(origin, (latest.pose.x, latest.pose.y, latest.pose.theta))
         half = 0.5 * c.space
@@ -397,113 +397,33 @@ class Identifier:
         """Zero setpoints if it was driven; HOLD if we switched it to GUIDED or armed it."""
         try:
             if self._driven:
-                for i in range(_STOP_SETPOINTS):
-                    if i:
-                        self._receive(time.monotonic() + _STOP_PERIOD)
-                    self._send(0.0, 0.0)
+                self.session.stop(_STOP_SETPOINTS, _STOP_PERIOD)
             if not self._person:
-                self._leave_in_hold()
+                self.session.leave(OnExit.HOLD)
         except OSError as error:  # the link itself may be what failed
             log.error("could not stop the vehicle: %s", error)
-
-    def _leave_in_hold(self) -> None:
-        """HOLD, if we switched the vehicle to GUIDED or armed it and it is still GUIDED."""
-        command = self.vehicle.exit_command(OnExit.HOLD)
-        if command is None:
-            return
-        wanted, message = command
-        deadline = time.monotonic() + _HOLD_WAIT
-        sent = -math.inf
-        while not self.vehicle.exit_done(wanted, message.command):
-            now = time.monotonic()
-            if now >= deadline or self.link.peer_gone:
-                log.warning("the vehicle did not confirm %s (mode %s)", wanted, mode_name(self.vehicle.mode))
-                return
-            if now - sent >= 0.5:
-                self.link.send(message)
-                sent = now
-            self._receive(min(deadline, now + 0.05))
-        log.info("vehicle left in %s", wanted)
 
     # -- periodic work and receiving ---------------------------------------------------------
 
     def _service(self, now: float) -> None:
-        if now >= self._start + self._heartbeats * _HEARTBEAT_PERIOD:
-            self.link.send(
-                self.link.mav.heartbeat_encode(
-                    mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                    mavlink.MAV_STATE_ACTIVE,
-                )
-            )  # fmt: skip
-            self._heartbeats += 1
-        requests = self.vehicle.poll(now, prepare=not self._driven)
-        system = self.vehicle.system
-        if system is None:
-            return
-        requests = self.streams.poll(now, system) + requests
-        if (
-            len(self._timesync) < self.config.timesync_count
-            and len(self._timesync_sent) < 3 * self.config.timesync_count
-            and now - self._timesync_last >= _TIMESYNC_PERIOD
-        ):
-            stamp = time.monotonic_ns()
-            self._timesync_sent[stamp] = time.monotonic()
-            self._timesync_last = now
-            requests.append(self.link.mav.timesync_encode(0, stamp))
-        for message in requests:
-            self.link.send(message)
+        self.session.service(now, prepare=not self._driven)
 
     def _receive(self, deadline: float) -> None:
-        if self.link.wait(deadline - time.monotonic()):
-            for item in self.link.receive():
-                self._handle(item)
-            if self.link.peer_gone:
-                raise IdentifyError(f"the vehicle closed the connection {self.link.url}")
+        try:
+            self.session.pump(deadline)
+        except GatewayError as error:
+            if self._driven:
+                raise IdentifyError(f"stopped: {error}") from None
+            raise
 
-    def _handle(self, item: Received) -> None:
-        msg, arrival = item.message, item.arrival
-        kind = msg.get_type()
-        source = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind == "HEARTBEAT" and self.vehicle.system is None:
-            self.vehicle.identify(source, msg.autopilot, msg.type, arrival)
-        if source != self.vehicle.system:
-            return
-        if kind == "LOCAL_POSITION_NED":
-            self._ned_velocity = (float(msg.vx), float(msg.vy))
-            if self.poses.position(msg.time_boot_ms, msg.x, msg.y, arrival):
-                self._record_pose()
-        elif kind == "ATTITUDE":
-            self._yawspeed = float(msg.yawspeed)
-            if self.poses.attitude(msg.time_boot_ms, msg.yaw, arrival):
-                self._record_pose()
-        elif kind == "TIMESYNC":
-            sent = self._timesync_sent.get(int(msg.ts1))
-            if msg.tc1 != 0 and sent is not None:
-                self._timesync.append((sent, arrival, int(msg.tc1)))
-        elif kind == "COMMAND_ACK" and getattr(msg, "target_system", 0) not in (0, self.config.system_id):
-            return  # another ground station's answer
-        elif kind == "COMMAND_ACK" and msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self.streams.on_ack(msg.result, arrival)
-            self.pose_rate = self.streams.accepted_rate
-        else:
-            self.vehicle.handle(msg, arrival)
-
-    def _record_pose(self) -> None:
-        latest = self.poses.latest
-        assert latest is not None
+    def _record_pose(self, latest: StampedPose) -> None:
         pose = latest.pose
         self.pose_samples.append(
-            PoseSample(
-                latest.arrival, latest.stamp_ms, pose.x, pose.y, pose.theta,
-                speed_from_ned_velocity(*self._ned_velocity, pose.theta), omega_from_yawspeed(self._yawspeed),
-            )
-        )  # fmt: skip
+            PoseSample(latest.arrival, latest.stamp_ms, pose.x, pose.y, pose.theta, latest.v, latest.omega)
+        )
 
     def _send(self, v: float, omega: float) -> None:
-        system = self.vehicle.system
-        if system is None:
+        if self.vehicle.system is None:
             return
-        setpoint = Setpoint(v, yaw_rate_from_omega(omega))
-        now = time.monotonic()
-        self.link.send(setpoint.message(int((now - self._start) * 1000.0), system))
-        self.setpoints.append(SetpointSample(now, v, omega))
+        self.session.send(Setpoint(v, yaw_rate_from_omega(omega)))
+        self.setpoints.append(SetpointSample(self.clock.monotonic(), v, omega))

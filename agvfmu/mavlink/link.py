@@ -11,6 +11,13 @@ parses it, counts what is malformed, unsigned or wrongly signed, and hands back 
 accepted messages, each with the time its bytes were read (:class:`Received`). A UDP datagram
 is parsed on its own, so a truncated packet in one datagram cannot swallow the start of the
 next.
+
+Signed input is verified before any of the signing state changes (:class:`_MAVLink`): pymavlink's
+own ``check_signature`` (2.4.x) records a stream's timestamp before it compares the signature, so
+one forged packet with a later timestamp would make every genuine message of that stream "old".
+
+A link reads its time from a :class:`~.clock.Clock` (the wall clock by default) and may be given
+its transport (an in-memory one in simulated time, :mod:`.simtime`) instead of opening one.
 """
 
 from __future__ import annotations
@@ -18,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import itertools
 import logging
-import select
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +33,8 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
 from ..errors import AgvfmuError
-from .transport import TransportError, open_transport
+from .clock import WALL, Clock
+from .transport import Transport, TransportError, open_transport
 
 mavlink: Any = _dialect
 """The MAVLink 2 ardupilotmega dialect module (constants and message classes)."""
@@ -42,6 +49,18 @@ log.addHandler(logging.NullHandler())
 
 _SIGNING_EPOCH = 1420070400  # MAVLink 2 signing timestamps count 10 us units from 2015-01-01
 _link_ids = itertools.count()  # each signing link of a process its own link id, as pymavlink's own
+
+
+class _MAVLink(_dialect.MAVLink):  # type: ignore[misc]
+    """The dialect's MAVLink with the signature verified before the stream's timestamp is recorded."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if key is None or len(msgbuf) < 13:
+            return False
+        if hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False  # forged or corrupted: no state of any stream changes
+        return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
 
 
 class LinkError(AgvfmuError, ConnectionError):
@@ -118,6 +137,10 @@ class Link:
     baud : int, optional
         Serial devices: the baud rate (default :data:`DEFAULT_BAUD`); the same as a
         ``DEVICE,BAUD`` in ``url`` (two different rates are refused).
+    transport : Transport, optional
+        The transport to use instead of opening ``url`` (which then only names it).
+    clock : Clock
+        Where arrival times are read and input is waited for (default: the wall clock).
 
     Attributes
     ----------
@@ -135,23 +158,30 @@ class Link:
         signing_key: bytes | None = None,
         require_signing: bool = True,
         baud: int | None = None,
+        *,
+        transport: Transport | None = None,
+        clock: Clock = WALL,
     ) -> None:
         self.url = url
+        self.clock = clock
         if signing_key is not None and len(signing_key) != 32:
             raise LinkError("a MAVLink 2 signing key has 32 bytes")
-        device, url_baud = _split_baud(url)
-        if baud is not None and url_baud is not None and baud != url_baud:
-            raise LinkError(f"two baud rates for {device}: {url_baud} in {url!r} and {baud}")
-        try:
-            self._transport = open_transport(device, baud or url_baud or DEFAULT_BAUD)
-        except (
-            TransportError,
-            OSError,
-            ValueError,
-            OverflowError,
-        ) as error:  # a bad port is an OverflowError
-            raise LinkError(f"cannot open MAVLink connection {url!r}: {error}") from None
-        self.mav = mavlink.MAVLink(self._transport, srcSystem=system_id, srcComponent=component_id)
+        if transport is not None:
+            self._transport = transport
+        else:
+            device, url_baud = _split_baud(url)
+            if baud is not None and url_baud is not None and baud != url_baud:
+                raise LinkError(f"two baud rates for {device}: {url_baud} in {url!r} and {baud}")
+            try:
+                self._transport = open_transport(device, baud or url_baud or DEFAULT_BAUD)
+            except (
+                TransportError,
+                OSError,
+                ValueError,
+                OverflowError,
+            ) as error:  # a bad port is an OverflowError
+                raise LinkError(f"cannot open MAVLink connection {url!r}: {error}") from None
+        self.mav = _MAVLink(self._transport, srcSystem=system_id, srcComponent=component_id)
         if signing_key is not None:
             signing = self.mav.signing
             signing.secret_key = signing_key
@@ -167,7 +197,7 @@ class Link:
 
     def _new_parser(self) -> Any:
         """A parser sharing the encoder's signing state (key, replay timestamps)."""
-        parser = mavlink.MAVLink(None, srcSystem=self.mav.srcSystem, srcComponent=self.mav.srcComponent)
+        parser = _MAVLink(None, srcSystem=self.mav.srcSystem, srcComponent=self.mav.srcComponent)
         parser.robust_parsing = True  # malformed input comes back as BAD_DATA, never raises
         parser.signing = self.mav.signing
         return parser
@@ -179,11 +209,7 @@ class Link:
 
     def wait(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for input; True when some is there."""
-        try:
-            readable, _, _ = select.select([self._transport.fileno()], [], [], max(0.0, timeout))
-        except (OSError, ValueError):
-            return False
-        return bool(readable)
+        return self.clock.wait(self._transport, timeout)
 
     def receive(self, max_reads: int = 64) -> list[Received]:
         """Read what is waiting (at most ``max_reads`` reads) and return the accepted messages.
@@ -198,7 +224,7 @@ class Link:
             except OSError as error:
                 log.debug("receive failed: %s", error)
                 break
-            arrival = time.monotonic()
+            arrival = self.clock.monotonic()
             if data is None:
                 self.peer_gone = True
                 break

@@ -1,9 +1,12 @@
-"""The pose stream: LOCAL_POSITION_NED and ATTITUDE of one instant paired into one pose.
+"""The pose stream: LOCAL_POSITION_NED and ATTITUDE of one instant paired into one pose, in order.
 
 ArduPilot sends the two messages of one estimate in the same loop with the same
-``time_boot_ms``; the pose is complete only when both of one instant are in. Its time is the
-arrival of the later of the two (``time.monotonic()``, s), which is what its age, the control
-slots and the reference's clock are counted from.
+``time_boot_ms``; the pose is complete only when both halves of one instant are in. Poses are
+ordered by that stamp, never by arrival: a half older than the newest pose (a delayed duplicate,
+the same message over a second route) is dropped and counted, so an older pose never replaces a
+newer one. A pose's time is the arrival of the later of its two halves (the session's clock, s),
+which is what its age, the control slots and the reference's clock are counted from; its stamp is
+what its age on the vehicle's own clock is counted from.
 """
 
 from __future__ import annotations
@@ -12,21 +15,26 @@ import collections
 import math
 from dataclasses import dataclass
 
-from .frames import Pose, pose_from_ned
+from .frames import Pose, omega_from_yawspeed, pose_from_ned, speed_from_ned_velocity
 
 __all__ = ["PAIRING_MS", "StampedPose", "PoseAssembler"]
 
 PAIRING_MS = 5
 """Largest time_boot_ms difference (ms) of a LOCAL_POSITION_NED and an ATTITUDE of one pose."""
 
+_HALVES_KEPT = 8  # unpaired halves kept per kind (the newest)
+
 
 @dataclass(frozen=True)
 class StampedPose:
-    """A pose in the tracker's frame, its vehicle time stamp (ms) and its arrival (monotonic s)."""
+    """A pose in the tracker's frame, its vehicle time stamp (ms), its arrival (s), and the vehicle's
+    own forward speed (m/s, from the NED velocity) and yaw rate (rad/s, CCW) as it reported them."""
 
     pose: Pose
     stamp_ms: int
     arrival: float
+    v: float = math.nan
+    omega: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -35,6 +43,8 @@ class _Position:
     arrival: float
     north: float
     east: float
+    vn: float
+    ve: float
 
 
 @dataclass(frozen=True)
@@ -42,10 +52,11 @@ class _Attitude:
     stamp_ms: int
     arrival: float
     yaw: float
+    yawspeed: float
 
 
 class PoseAssembler:
-    """Pairs positions and attitudes into poses and says how fresh the latest one is.
+    """Pairs positions and attitudes into poses in stamp order and says how fresh the latest one is.
 
     Parameters
     ----------
@@ -60,31 +71,59 @@ class PoseAssembler:
         self.rate_window = rate_window
         self.latest: StampedPose | None = None
         """The newest complete pose (None before the first)."""
-        self._position: _Position | None = None
-        self._attitude: _Attitude | None = None
+        self.old = 0
+        """Halves dropped because a pose at least as new was already complete."""
+        self._positions: collections.deque[_Position] = collections.deque(maxlen=_HALVES_KEPT)
+        self._attitudes: collections.deque[_Attitude] = collections.deque(maxlen=_HALVES_KEPT)
         self._fresh = False
-        self._arrivals: collections.deque[float] = collections.deque(maxlen=256)
+        self.arrivals: collections.deque[float] = collections.deque(maxlen=256)
+        """Arrival times of the latest poses, s."""
 
-    def position(self, time_boot_ms: int, north_m: float, east_m: float, arrival: float) -> bool:
-        """A LOCAL_POSITION_NED (x north, y east, m) read at ``arrival``; True when it completed a pose."""
-        self._position = _Position(int(time_boot_ms), arrival, north_m, east_m)
-        return self._pair()
+    def _is_old(self, stamp_ms: int) -> bool:
+        if self.latest is not None and stamp_ms <= self.latest.stamp_ms:
+            self.old += 1
+            return True
+        return False
 
-    def attitude(self, time_boot_ms: int, yaw_rad: float, arrival: float) -> bool:
-        """An ATTITUDE (yaw clockwise from north, rad) read at ``arrival``; True when it completed a pose."""
-        self._attitude = _Attitude(int(time_boot_ms), arrival, yaw_rad)
-        return self._pair()
-
-    def _pair(self) -> bool:
-        pos, att = self._position, self._attitude
-        if pos is None or att is None or abs(pos.stamp_ms - att.stamp_ms) > self.pairing_ms:
+    def position(
+        self, time_boot_ms: int, north_m: float, east_m: float, arrival: float, vn: float = math.nan,
+        ve: float = math.nan,
+    ) -> bool:  # fmt: skip
+        """A LOCAL_POSITION_NED (x north, y east, m; vx, vy m/s) read at ``arrival``; True when it completed a pose."""
+        stamp = int(time_boot_ms)
+        if self._is_old(stamp):
             return False
+        half = _Position(stamp, arrival, north_m, east_m, vn, ve)
+        for att in reversed(self._attitudes):
+            if abs(att.stamp_ms - stamp) <= self.pairing_ms:
+                return self._complete(half, att)
+        self._positions.append(half)
+        return False
+
+    def attitude(self, time_boot_ms: int, yaw_rad: float, arrival: float, yawspeed: float = math.nan) -> bool:
+        """An ATTITUDE (yaw clockwise from north, rad; yawspeed rad/s) read at ``arrival``; True when it completed a pose."""
+        stamp = int(time_boot_ms)
+        if self._is_old(stamp):
+            return False
+        half = _Attitude(stamp, arrival, yaw_rad, yawspeed)
+        for pos in reversed(self._positions):
+            if abs(pos.stamp_ms - stamp) <= self.pairing_ms:
+                return self._complete(pos, half)
+        self._attitudes.append(half)
+        return False
+
+    def _complete(self, pos: _Position, att: _Attitude) -> bool:
         stamp = max(pos.stamp_ms, att.stamp_ms)
-        if self.latest is not None and stamp == self.latest.stamp_ms:
-            return False  # the same instant again (a repeated half): not a new pose
         arrival = max(pos.arrival, att.arrival)
-        self.latest = StampedPose(pose_from_ned(pos.north, pos.east, att.yaw), stamp, arrival)
-        self._arrivals.append(arrival)
+        pose = pose_from_ned(pos.north, pos.east, att.yaw)
+        v = speed_from_ned_velocity(pos.vn, pos.ve, pose.theta)
+        self.latest = StampedPose(pose, stamp, arrival, v, omega_from_yawspeed(att.yawspeed))
+        # halves of this instant or older can no longer make a newer pose
+        for halves in (self._positions, self._attitudes):
+            kept = [h for h in halves if h.stamp_ms > stamp]
+            halves.clear()
+            halves.extend(kept)  # type: ignore[arg-type]
+        self.arrivals.append(arrival)
         self._fresh = True
         return True
 
@@ -99,7 +138,7 @@ class PoseAssembler:
 
     @property
     def time(self) -> float:
-        """Arrival of the latest pose, monotonic s (-inf before the first)."""
+        """Arrival of the latest pose, s (-inf before the first)."""
         return self.latest.arrival if self.latest is not None else -math.inf
 
     def age(self, now: float) -> float:
@@ -108,4 +147,4 @@ class PoseAssembler:
 
     def rate(self, now: float) -> float:
         """Poses that arrived in the last ``rate_window`` s, per second."""
-        return sum(1 for t in self._arrivals if now - t <= self.rate_window) / self.rate_window
+        return sum(1 for t in self.arrivals if now - t <= self.rate_window) / self.rate_window

@@ -1,8 +1,9 @@
-"""When the gateway may command motion, and what it sends when it may not.
+"""What the gateway sends when it may not command motion, and the faults that end a run.
 
-A wrong command is worse than no command: every control tick asks :meth:`SafetyRules.stop_cause`
-whether anything forbids tracking (no vehicle, its heartbeat lost, no pose or a stale one,
-not GUIDED, disarmed), and :func:`decide` turns the answer into the tick's action. Once the
+A wrong command is worse than no command: every control tick asks the vehicle session
+(:meth:`~.session.VehicleSession.motion_cause`) whether anything forbids motion (no vehicle, its
+heartbeat lost, its limits or pose rate not known yet, no pose or a stale one, not GUIDED,
+disarmed, a pose fault), and :func:`decide` turns the answer into the tick's action. Once the
 gateway has engaged, a cause means an explicit zero setpoint, every tick, with the cause said
 (it never leaves the stop to the autopilot's setpoint timeout); before, it means waiting. The
 run's end (its duration tracked, a signal, an exception) is a stop too:
@@ -33,13 +34,12 @@ import math
 from dataclasses import dataclass
 
 from ..core import TrackerOutput
-from .ardupilot import GUIDED, Setpoint, mode_name
+from .ardupilot import Setpoint
 from .control import non_finite
 from .pose import StampedPose
-from .vehicle import VehicleTracker
 
 __all__ = [
-    "ZERO", "FINAL_STOP_SETPOINTS", "Action", "Decision", "SafetyRules", "decide",
+    "ZERO", "FINAL_STOP_SETPOINTS", "Action", "Decision", "decide",
     "FaultLimits", "FaultWatch",
 ]  # fmt: skip
 
@@ -66,39 +66,6 @@ class Decision:
     @property
     def state(self) -> str:
         return self.action.value if self.cause is None else f"{self.action.value}: {self.cause}"
-
-
-@dataclass(frozen=True)
-class SafetyRules:
-    """The limits that stop tracking: s since the last pose and since the vehicle's last HEARTBEAT."""
-
-    pose_stale: float = 0.5
-    heartbeat_timeout: float = 2.0
-
-    def __post_init__(self) -> None:
-        for name in ("pose_stale", "heartbeat_timeout"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be > 0, got {value!r}")
-
-    def stop_cause(self, now: float, vehicle: VehicleTracker, pose_time: float | None) -> str | None:
-        """Why no motion may be commanded at ``now`` (monotonic s), or None when it may.
-
-        ``pose_time`` is the arrival (monotonic s) of the latest pose, None before the first.
-        """
-        if vehicle.system is None:
-            return "no vehicle"
-        if vehicle.heartbeat_age(now) > self.heartbeat_timeout:
-            return "vehicle heartbeat lost"
-        if pose_time is None:
-            return "no pose yet"
-        if now - pose_time > self.pose_stale:
-            return "pose stale"
-        if vehicle.mode != GUIDED:
-            return f"mode {mode_name(vehicle.mode)}, not GUIDED"
-        if not vehicle.armed:
-            return "disarmed"
-        return None
 
 
 def decide(cause: str | None, engaged: bool) -> Decision:
@@ -154,8 +121,17 @@ class FaultWatch:
         self._inside_since: float | None = None
         self._pinned_since: float | None = None
 
-    def pose(self, pose: StampedPose, speed_max: float) -> str | None:
-        """The fault of a new pose (``speed_max`` m/s, 0 = unknown: no jump check), or None."""
+    def pose(self, pose: StampedPose, speed_max: float | None) -> str | None:
+        """The fault of a new pose, or None.
+
+        ``speed_max`` (m/s, finite and > 0) bounds the jump from the previous pose; None only while
+        the limits are not known yet, when nothing may move the vehicle (then only finiteness is
+        checked). There is no "no limit": a jump check always has a bound.
+        """
+        if speed_max is not None and not (math.isfinite(speed_max) and speed_max > 0.0):
+            raise ValueError(
+                f"the pose-jump check needs a speed limit that is finite and > 0, got {speed_max!r}"
+            )
         for name, value, unit in (
             ("x (east)", pose.pose.x, "m"),
             ("y (north)", pose.pose.y, "m"),
@@ -164,7 +140,7 @@ class FaultWatch:
             if not math.isfinite(value):
                 return f"pose not finite: {name} = {value!r} {unit}"
         previous, self._previous = self._previous, pose
-        if previous is None or speed_max <= 0.0:
+        if previous is None or speed_max is None:
             return None
         dt = max((pose.stamp_ms - previous.stamp_ms) * 1e-3, pose.arrival - previous.arrival, 0.0)
         jump = math.hypot(pose.pose.x - previous.pose.x, pose.pose.y - previous.pose.y)

@@ -27,7 +27,6 @@ import logging
 import math
 import random
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
@@ -35,7 +34,9 @@ from typing import Any, NamedTuple
 from ..core import Response, RoverModel, Vehicle
 from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
 from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
+from .clock import WALL, Clock
 from .link import Link, mavlink
+from .transport import Transport
 
 _VEHICLE = Vehicle()  # the geometry every part of agvfmu defaults to
 
@@ -195,10 +196,15 @@ class SimRover:
     signing_key : bytes, optional
         With a key, outgoing messages are signed and (``require_signing``) unsigned or wrongly
         signed incoming ones ignored.
+    transport : Transport, optional
+        The transport to use instead of opening ``url`` (an in-memory one, :mod:`.simtime`).
+    clock : Clock
+        The rover's time: the wall clock (real time), or a :class:`~.simtime.SimClock`.
 
     Notes
     -----
-    :meth:`run` owns the link; the other public methods may be called from other threads.
+    :meth:`run` owns the link; on the wall clock the other public methods may be called from
+    other threads (on a SimClock, from the clock's callbacks).
     """
 
     def __init__(
@@ -207,10 +213,16 @@ class SimRover:
         options: SimRoverOptions | None = None,
         signing_key: bytes | None = None,
         require_signing: bool = True,
+        *,
+        transport: Transport | None = None,
+        clock: Clock = WALL,
     ) -> None:
         self.options = options or SimRoverOptions()
         o = self.options
-        self.link = Link(url, o.system_id, o.component_id, signing_key, require_signing)
+        self.clock = clock
+        self.link = Link(
+            url, o.system_id, o.component_id, signing_key, require_signing, transport=transport, clock=clock
+        )
         self.vehicle = Vehicle(o.wheel_radius, o.track_width)
         start = pose_from_ned(o.north, o.east, o.yaw)
         self.model = RoverModel(start.x, start.y, start.theta, o.response)
@@ -231,7 +243,7 @@ class SimRover:
         self._faults = _Faults()
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._boot = time.monotonic()
+        self._boot = clock.monotonic()
 
     # -- controls for tests and demos (thread-safe) ---------------------------------------
 
@@ -254,7 +266,7 @@ class SimRover:
 
     @property
     def ready(self) -> bool:
-        return time.monotonic() - self._boot >= self.options.ready_delay
+        return self.clock.monotonic() - self._boot >= self.options.ready_delay
 
     @property
     def state(self) -> tuple[int, bool]:
@@ -264,9 +276,9 @@ class SimRover:
     # -- the loop -------------------------------------------------------------------------
 
     def run(self, duration: float | None = None) -> None:
-        """Simulate in real time until :meth:`stop` or for ``duration`` s; closes the link."""
+        """Simulate (in the clock's time) until :meth:`stop` or for ``duration`` s; closes the link."""
         h = 1.0 / self.options.physics_rate
-        start = time.monotonic()
+        start = self.clock.monotonic()
         k = 0
         try:
             while not self._stop.is_set():
@@ -277,7 +289,7 @@ class SimRover:
                 with self._lock:
                     self._tick(t, h, k)
                 k += 1
-                behind = int((time.monotonic() - start) / h) - k
+                behind = int((self.clock.monotonic() - start) / h) - k
                 if behind > 10:  # a stall (debugger, overloaded host): skip, do not race
                     log.warning("simrover fell %d ticks behind; skipping them", behind)
                     k += behind
@@ -286,7 +298,7 @@ class SimRover:
 
     def _receive_until(self, deadline: float) -> None:
         while True:
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.clock.monotonic()
             if remaining <= 0.0:
                 return
             if not self.link.wait(remaining):
@@ -296,7 +308,7 @@ class SimRover:
                 for item in received:
                     self._handle(item.message)
             if self.link.peer_gone:  # nothing more will come: wait out the tick
-                time.sleep(max(0.0, deadline - time.monotonic()))
+                self.clock.sleep(deadline - self.clock.monotonic())
                 return
 
     def _tick(self, t: float, h: float, k: int) -> None:
@@ -353,7 +365,7 @@ class SimRover:
     ) -> None:
         ned = ned_from_pose(x, y, theta)
         mav = self.link.mav
-        self.pose_sent.append(time.monotonic())
+        self.pose_sent.append(self.clock.monotonic())
         o, g = self.options, self._rng.gauss
         if mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in due:
             vn, ve = ned_velocity(v, theta)
@@ -415,7 +427,7 @@ class SimRover:
                     )
                 )
         elif kind == "TIMESYNC" and msg.tc1 == 0:  # as ArduPilot's GCS_MAVLINK::handle_timesync
-            now_ns = int((time.monotonic() - self._boot) * 1e9)
+            now_ns = int((self.clock.monotonic() - self._boot) * 1e9)
             self.link.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
 
     def _apply_mode(self, mode: int) -> None:
@@ -433,15 +445,15 @@ class SimRover:
             if msg_id not in self._streams:
                 self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
             elif interval_us < 0:
-                self._streams[msg_id].interval = 0.0
+                self._set_interval(msg_id, 0.0)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
             elif interval_us == 0:
-                self._streams[msg_id].interval = 1.0
+                self._set_interval(msg_id, 1.0)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
             elif 1e6 / interval_us > self.options.max_message_rate * (1.0 + 1e-9):
                 self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
             else:
-                self._streams[msg_id].interval = interval_us * 1e-6
+                self._set_interval(msg_id, interval_us * 1e-6)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             mode = int(msg.param2)
@@ -466,6 +478,12 @@ class SimRover:
         else:
             self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED, msg)
 
+    def _set_interval(self, msg_id: int, interval: float) -> None:
+        """A stream's new interval (s; 0 = off), counted from now: its slots are the new interval's."""
+        stream = self._streams[msg_id]
+        stream.interval = interval
+        stream.last_slot = _slot(self.clock.monotonic() - self._boot, interval) if interval > 0 else -1
+
     def _setpoint(self, msg: Any) -> None:
         """SET_POSITION_TARGET_LOCAL_NED as Rover's handler treats it (GCS_MAVLink_Rover.cpp).
 
@@ -475,7 +493,7 @@ class SimRover:
         rate) and turn rate alone are simulated; speed is the velocity's length, signed by vx
         and capped at WP_SPEED. Nothing is acknowledged. Disarmed, nothing moves.
         """
-        now = time.monotonic()
+        now = self.clock.monotonic()
         mask = msg.type_mask
         usable = self.mode == GUIDED and msg.coordinate_frame in _SETPOINT_FRAMES
         if usable and not mask & ACCEL_IGNORE:
