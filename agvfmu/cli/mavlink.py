@@ -153,6 +153,10 @@ def gateway(
     arm_timeout: float = typer.Option(
         _GATEWAY.arm_timeout, "--arm-timeout", help="With --arm: give up after, s."
     ),
+    target_system: int = typer.Option(
+        _GATEWAY.target_system, "--target-system",
+        help="The vehicle's MAVLink system id [default: 0 = the first autopilot heard].",
+    ),
     system_id: int = typer.Option(_GATEWAY.system_id, "--system-id", help="The gateway's MAVLink system id."),
     component_id: int = typer.Option(
         _GATEWAY.component_id, "--component-id", help="The gateway's component id (onboard computer)."
@@ -182,7 +186,7 @@ def gateway(
             connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
             yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
             response=response, predict=response is not None if predict is None else predict,
-            system_id=system_id, component_id=component_id,
+            target_system=target_system, system_id=system_id, component_id=component_id,
         )  # fmt: skip
         key = load_signing_key(signing_key) if signing_key is not None else None
         if fmu is not None:

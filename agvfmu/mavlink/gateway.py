@@ -100,6 +100,8 @@ class GatewayConfig:
         tighter than its turning radius is refused. None: nothing is known of it.
     predict : bool
         Feed the law the pose predicted to the instant the setpoint acts (needs ``response``).
+    target_system : int
+        The vehicle's system id (0: the first autopilot heard).
     system_id, component_id : int
         The gateway's own MAVLink ids (default: system 1, onboard computer).
     """
@@ -121,6 +123,7 @@ class GatewayConfig:
     on_exit: OnExit = OnExit.HOLD
     response: Response | None = None
     predict: bool = False
+    target_system: int = 0
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -153,7 +156,8 @@ class GatewayConfig:
             arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed_max, yaw_rate_max=self.yaw_rate_max,
             pose_rate=self.pose_rate or self.rate, pose_stale=self.pose_stale,
             heartbeat_timeout=self.heartbeat_timeout, connect_timeout=self.connect_timeout,
-            arm_timeout=self.arm_timeout, system_id=self.system_id, component_id=self.component_id,
+            arm_timeout=self.arm_timeout, target_system=self.target_system, system_id=self.system_id,
+            component_id=self.component_id,
         )  # fmt: skip
 
 
@@ -193,7 +197,7 @@ class GatewayResult:
     """The limits in force at the end, m/s and rad/s (0 if they never became known)."""
     left_in: str = ""
     """What the vehicle was left in: its mode and armed state as last heard (``"HOLD, armed"``)."""
-    latencies: list[float] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list, repr=False)
     """Pose arrival to setpoint sent, s, for each pose-triggered tracking tick."""
     counters: dict[str, int] = field(default_factory=dict)
     foreign: int = 0

@@ -103,6 +103,8 @@ class IdentifyConfig:
         Stop driving when the pose, or the vehicle's heartbeat, is older than this.
     timesync_count : int
         TIMESYNC answers to collect (the shortest round trip is used).
+    target_system : int
+        The vehicle's system id (0: the first autopilot heard).
     system_id, component_id : int
         Our own MAVLink ids.
     """
@@ -119,6 +121,7 @@ class IdentifyConfig:
     pose_stale: float = 0.5
     heartbeat_timeout: float = 2.0
     timesync_count: int = 10
+    target_system: int = 0
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -137,8 +140,8 @@ class IdentifyConfig:
         return SessionConfig(
             arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed, yaw_rate_max=self.yaw_rate,
             pose_rate=self.pose_rate, pose_stale=self.pose_stale, heartbeat_timeout=self.heartbeat_timeout,
-            connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout, system_id=self.system_id,
-            component_id=self.component_id,
+            connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout, target_system=self.target_system,
+            system_id=self.system_id, component_id=self.component_id,
         )  # fmt: skip
 
 

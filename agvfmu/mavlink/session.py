@@ -79,6 +79,10 @@ class SessionConfig:
         Give up without a vehicle HEARTBEAT, or (``arm``) without GUIDED and armed, this long.
     jump_margin : float
         m a pose may move beyond what the speed limit allows between two poses.
+    target_system : int
+        The vehicle's system id; 0 takes the first autopilot heard (on a link with several
+        vehicles, or anything else that sends well-formed HEARTBEATs, name it). The vehicle is
+        always its system's autopilot component (MAV_COMP_ID_AUTOPILOT1, as ArduPilot's).
     system_id, component_id : int
         Our own MAVLink ids.
     """
@@ -93,6 +97,7 @@ class SessionConfig:
     connect_timeout: float = 10.0
     arm_timeout: float = 90.0
     jump_margin: float = FaultLimits.jump_margin
+    target_system: int = 0
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -108,6 +113,10 @@ class SessionConfig:
                 raise ValueError(f"{name} must be >= 0 (0 = the vehicle's own), got {value!r}")
         if not (1 <= self.system_id <= 255 and 0 <= self.component_id <= 255):
             raise ValueError("system_id must be in 1..255 and component_id in 0..255")
+        if not 0 <= self.target_system <= 255:
+            raise ValueError(
+                f"target_system must be in 0..255 (0 = the first heard), got {self.target_system!r}"
+            )
 
 
 @dataclass
@@ -298,7 +307,14 @@ class VehicleSession:
         kind = msg.get_type()
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         vehicle = self.vehicle
-        if kind == "HEARTBEAT" and vehicle.system is None:
+        target = self.config.target_system
+        autopilot_component = source[1] == mavlink.MAV_COMP_ID_AUTOPILOT1
+        if (
+            kind == "HEARTBEAT"
+            and vehicle.system is None
+            and autopilot_component
+            and target in (0, source[0])
+        ):
             if vehicle.identify(source, msg.autopilot, msg.type, arrival):
                 self._check_kind(msg.autopilot, msg.type)
         if source != vehicle.system:

@@ -91,7 +91,8 @@ class SimRoverOptions:
         Hz; a SET_MESSAGE_INTERVAL asking for more is DENIED (ArduPilot: 50 Hz is denied,
         40 Hz accepted).
     wp_speed : float
-        WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ.
+        WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ (0: none; Rover then uses its
+        CRUISE_SPEED, which is not simulated).
     setpoint_timeout : float
         s without a setpoint after which the rover brakes and says so.
     response : Response
@@ -111,6 +112,12 @@ class SimRoverOptions:
         m.
     system_id, component_id : int
         The rover's MAVLink ids.
+    stream_rate : float
+        Hz of LOCAL_POSITION_NED and ATTITUDE before any SET_MESSAGE_INTERVAL (ArduPilot's SRn_
+        defaults: about 1 Hz).
+    mav_type, autopilot : int
+        What its HEARTBEAT says it is (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA); tests
+        make it another vehicle this way.
     """
 
     ready_delay: float = 5.0
@@ -132,6 +139,9 @@ class SimRoverOptions:
     track_width: float = _VEHICLE.track_width
     system_id: int = 1
     component_id: int = 1
+    stream_rate: float = 1.0
+    mav_type: int = mavlink.MAV_TYPE_GROUND_ROVER
+    autopilot: int = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
     def __post_init__(self) -> None:
         if not isinstance(self.response, Response):
@@ -141,7 +151,7 @@ class SimRoverOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be >= 0, got {value!r}")
-        for name in ("max_message_rate", "physics_rate"):
+        for name in ("max_message_rate", "physics_rate", "stream_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be > 0, got {value!r}")
@@ -239,7 +249,7 @@ class SimRover:
         self._acting = (0.0, 0.0)  # what this physics tick acts on: the target when it began
         self._last_setpoint: float | None = None
         self._timed_out = False
-        self._streams = {msg_id: _Stream(1.0) for msg_id in _STREAMED}
+        self._streams = {msg_id: _Stream(1.0 / o.stream_rate) for msg_id in _STREAMED}
         self._faults = _Faults()
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -356,7 +366,7 @@ class SimRover:
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
         self.link.send(
             self.link.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status
+                self.options.mav_type, self.options.autopilot, base, self.mode, status
             )
         )
 
@@ -510,7 +520,7 @@ class SimRover:
         self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted, msg.coordinate_frame))
         if acted:
             speed = (
-                math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed), msg.vx)
+                math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed or math.inf), msg.vx)
                 if velocity
                 else 0.0
             )
