@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: paper test build wheel clean
+.PHONY: paper test test-fast build wheel clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,10 @@ paper: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
+
+# before every commit: no FMU build, nothing in real time, no SITL, nothing slow
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not build and not realtime and not sitl and not slow"
 
 build: $(STAMP)
 	$(BIN)/agvfmu build --out build

@@ -45,10 +45,18 @@ def tracker_path(request, fmu_dir, native_dir) -> Path:
     }[request.param]
 
 
+_BUILT = {"fmu_dir", "native_dir", "native_all_dir", "tracker_path"}
+"""The session fixtures that build FMUs: a test that uses one is marked ``build``."""
+
+
 def pytest_collection_modifyitems(config, items):
-    """Tests marked ``sitl`` are skipped, saying why, when no ArduPilot SITL is given (tests/helpers/sitl.py)."""
+    """Tests that need built FMUs are marked ``build``; tests marked ``sitl`` are skipped, saying why,
+    when no ArduPilot SITL is given (tests/helpers/sitl.py)."""
     from tests.helpers.sitl import SKIP_REASON, sitl_folder
 
+    for item in items:
+        if _BUILT & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.build)
     if sitl_folder() is not None:
         return
     skip = pytest.mark.skip(reason=SKIP_REASON)

@@ -58,7 +58,7 @@ def test_the_simulators_prediction_is_the_gateways_compensator(response: Respons
         worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
         v, omega = _commands(k)
         reference = ReferenceSample(0.0, 0.0, 0.0, v, 0.0, 0.3 * math.sin(k / 9), -0.2 * math.cos(k / 7))
-        sent = gateway.command(v, omega, t, reference, 0.0)
+        sent = gateway.sent(t, *gateway.map(v, omega, t, reference, 0.0))
         sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), reference), VEHICLE)
         worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
         held += abs(sent[0] - v) + abs(sent[1] - omega) > 1e-6
@@ -85,7 +85,7 @@ def test_the_simulators_map_commands_as_the_gateway_does(response: Response) -> 
         worst_pose = max(worst_pose, *(abs(a - b) for a, b in zip(seen, predicted, strict=True)))
         v, omega = _commands(k)
         reference = ReferenceSample(0.0, 0.0, 0.0, v_ref, 0.0, 0.3 * math.sin(k / 9), -0.2 * math.cos(k / 7))
-        sent = gateway.command(v, omega, t, reference, 0.0)
+        sent = gateway.sent(t, *gateway.map(v, omega, t, reference, 0.0))
         sent_sim = body_velocity(*simulator.applied(t, *wheel_speeds(v, omega, VEHICLE), reference), VEHICLE)
         worst_command = max(worst_command, *(abs(a - b) for a, b in zip(sent, sent_sim, strict=True)))
         speed_changed += abs(sent[0] - v) > 1e-3  # the speed channel is not held: this is the mapping

@@ -126,3 +126,18 @@ def test_reference_clock_runs_with_the_poses_holds_and_resumes_without_a_jump():
     # stopped for 10 s: the reference resumes where it stopped, not 10 s on
     assert ref.track(60.5) == pytest.approx(0.5)
     assert ref.track(60.7) == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize("rate", [25.0, 40.0, 50.0, 10.0 / 3.0])
+def test_a_loop_woken_at_a_deadline_finds_its_tick_whatever_the_rounding(rate):
+    """Waking at exactly deadline() must give the tick it names (no wait for the same deadline again):
+    grid + k * period rounds, and without the slot's tolerance ~1 in 20 such wakes found the slot
+    before (a busy wait on the wall clock, a livelock in simulated time)."""
+    for grid in [i * 0.0137 + 0.001 for i in range(60)]:
+        clock = ControlClock(rate)
+        clock.start(grid)
+        for _ in range(200):
+            wake = clock.deadline(False)
+            tick = clock.take(wake, None)
+            assert tick is not None, (grid, wake)
+            assert clock.deadline(False) > wake

@@ -8,6 +8,7 @@ command pipeline (the old behaviour re-introduced makes it fail: see the closing
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import replace
 
 import pytest
@@ -273,28 +274,34 @@ def test_after_identify_the_gateway_engages_on_the_same_rover_within_two_seconds
 
 
 def test_a_forged_packet_with_a_later_timestamp_changes_nothing(tmp_path):
+    """Before each genuine signed datagram of the rover, a forgery of its own stream (its link id,
+    system and component, a timestamp a day later, a signature by another key). pymavlink records a
+    stream's timestamp before it checks the signature: one forgery then made every genuine message
+    "old" and the gateway lost its vehicle."""
     key = bytes(range(32))
-    forged_key = bytes(range(1, 33))
     signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    signer.signing.secret_key = forged_key  # the wrong key: a forgery of the vehicle's own stream
+    signer.signing.secret_key = bytes(range(1, 33))  # not the key
     signer.signing.sign_outgoing = True
-    signer.signing.link_id = 0
+    forged = 0
 
     def forge(data: bytes, now: float) -> list[tuple[float, bytes]]:
-        # the same link id, system and component as the rover's stream, a timestamp a day ahead
-        signer.signing.timestamp = int((now + 86_400.0) * 1e5) + 10**12
-        forged = bytes(mavlink.MAVLink_heartbeat_message(10, 3, 0, 4, 4, 3).pack(signer))
-        return [(0.0, forged), (0.0, data)]
+        nonlocal forged
+        if len(data) < 13 or not data[2] & mavlink.MAVLINK_IFLAG_SIGNED:
+            return [(0.0, data)]
+        low, high = struct.unpack("<IH", data[-12:-6])
+        signer.signing.link_id = data[-13]  # the rover's own stream
+        signer.signing.timestamp = low + (high << 32) + 86_400 * 100_000
+        forged += 1
+        fake = bytes(mavlink.MAVLink_heartbeat_message(10, 3, 0, 4, 4, 3).pack(signer))
+        return [(0.0, fake), (0.0, data)]
 
     config = GatewayConfig(arm=True, duration=6.0)
     clean = simulate_gateway(LINE, config, ROVER, signing_key=key, until=60.0)
     attacked = simulate_gateway(LINE, config, ROVER, signing_key=key, downlink=forge, until=60.0)
     assert clean.error is None and attacked.error is None, (clean.error, attacked.error)
-    assert attacked.result.counters["bad_signature"] > 100
+    assert forged > 100 and attacked.result.counters["bad_signature"] == forged
     assert attacked.result.reason == "tracked 6 s"
-    assert [(s.time, s.vx) for s in attacked.rover.setpoints] == [
-        (s.time, s.vx) for s in clean.rover.setpoints
-    ]
+    assert [(s.time, s.vx) for s in attacked.rover.setpoints] == [(s.time, s.vx) for s in clean.rover.setpoints]
 
 
 def test_a_link_key_must_be_32_bytes():

@@ -36,7 +36,12 @@ class SimulationEnded(BaseException):
 
 
 class SimulationError(RuntimeError):
-    """An actor failed, or the simulation was used from outside its actors."""
+    """An actor failed, the simulation was used from outside its actors, or time stopped advancing."""
+
+
+STALL_HANDOFFS = 100_000
+"""Hand-overs at one simulated instant after which :meth:`SimClock.run` calls it a livelock (a loop
+that waits for a time it never reaches): an error, instead of a test that never ends."""
 
 
 @dataclass(eq=False)
@@ -171,6 +176,7 @@ class SimClock:
 
         An exception an actor raised is raised here (``raise_errors``), after closing.
         """
+        stalled, last = 0, self._now
         try:
             while stop is None or not stop():
                 when, _, actor = self._next()
@@ -179,6 +185,14 @@ class SimClock:
                         self._now = max(self._now, until)
                     break
                 self._now = max(self._now, when)
+                stalled = stalled + 1 if self._now == last else 0
+                last = self._now
+                if stalled > STALL_HANDOFFS:
+                    name = actor.name if actor is not None else "a callback"
+                    raise SimulationError(
+                        f"simulated time stopped at {self._now!r} s: {stalled} hand-overs without advancing "
+                        f"(last: {name}); a loop waits for a time it never reaches"
+                    )
                 if actor is None:
                     _, _, callback = heapq.heappop(self._timers)
                     callback()
