@@ -51,7 +51,9 @@ def test_without_a_vehicle_file_the_setpoint_is_the_applied_wheel_speeds_within_
 
 
 def test_the_wheel_limit_saturation_counts_as_limited():
-    command = CommandPipeline(VEHICLE).command(0.0, output_for(0.2, 0.1, saturated=True), REFERENCE, Limits(1, 1))
+    command = CommandPipeline(VEHICLE).command(
+        0.0, output_for(0.2, 0.1, saturated=True), REFERENCE, Limits(1, 1)
+    )
     assert command.limited
 
 

@@ -17,7 +17,7 @@ from agvfmu.core import Response
 from agvfmu.core.params import FIELD_GAINS
 from agvfmu.mavlink.control import InProcessLaw
 from agvfmu.mavlink.gateway import Gateway, GatewayConfig
-from agvfmu.mavlink.identify import IdentifyConfig, IdentifyError, Identifier
+from agvfmu.mavlink.identify import Identifier, IdentifyConfig, IdentifyError
 from agvfmu.mavlink.link import Link, LinkError, mavlink
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SimRoverOptions
@@ -301,7 +301,9 @@ def test_a_forged_packet_with_a_later_timestamp_changes_nothing(tmp_path):
     assert clean.error is None and attacked.error is None, (clean.error, attacked.error)
     assert forged > 100 and attacked.result.counters["bad_signature"] == forged
     assert attacked.result.reason == "tracked 6 s"
-    assert [(s.time, s.vx) for s in attacked.rover.setpoints] == [(s.time, s.vx) for s in clean.rover.setpoints]
+    assert [(s.time, s.vx) for s in attacked.rover.setpoints] == [
+        (s.time, s.vx) for s in clean.rover.setpoints
+    ]
 
 
 def test_a_link_key_must_be_32_bytes():

@@ -44,7 +44,8 @@ def identify(
         _IDENTIFY.arm_timeout, "--arm-timeout", help="Wait for GUIDED and armed, s."
     ),
     target_system: int = typer.Option(
-        _IDENTIFY.target_system, "--target-system",
+        _IDENTIFY.target_system,
+        "--target-system",
         help="The vehicle's MAVLink system id [default: 0 = the first autopilot heard].",
     ),
     system_id: int = typer.Option(_IDENTIFY.system_id, "--system-id", help="Our MAVLink system id."),
@@ -70,7 +71,8 @@ def identify(
         config = IdentifyConfig(
             speed=speed, yaw_rate=yaw_rate, space=space, arm=arm, allow_boat=allow_boat,
             connect_timeout=connect_timeout,
-            arm_timeout=arm_timeout, target_system=target_system, system_id=system_id, component_id=component_id,
+            arm_timeout=arm_timeout, target_system=target_system, system_id=system_id,
+            component_id=component_id,
         )  # fmt: skip
         check_space(config, config.speed)
     except (AgvfmuError, ValueError) as error:

@@ -154,7 +154,8 @@ def gateway(
         _GATEWAY.arm_timeout, "--arm-timeout", help="With --arm: give up after, s."
     ),
     target_system: int = typer.Option(
-        _GATEWAY.target_system, "--target-system",
+        _GATEWAY.target_system,
+        "--target-system",
         help="The vehicle's MAVLink system id [default: 0 = the first autopilot heard].",
     ),
     system_id: int = typer.Option(_GATEWAY.system_id, "--system-id", help="The gateway's MAVLink system id."),
@@ -182,7 +183,8 @@ def gateway(
         track_time = plan.scenario.stop_time if duration is None else duration
         config = GatewayConfig(
             rate=rate, pose_rate=pose_rate, duration=track_time,
-            arm=arm, allow_boat=allow_boat, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
+            arm=arm, allow_boat=allow_boat, absolute=absolute, pose_stale=pose_stale,
+            heartbeat_timeout=heartbeat_timeout,
             connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
             yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
             response=response, predict=response is not None if predict is None else predict,

@@ -153,7 +153,8 @@ class GatewayConfig:
     def session(self) -> SessionConfig:
         """The vehicle session's part of this configuration."""
         return SessionConfig(
-            arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed_max, yaw_rate_max=self.yaw_rate_max,
+            arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed_max,
+            yaw_rate_max=self.yaw_rate_max,
             pose_rate=self.pose_rate or self.rate, pose_stale=self.pose_stale,
             heartbeat_timeout=self.heartbeat_timeout, connect_timeout=self.connect_timeout,
             arm_timeout=self.arm_timeout, target_system=self.target_system, system_id=self.system_id,
@@ -377,7 +378,7 @@ class Gateway:
     def _command(
         self, now: float, output: TrackerOutput, reference: ReferenceSample
     ) -> tuple[Setpoint | None, str | None]:
-        """The setpoint of the law's output (:class:`~.pipeline.CommandPipeline`), or the fault that forbids it."""
+        """The setpoint of the law's output (the command pipeline), or the fault forbidding it."""
         fault = self._faults.output(output)
         if fault is not None:
             return None, fault

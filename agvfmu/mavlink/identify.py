@@ -6,7 +6,8 @@ same refusal of anything that is not an ArduPilot Rover, the same limits (its ``
 no jump, in stamp order, fresh by arrival and by the vehicle's clock) and the same exit. It asks
 for the pose streams at the highest rate granted (50 Hz down the ladder: 40 Hz on ArduPilot),
 measures the offset of the vehicle's clock with TIMESYNC (the exchange with the shortest round
-trip), puts the vehicle in GUIDED and arms it when asked, and then drives :func:`excitation`, recording every setpoint at its send time and every pose with its
+trip), puts the vehicle in GUIDED and arms it when asked, and then drives :func:`excitation`,
+recording every setpoint at its send time and every pose with its
 arrival, its ``time_boot_ms``, position, heading, speed and yaw rate (a
 :class:`~agvfmu.sim.identification.Recording` for :func:`~agvfmu.sim.identification.identify_response`).
 
@@ -136,11 +137,12 @@ class IdentifyConfig:
         self.session()
 
     def session(self) -> SessionConfig:
-        """The vehicle session's part: the excitation's speed and yaw rate are the limits (within the vehicle's)."""
+        """The vehicle session's part: the excitation's speed and yaw rate are its limits."""
         return SessionConfig(
             arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed, yaw_rate_max=self.yaw_rate,
             pose_rate=self.pose_rate, pose_stale=self.pose_stale, heartbeat_timeout=self.heartbeat_timeout,
-            connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout, target_system=self.target_system,
+            connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout,
+            target_system=self.target_system,
             system_id=self.system_id, component_id=self.component_id,
         )  # fmt: skip
 
@@ -375,7 +377,7 @@ class Identifier:
         return sum(abs(w) for w in tail) / len(tail) < _TURNED * abs(yaw_rate)
 
     def _check(self, now: float, origin: tuple[float, float, float]) -> None:
-        """Why driving must stop now (raises IdentifyError), or nothing: the session's policy, then the square."""
+        """Why driving must stop now (raises IdentifyError): the session's policy, then the square."""
         c, session, v = self.config, self.session, self.vehicle
         if self._stop_reason is not None:
             raise IdentifyError(f"stopped: {self._stop_reason}")

@@ -89,7 +89,7 @@ class PoseAssembler:
         self, time_boot_ms: int, north_m: float, east_m: float, arrival: float, vn: float = math.nan,
         ve: float = math.nan,
     ) -> bool:  # fmt: skip
-        """A LOCAL_POSITION_NED (x north, y east, m; vx, vy m/s) read at ``arrival``; True when it completed a pose."""
+        """A LOCAL_POSITION_NED (x north, y east, m; vx, vy m/s) at ``arrival``; True: a pose."""
         stamp = int(time_boot_ms)
         if self._is_old(stamp):
             return False
@@ -101,7 +101,7 @@ class PoseAssembler:
         return False
 
     def attitude(self, time_boot_ms: int, yaw_rad: float, arrival: float, yawspeed: float = math.nan) -> bool:
-        """An ATTITUDE (yaw clockwise from north, rad; yawspeed rad/s) read at ``arrival``; True when it completed a pose."""
+        """An ATTITUDE (yaw CW from north, rad; yawspeed rad/s) at ``arrival``; True: a pose."""
         stamp = int(time_boot_ms)
         if self._is_old(stamp):
             return False

@@ -2,10 +2,10 @@
 
 Everything between the link and a program that moves the vehicle lives here, once::
 
-    Link.receive --Received--> VehicleSession.handle --+--> VehicleTracker   (identity, mode, armed, texts, limits)
-                                                       +--> PoseAssembler    (position + attitude -> pose, in stamp order)
-                                                       +--> StreamRateNegotiator (rate acks)
-                                                       +--> TimeSync         (the vehicle's clock)
+    Link.receive --> VehicleSession.handle --+--> VehicleTracker (identity, mode, armed, texts, limits)
+                                             +--> PoseAssembler (position + attitude -> pose, in order)
+                                             +--> StreamRateNegotiator (rate acks)
+                                             +--> TimeSync (the vehicle's clock)
     VehicleSession.service(now): our HEARTBEAT, parameter/mode/arming requests, rate requests, TIMESYNC
     VehicleSession.motion_cause(now): the one policy for "may the vehicle move now"
     VehicleSession.send / stop / leave: setpoints, explicit zeros, and what the vehicle is left in
@@ -193,7 +193,7 @@ class TimeSync:
         return len(self.samples) >= self.count or self.sent >= 3 * self.count
 
     def offset(self) -> tuple[float | None, float]:
-        """(local s at the vehicle's time 0, half the round trip s) from the best exchange; (None, 0) before one."""
+        """(local s at the vehicle's time 0, half the round trip s) of the best exchange, or (None, 0)."""
         if not self.samples:
             return None, 0.0
         sent, received, vehicle_ns = min(self.samples, key=lambda s: s[1] - s[0])

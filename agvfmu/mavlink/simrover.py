@@ -33,8 +33,8 @@ from typing import Any, NamedTuple
 
 from ..core import Response, RoverModel, Vehicle
 from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
-from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
 from .clock import WALL, Clock
+from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
 from .link import Link, mavlink
 from .transport import Transport
 

@@ -22,7 +22,7 @@ from typing import Any
 from ..sim.identification import Recording
 from .control import InProcessLaw, Law
 from .gateway import Gateway, GatewayConfig, GatewayResult
-from .identify import IdentifyConfig, Identifier
+from .identify import Identifier, IdentifyConfig
 from .link import Link
 from .plan import TrackingPlan
 from .simrover import SimRover, SimRoverOptions
