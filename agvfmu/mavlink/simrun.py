@@ -22,16 +22,28 @@ from typing import Any
 from ..sim.identification import Recording
 from .control import InProcessLaw, Law
 from .gateway import Gateway, GatewayConfig, GatewayResult
-from .identify import IdentifyConfig, Identifier
+from .identify import Identifier, IdentifyConfig
 from .link import Link
 from .plan import TrackingPlan
 from .simrover import SimRover, SimRoverOptions
 from .simtime import MemoryTransport, SimClock, Wire, memory_pair
 
-__all__ = ["SimWorld", "GatewayRun", "IdentifyRun", "simulate_gateway", "simulate_identify"]
+__all__ = ["SimWorld", "SimStart", "GatewayRun", "IdentifyRun", "simulate_gateway", "simulate_identify"]
 
 Event = tuple[float, Callable[[], Any]]
 """(simulated time s, callback): something that happens during a run (a mode change, a signal)."""
+
+
+@dataclass(frozen=True)
+class SimStart:
+    """What a run's ``on_start`` is given before the clock runs: the world (to schedule events on),
+    the rover, the program, and the program's end of the link (``transport.deliver`` puts bytes
+    in the program's input; ``transport.peer.deliver`` in the rover's)."""
+
+    world: SimWorld
+    rover: SimRover
+    program: Any
+    transport: MemoryTransport
 
 
 class SimWorld:
@@ -143,13 +155,15 @@ def simulate_gateway(
     world: SimWorld | None = None,
     on_gateway: Callable[[Gateway], None] | None = None,
     after: float = 0.0,
+    on_start: Callable[[SimStart], None] | None = None,
 ) -> GatewayRun:
     """Run the gateway on ``plan`` against a simulated rover in simulated time (at most ``until`` s).
 
     ``events`` happen at their simulated times (``on_gateway`` is given the gateway first, so an
     event can call its :meth:`~.gateway.Gateway.request_stop`); ``world`` an existing world to
     run in (its other rovers and programs go on), else one made and closed here; ``after`` s of
-    the world once the gateway has returned (the rover coming to rest).
+    the world once the gateway has returned (the rover coming to rest); ``on_start`` is given the
+    world, the rover, the gateway and its end of the link before the clock runs (:class:`SimStart`).
     """
     own = world is None
     sim = world or SimWorld()
@@ -162,6 +176,8 @@ def simulate_gateway(
         gateway = Gateway(link, plan, the_law, config, log_path)
         if on_gateway is not None:
             on_gateway(gateway)
+        if on_start is not None:
+            on_start(SimStart(sim, vehicle, gateway, end))
         sim.at(events)
         result, error = sim.run(gateway.run, "gateway", until, after)
         return GatewayRun(
@@ -196,8 +212,12 @@ def simulate_identify(
     downlink: Wire | None = None,
     world: SimWorld | None = None,
     after: float = 0.0,
+    on_start: Callable[[SimStart], None] | None = None,
 ) -> IdentifyRun:
-    """Run identify's excitation against a simulated rover in simulated time (at most ``until`` s)."""
+    """Run identify's excitation against a simulated rover in simulated time (at most ``until`` s).
+
+    ``on_start`` as for :func:`simulate_gateway` (the program is the :class:`~.identify.Identifier`).
+    """
     own = world is None
     sim = world or SimWorld()
     started = time.perf_counter()
@@ -206,6 +226,8 @@ def simulate_identify(
             rover, latency=latency, datagrams=datagrams, uplink=uplink, downlink=downlink
         )
         identifier = Identifier(sim.link(end, config.system_id, config.component_id), config)
+        if on_start is not None:
+            on_start(SimStart(sim, vehicle, identifier, end))
         sim.at(events)
         recording, error = sim.run(identifier.run, "identify", until, after)
         return IdentifyRun(recording, error, vehicle, identifier, sim.clock.monotonic(),
