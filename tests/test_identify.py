@@ -1,15 +1,16 @@
-"""``agvfmu identify`` against simulated rovers of known response, over loopback, in real time.
+"""``agvfmu identify`` against simulated rovers of known response, in simulated time.
 
-The six settings of :data:`agvfmu.tools.bench.identify.SETTINGS` run at once (a simrover and an
-``agvfmu identify --arm`` each, in their own processes, about 50 s for all); each vehicle file
-written must give the truth back: dead times within 20 ms, lags and the acceleration limit
-within 10 %, gains within 3 %.
+The six settings of :data:`agvfmu.tools.bench.identify.SETTINGS` are identified as the command
+does it (``agvfmu simrover --ready-delay 0 --vehicle TRUTH`` with its noise and seed, and
+``agvfmu identify --arm --out FILE``: the drive over in-memory MAVLink 2 in simulated time, the
+fit, the vehicle file written and read back; :func:`tests.helpers.simulated.identify_vehicles`,
+two at a time); each vehicle file must give the truth back: dead times within 20 ms, lags and
+the acceleration limit within 10 %, gains within 3 %. The command itself over loopback is the
+README workflow's test (tests/test_mavlink_realtime.py).
 """
 
-import socket
 import subprocess
 import sys
-import time
 from dataclasses import replace
 
 import pytest
@@ -17,40 +18,46 @@ import pytest
 from agvfmu.mavlink.ardupilot import HOLD
 from agvfmu.mavlink.identify import (
     SPACE_MARGIN,
-    Identifier,
     IdentifyConfig,
     IdentifyError,
     excitation,
     excitation_extent,
 )
-from agvfmu.mavlink.link import Link
 from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
-from agvfmu.tools.bench.identify import SETTINGS, run_settings
-from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
+from agvfmu.mavlink.simrun import simulate_identify
+from agvfmu.mavlink.vehicle import GatewayError
+from agvfmu.tools.bench.identify import SETTINGS
+from tests.helpers.loopback import LOOPBACK, free_port
+from tests.helpers.simulated import identify_vehicles
 
 CONFIG = IdentifyConfig()
+
+
+def rover_of(setting, index):
+    """The rover ``run_settings`` starts for a setting: its truth, its noise, seed index + 1, ready at once."""
+    return SimRoverOptions(
+        ready_delay=0.0, response=setting.response, noise_position_std=setting.noise_position_std,
+        noise_heading_std=setting.noise_heading_std, noise_speed_std=setting.noise_speed_std,
+        noise_yaw_rate_std=setting.noise_yaw_rate_std, noise_seed=index + 1,
+    )  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def outcomes(tmp_path_factory):
     folder = tmp_path_factory.mktemp("identify")
-    return {outcome.setting.name: outcome for outcome in run_settings(SETTINGS, folder, timeout=150.0)}
+    runs = [(rover_of(s, i), folder / f"identified-{i}.toml") for i, s in enumerate(SETTINGS)]
+    found = identify_vehicles(runs)
+    return {setting.name: (setting, outcome) for setting, outcome in zip(SETTINGS, found, strict=True)}
 
 
 NAMES = [s.name for s in SETTINGS]
 
 
-def _found(outcomes, name):
-    outcome = outcomes[name]
-    assert outcome.returncode == 0, outcome.stderr
-    assert outcome.vehicle is not None
-    return outcome.setting, outcome.vehicle
-
-
+@pytest.mark.slow  # six fits of about 10 s, two at a time
 @pytest.mark.parametrize("name", NAMES)
 def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, name):
-    setting, found = _found(outcomes, name)
-    truth, r = setting.response, found.response
+    setting, outcome = outcomes[name]
+    truth, r = setting.response, outcome.vehicle.response
     # a setpoint acts from the rover's next physics tick (as on Rover): its dead times are the
     # configured ones plus half a tick on average, the vehicle's delay as identify meets it
     loop = 0.5 / SimRoverOptions().physics_rate
@@ -61,31 +68,36 @@ def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, nam
     for field in ("speed_gain", "yaw_gain"):
         assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.03), field
     assert r.pose_rate == pytest.approx(40.0, rel=0.05)  # the highest rate the simrover grants
-    assert found.fit["car_like"] is truth.car_like
+    assert outcome.vehicle.fit["car_like"] is truth.car_like is outcome.car_like
     if truth.car_like:
         assert r.yaw_full_speed == pytest.approx(truth.yaw_full_speed, rel=0.10)
     else:
         assert r.yaw_full_speed == 0.0 and r.turn_radius_min == 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
-def test_identify_writes_a_vehicle_file_with_its_fit_and_prints_what_it_found(outcomes, name):
-    setting, found = _found(outcomes, name)
+def test_identify_writes_a_vehicle_file_with_its_fit_and_what_it_found(outcomes, name):
+    setting, outcome = outcomes[name]
+    found = outcome.vehicle
     fit = found.fit
+    assert outcome.path.is_file()
     assert found.plant["dead_time"] == found.response.speed_dead_time  # the nearest AGVPlant options
     for key in ("speed_rms", "yaw_rate_rms", "speed_dead_time_se", "yaw_lag_se", "samples", "excitation_s"):
         assert key in fit, key
     assert fit["speed_dead_time_se"] < 0.02 and fit["yaw_lag_se"] < 0.01  # confident where it is right
     assert 15.0 < fit["excitation_s"] < 20.0 and fit["samples"] > 500
     assert fit["excursion_m"] < 0.5 * CONFIG.space  # it stayed in its square
-    stdout = outcomes[name].stdout
-    assert "speed_dead_time" in stdout and "yaw_lag" in stdout and "wrote" in stdout
+    printed = {row[0] for row in outcome.table}  # the table the command prints
+    assert {"speed_dead_time", "yaw_lag"} <= printed
+    assert outcome.left_in == (HOLD, True)  # it put the vehicle back in HOLD
 
 
+@pytest.mark.slow
 def test_identify_measures_the_noise(outcomes):
     for setting in SETTINGS:
-        _, found = _found(outcomes, setting.name)
-        plant, fit = found.plant, found.fit
+        _, outcome = outcomes[setting.name]
+        plant, fit = outcome.vehicle.plant, outcome.vehicle.fit
         if setting.noisy:
             assert plant["noise_position_std"] == pytest.approx(setting.noise_position_std, rel=0.25)
             assert plant["noise_heading_std"] == pytest.approx(setting.noise_heading_std, rel=0.25)
@@ -111,20 +123,22 @@ def test_the_excitation_fits_its_square_and_returns_towards_the_start():
 def test_leaving_the_square_stops_the_vehicle_and_puts_it_back_in_hold():
     # a rover that delivers 2.5 times the speed asked drives out of a square planned for the speed asked
     options = SimRoverOptions(ready_delay=0.0, response=replace(SKID_STEER, speed_gain=2.5))
-    port = free_port(socket.SOCK_STREAM)
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", options, duration=60.0) as rover:
-        with Link(f"tcp:{LOOPBACK}:{port}", 1, 191) as link:
-            runner = Identifier(link, IdentifyConfig(arm=True, space=3.6))
-            with pytest.raises(IdentifyError, match=r"left the 3\.6 m square around the start"):
-                runner.run()
-            time.sleep(0.3)
-        assert rover.mode == HOLD
-        acted = [s for s in rover.setpoints if s.acted_on]
-        assert acted[-1].vx == 0.0 and acted[-1].yaw_rate == 0.0
-        start = rover.motion[0]
-        farthest = max(max(abs(m.x - start.x), abs(m.y - start.y)) for m in rover.motion)
-        assert 1.8 < farthest < 1.8 + 1.0  # out, then stopped within a dead time and braking
-        assert runner.setpoints[-1].v == 0.0
+    run = simulate_identify(
+        IdentifyConfig(arm=True, space=3.6), options, datagrams=False, until=60.0, after=0.3
+    )
+    assert isinstance(run.error, IdentifyError)
+    assert "left the 3.6 m square around the start" in str(run.error)
+    rover = run.rover
+    assert rover.mode == HOLD
+    acted = [s for s in rover.setpoints if s.acted_on]
+    assert acted[-1].vx == 0.0 and acted[-1].yaw_rate == 0.0
+    start = rover.motion[0]
+    farthest = max(max(abs(m.x - start.x), abs(m.y - start.y)) for m in rover.motion)
+    assert 1.8 < farthest < 1.8 + 1.0  # out, then stopped within a dead time and braking
+    assert run.identifier.setpoints[-1].v == 0.0
+    # the first pose out of the square was the last one driven on: every setpoint after it is a zero
+    out = next(m.time for m in rover.motion if max(abs(m.x - start.x), abs(m.y - start.y)) > 1.8)
+    assert all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in rover.setpoints if s.time > out + 0.05)
 
 
 def _identify(*args, timeout=30.0):
@@ -164,18 +178,18 @@ def test_a_bad_url_and_no_vehicle_are_one_line_errors(tmp_path):
     assert not (tmp_path / "v.toml").exists()
 
 
-def test_a_refused_arm_is_one_line_with_the_vehicles_reason(tmp_path):
-    port = free_port(socket.SOCK_STREAM)
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", SimRoverOptions(ready_delay=60.0), duration=30.0) as rover:
-        result = _identify(
-            "--connect",
-            f"tcp:{LOOPBACK}:{port}",
-            "--arm",
-            "--arm-timeout",
-            "2",
-            "--out",
-            str(tmp_path / "v.toml"),
-        )
-        line = _one_error_line(result)
-        assert "did not enter GUIDED and arm" in line and "EKF3 waiting" in line
-        assert not rover.armed and not any(s.acted_on for s in rover.setpoints)
+def test_a_refused_arm_is_an_error_with_the_vehicles_reason():
+    run = simulate_identify(
+        IdentifyConfig(arm=True, arm_timeout=2.0),
+        SimRoverOptions(ready_delay=60.0),
+        datagrams=False,
+        until=30.0,
+    )
+    assert isinstance(run.error, GatewayError)
+    message = str(run.error)
+    assert (
+        message.startswith("the vehicle did not enter GUIDED and arm within 2 s")
+        and "EKF3 waiting" in message
+    )
+    assert 2.0 < run.sim_time < 2.5  # given up at the arm timeout, not later
+    assert not run.rover.armed and not any(s.acted_on for s in run.rover.setpoints)

@@ -39,14 +39,14 @@ from agvfmu.mavlink.identify import IdentifyConfig
 from agvfmu.mavlink.link import mavlink
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SKID_STEER, MotionRecord, SetpointRecord, SimRoverOptions
-from agvfmu.mavlink.simrun import IdentifyRun, SimWorld, simulate_gateway, simulate_identify
+from agvfmu.mavlink.simrun import SimWorld, simulate_gateway, simulate_identify
 from agvfmu.mavlink.simtime import SimClock, Wire
 from agvfmu.sim.vehiclefile import VehicleFile, load_vehicle, write_vehicle
 from agvfmu.tools.bench.field import read_log, true_errors
 
 __all__ = [
     "Rewrite", "message_wire", "watch", "run_actor", "SimCase", "SimOutcome", "run_case", "run_cases",
-    "identify_vehicle", "Identified",
+    "identify_vehicle", "identify_vehicles", "Identified",
 ]  # fmt: skip
 
 Rewrite = Callable[[Any, float], "list[tuple[float, bytes]] | None"]
@@ -217,20 +217,30 @@ def run_cases(cases: Sequence[SimCase], workdir: Path, jobs: int | None = None) 
 
 @dataclass
 class Identified:
-    """``agvfmu identify --arm --out FILE`` in simulated time: the run, the fit, the file written."""
+    """``agvfmu identify --arm --out FILE`` in simulated time: the file written and what it printed."""
 
-    run: IdentifyRun
-    found: Any
-    """The :func:`agvfmu.sim.identification.identify_response` result."""
     path: Path
     vehicle: VehicleFile
+    """The vehicle file, read back."""
+    table: list[tuple[str, str, str]]
+    """The rows of the table the command prints (parameter, value, standard error)."""
+    notes: list[str]
+    car_like: bool
+    speed: float
+    yaw_rate: float
+    """The excitation's top speed and yaw rate (the config's, capped at the vehicle's limits)."""
+    sim_time: float
+    drive_wall: float
     fit_wall: float
+    """Wall s of the simulated drive, and of the fit."""
+    left_in: tuple[int, bool]
+    """The rover's (mode, armed) at the end."""
 
 
 def identify_vehicle(
     options: SimRoverOptions, out: Path, config: IdentifyConfig | None = None, until: float = 300.0
 ) -> Identified:
-    """Identify a simulated rover as the command does (drive, fit, write the vehicle file, read it back)."""
+    """Identify a simulated rover as the command does: drive, fit, write the vehicle file, read it back."""
     from agvfmu.sim.identification import identify_response
 
     run = simulate_identify(config or IdentifyConfig(arm=True), options, until=until, after=0.5)
@@ -240,8 +250,28 @@ def identify_vehicle(
     started = time.perf_counter()
     found = identify_response(run.recording)
     fit_wall = time.perf_counter() - started
-    source = (
-        f"agvfmu identify (simulated) --speed {run.identifier.speed:g} --yaw-rate {run.identifier.yaw_rate:g}"
-    )
+    speed, yaw_rate = run.identifier.speed, run.identifier.yaw_rate
+    source = f"agvfmu identify (simulated) --speed {speed:g} --yaw-rate {yaw_rate:g}"
     write_vehicle(out, found.vehicle_file(name="", source=source))
-    return Identified(run, found, out, load_vehicle(out), fit_wall)
+    return Identified(
+        Path(out), load_vehicle(out), list(found.table()), list(found.notes), bool(found.car_like), speed,
+        yaw_rate, run.sim_time, run.wall_time, fit_wall, run.rover.state,
+    )  # fmt: skip
+
+
+def _identify_in(args: tuple[SimRoverOptions, Path, IdentifyConfig | None]) -> Identified:
+    return identify_vehicle(*args)
+
+
+def identify_vehicles(
+    runs: Sequence[tuple[SimRoverOptions, Path]],
+    config: IdentifyConfig | None = None,
+    jobs: int | None = None,
+) -> list[Identified]:
+    """:func:`identify_vehicle` of each (rover, file), ``jobs`` processes at a time (default: one per
+    core, at most 2); in order."""
+    jobs = min(2, os.cpu_count() or 1) if jobs is None else jobs
+    if jobs <= 1 or len(runs) <= 1:
+        return [identify_vehicle(options, out, config) for options, out in runs]
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        return list(pool.map(_identify_in, [(options, Path(out), config) for options, out in runs]))
