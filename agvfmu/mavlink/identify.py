@@ -397,7 +397,7 @@ class Identifier:
         """Zero setpoints if it was driven; HOLD if we switched it to GUIDED or armed it."""
         try:
             if self._driven:
-                self.session.stop(_STOP_SETPOINTS, _STOP_PERIOD)
+                self.session.stop(_STOP_SETPOINTS, _STOP_PERIOD, on_send=self._record_zero)
             if not self._person:
                 self.session.leave(OnExit.HOLD)
         except OSError as error:  # the link itself may be what failed
@@ -421,6 +421,10 @@ class Identifier:
         self.pose_samples.append(
             PoseSample(latest.arrival, latest.stamp_ms, pose.x, pose.y, pose.theta, latest.v, latest.omega)
         )
+
+    def _record_zero(self) -> None:
+        """A zero setpoint of the stop, recorded as every setpoint is."""
+        self.setpoints.append(SetpointSample(self.clock.monotonic(), 0.0, 0.0))
 
     def _send(self, v: float, omega: float) -> None:
         if self.vehicle.system is None:

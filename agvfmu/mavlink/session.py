@@ -488,12 +488,15 @@ class VehicleSession:
         if setpoint.is_zero:
             self.zero_setpoints += 1
 
-    def stop(self, count: int, period: float) -> None:
-        """``count`` explicit zero setpoints, ``period`` s apart (the input handled meanwhile)."""
+    def stop(self, count: int, period: float, on_send: Callable[[], None] | None = None) -> None:
+        """``count`` explicit zero setpoints, ``period`` s apart (the input handled meanwhile);
+        ``on_send()`` after each one (identify records them)."""
         for i in range(count):
             if i:
                 self._pump_for(period)
             self.send(Setpoint(0.0, 0.0))
+            if on_send is not None:
+                on_send()
 
     def _pump_for(self, seconds: float) -> None:
         """Handle input for ``seconds`` (a refusal or a closed link no longer matters: the stop goes on)."""
