@@ -1,21 +1,27 @@
-"""End to end over loopback TCP: the simulated rover (dead time, lag, acceleration limit of
-DESIGN §8) in a thread, the ``agvfmu gateway`` command in a subprocess, as a user runs them.
+"""End to end in simulated time: the simulated rover (dead time, lag, acceleration limit of
+DESIGN §8) and the gateway configured as ``agvfmu gateway --trajectory T --duration D --arm
+--gains FILE --log FILE`` configures it, over an in-memory MAVLink 2 stream (TCP-like).
 
 Gains: the paper's (k3 = 25, k4 = 5) destabilise a vehicle with 0.25 s dead time; these runs
-use gains given in a scenario file through ``--gains``, as the tuner delivers them.
+use gains given in a scenario file through ``--gains``, as the tuner delivers them. The command
+itself over loopback TCP is tests/test_mavlink_realtime.py's.
 """
 
 import csv
+import logging
 import math
-import time
 
 import numpy as np
 import pytest
 
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
+from agvfmu.core.params import FIELD_GAINS as DEFAULT_GAINS
 from agvfmu.mavlink.ardupilot import HOLD
+from agvfmu.mavlink.gateway import GatewayConfig
+from agvfmu.mavlink.plan import make_plan
+from agvfmu.mavlink.safety import FINAL_STOP_SETPOINTS
 from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
-from tests.helpers.loopback import LOOPBACK, free_port, gateway_process, rover_thread, summary_of
+from agvfmu.mavlink.simrun import simulate_gateway
 
 FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
 ROVER = SimRoverOptions(ready_delay=1.0, response=SKID_STEER, north=3.0, east=-2.0, yaw=0.7)
@@ -55,41 +61,30 @@ def check_commands_are_the_law(log, vehicle=Vehicle(0.1, 0.5)):
 
 
 def run_e2e(tmp_path, trajectory, duration):
-    port = free_port()
     log_path = tmp_path / "gateway.csv"
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", ROVER) as rover:
-        args = [
-            "--connect",
-            f"tcp:{LOOPBACK}:{port}",
-            "--trajectory",
-            trajectory,
-            "--duration",
-            str(duration),
-            "--arm",
-            "--gains",
-            str(write_gains(tmp_path / "gains.toml")),
-            "--log",
-            str(log_path),
-        ]
-        with gateway_process(args) as gateway:
-            out, err = gateway.communicate(timeout=duration + 40)
-        assert gateway.returncode == 0, out + err
-        time.sleep(1.5)  # the vehicle brakes on the gateway's final stop
-    return rover, read_log(log_path), summary_of(out), err
+    plan = make_plan(trajectory, write_gains(tmp_path / "gains.toml"), DEFAULT_GAINS)
+    config = GatewayConfig(duration=duration, arm=True)
+    run = simulate_gateway(
+        plan, config, ROVER, log_path=log_path, datagrams=False, until=duration + 40.0, after=1.5
+    )  # after: the vehicle brakes on the gateway's final stop
+    assert run.error is None, run.error
+    return run.rover, read_log(log_path), run.result
 
 
 @pytest.mark.parametrize(
     "trajectory, duration, settle, bound",
-    [("paper-circle", 18.0, 10.0, 0.02), ("warehouse-route", 24.0, 8.0, 0.12)],
+    # bounds: 10 % above the errors measured in simulated time, 1.92 cm and 2.34 cm
+    [("paper-circle", 18.0, 10.0, 0.021), ("warehouse-route", 24.0, 8.0, 0.026)],
 )
 def test_gateway_drives_the_simulated_rover_along_the_reference(
-    tmp_path, trajectory, duration, settle, bound
+    tmp_path, caplog, trajectory, duration, settle, bound
 ):
-    rover, log, summary, err = run_e2e(tmp_path, trajectory, duration)
-    assert summary["engaged"] and summary["reason"] == f"tracked {duration:g} s"
-    assert summary["pose_rate"] == 25.0  # asked for at the control rate and accepted
-    assert summary["speed_max"] == pytest.approx(ROVER.wp_speed)  # WP_SPEED read from the vehicle
-    assert "vehicle says: Throttle armed" in err
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    rover, log, result = run_e2e(tmp_path, trajectory, duration)
+    assert result.engaged and result.reason == f"tracked {duration:g} s"
+    assert result.pose_rate == 25.0  # asked for at the control rate and accepted
+    assert result.speed_max == pytest.approx(ROVER.wp_speed)  # WP_SPEED read from the vehicle
+    assert "vehicle says: Throttle armed" in [r.getMessage() for r in caplog.records]
 
     tracking = log["state"] == "tracking"
     t = log["time"][tracking]
@@ -105,7 +100,7 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
     assert log["y_e"][tracking][0] == pytest.approx(e0.y_e, abs=0.01)
     # the reference's clock is the monotonic clock of the poses' arrival while tracking
     pose_time = (log["wall_time"] - log["pose_age"])[tracking]
-    np.testing.assert_allclose(t - t[0], pose_time - pose_time[0], atol=1e-6)
+    np.testing.assert_allclose(t - t[0], pose_time - pose_time[0], atol=1e-9)
     after = error[t > settle]
     print(
         f"{trajectory}: max position error after {settle:g} s: {after.max() * 100:.2f} cm "
@@ -116,16 +111,19 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
 
     # what the rover received: velocity + yaw-rate setpoints it acted on, then the final stop
     acted = [s for s in rover.setpoints if s.acted_on]
-    assert len(acted) >= 0.9 * tracking.sum()
+    assert len(acted) == tracking.sum() + FINAL_STOP_SETPOINTS  # every tracking row's, and the stop's
     # velocity + yaw rate in the body frame: mask 0x5C7, MAV_FRAME_BODY_NED (8), as decoded by the rover
     assert {(s.type_mask, s.frame) for s in rover.setpoints} == {(1479, 8)}
     assert rover.setpoints[-1].vx == 0.0 and rover.setpoints[-1].yaw_rate == 0.0
     assert rover.state == (HOLD, True)  # the gateway set GUIDED and armed: it leaves the vehicle in HOLD
-    assert summary["left_in"] == "HOLD"
+    assert result.left_in == "HOLD"
     assert abs(rover.motion[-1].v) < 0.01 and abs(rover.motion[-1].omega) < 0.01  # it stopped
-    # the rover's true pose, in the tracker frame, is what the gateway logged (NED round trip)
+    # the rover's true pose, in the tracker frame, is what the gateway logged (NED round trip): the
+    # pose of the physics tick that sent it (at no latency, it arrives at that tick's time)
     motion_t = np.array([m.time for m in rover.motion])
     for i in np.flatnonzero(tracking)[::50]:
-        m = rover.motion[int(np.searchsorted(motion_t, log["wall_time"][i] - log["pose_age"][i])) - 1]
+        arrival = log["wall_time"][i] - log["pose_age"][i]
+        m = rover.motion[int(np.searchsorted(motion_t, arrival + 1e-6)) - 1]
+        assert abs(m.time - arrival) < 1e-6
         assert math.hypot(m.x - log["x"][i], m.y - log["y"][i]) < 1e-5
         assert abs(math.remainder(m.theta - log["theta"][i], math.tau)) < 1e-5
