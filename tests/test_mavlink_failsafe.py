@@ -1,39 +1,30 @@
-"""Faults end the run, over loopback against the simulated rover: nonsense poses (NaN, inf, a
+"""Faults end the run, in simulated time against the simulated rover: nonsense poses (NaN, inf, a
 1 km jump) and law outputs, divergence, a heading lost after convergence, commands pinned at
 their limits; and what the vehicle is left in (HOLD, as it was, disarmed; a person's mode kept).
 
-The bad poses are put on the wire by a relay between the rover and the gateway
-(:class:`tests.helpers.loopback.Relay`): the gateway, its law (in-process or the FMU) and the
-rover are the real ones.
+The bad poses are put on the wire between the rover and the gateway (a hook on the in-memory
+link's downlink, :func:`tests.helpers.simulated.message_wire`): the gateway, its law (in-process
+or the FMU) and the rover are the real ones; events (a person's mode change, a stop request,
+poses cut) happen at simulated times after the gateway engaged.
 """
 
 import csv
 import logging
 import math
-import socket
-import threading
-import time
 
 import pytest
 
 from agvfmu.core import Response, TrackerOutput
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL, Setpoint
 from agvfmu.mavlink.control import FMULaw, InProcessLaw, Limits, body_setpoint
-from agvfmu.mavlink.gateway import Gateway, GatewayConfig, OnExit
-from agvfmu.mavlink.link import Link, mavlink
+from agvfmu.mavlink.gateway import GatewayConfig, OnExit
+from agvfmu.mavlink.link import mavlink
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.safety import FINAL_STOP_SETPOINTS
 from agvfmu.mavlink.simrover import SimRoverOptions
-from tests.helpers.loopback import (
-    LOOPBACK,
-    free_port,
-    gateway_process,
-    packet,
-    relay_thread,
-    rover_thread,
-    summary_of,
-    wait_for,
-)  # fmt: skip
+from agvfmu.mavlink.simrun import simulate_gateway
+from tests.helpers.loopback import packet
+from tests.helpers.simulated import message_wire, watch
 
 FIELD = "[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n"
 QUICK = SimRoverOptions(ready_delay=0.3, response=Response(speed_dead_time=0.1, yaw_dead_time=0.05))
@@ -46,7 +37,8 @@ def gains_file(tmp_path, text=FIELD):
 
 
 def corrupt_poses(after, change):
-    """A relay hook: from ``after`` (a mutable [time]) on, LOCAL_POSITION_NED / ATTITUDE changed by ``change``."""
+    """A message hook: from ``after[0]`` (simulated s) on, LOCAL_POSITION_NED / ATTITUDE changed by
+    ``change``; ``after[1]`` is set to the time of the first changed one."""
 
     def rewrite(msg, now):
         if after[0] is None or now < after[0]:
@@ -68,6 +60,12 @@ def corrupt_poses(after, change):
     return rewrite
 
 
+def after_engaging(start, delay, action):
+    """Schedule ``action()`` ``delay`` s (simulated) after the gateway of a run engaged (seen to 1 ms)."""
+    clock, gateway = start.world.clock, start.program
+    watch(clock, lambda: gateway._result.engaged, lambda: clock.at(clock.monotonic() + delay, action))
+
+
 @pytest.fixture(scope="module")
 def field(tmp_path_factory):
     """A plan with gains that converge on the quick rover (the tuner's kind of gains)."""
@@ -77,43 +75,36 @@ def field(tmp_path_factory):
 
 
 def run_library(plan, law_factory, rewrite_change=None, corrupt_at=1.5, rover=QUICK, duration=6.0):
-    """A gateway run in this process through a relay; the bad poses start ``corrupt_at`` s after engaging."""
+    """A gateway run over an in-memory stream; the bad poses start ``corrupt_at`` s after engaging."""
     when = [None, None]
-    port = free_port(socket.SOCK_STREAM)
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
-        rewrite = corrupt_poses(when, rewrite_change) if rewrite_change is not None else None
-        with relay_thread(port, rewrite) as relay, Link(relay.url, 1, 191) as link:
-            law = law_factory(plan.scenario)
-            try:
-                gateway = Gateway(link, plan, law, GatewayConfig(duration=duration, arm=True))
-                outcome = {}
-                thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
-                thread.start()
-                engaged = wait_for(lambda: gateway._result.engaged, 15.0)
-                assert engaged, "never engaged"
-                when[0] = time.monotonic() + corrupt_at
-                thread.join(timeout=duration + 20.0)
-                assert not thread.is_alive()
-            finally:
-                law.close()
-        time.sleep(0.3)
-    return outcome["result"], sim, when[1]
+    law = law_factory(plan.scenario)
+
+    def corrupt_from_then(start):
+        clock = start.world.clock
+        after_engaging(start, corrupt_at, lambda: when.__setitem__(0, clock.monotonic()))
+
+    try:
+        downlink = message_wire(corrupt_poses(when, rewrite_change)) if rewrite_change is not None else None
+        run = simulate_gateway(
+            plan, GatewayConfig(duration=duration, arm=True), rover, law=law, datagrams=False,
+            downlink=downlink, on_start=corrupt_from_then, until=duration + 30.0, after=0.3,
+        )  # fmt: skip
+    finally:
+        law.close()
+    assert run.error is None, run.error
+    assert run.result.engaged, "never engaged"
+    return run.result, run.rover, when[1]
 
 
 def assert_stopped_after(sim, t_bad):
-    """None of the rover's setpoints is non-finite, and it was stopped at once after the first bad pose.
-
-    A setpoint of the last good pose may still be on its way when the relay corrupts the next one
-    (on a loaded machine, tens of ms): at most one moving setpoint arrives after ``t_bad``, within
-    0.1 s; from the first zero one on, all are zero, and there are the final ones.
-    """
+    """None of the rover's setpoints is non-finite, and it was stopped at once after the first bad pose:
+    the bad pose reached the gateway when it went out (no latency), so the setpoint it gave, and
+    every one after it, is a zero; and there are the final ones."""
     assert all(math.isfinite(s.vx) and math.isfinite(s.yaw_rate) for s in sim.setpoints)
-    after = [s for s in sim.setpoints if s.time > t_bad]
-    moving = [s for s in after if not (s.vx == 0.0 and s.yaw_rate == 0.0)]
-    assert len(moving) <= 1 and all(s.time < t_bad + 0.1 for s in moving), moving
-    first_zero = next(i for i, s in enumerate(after) if s.vx == 0.0 and s.yaw_rate == 0.0)
-    assert after[first_zero:] and all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after[first_zero:])
-    assert len(after[first_zero:]) >= FINAL_STOP_SETPOINTS
+    after = [s for s in sim.setpoints if s.time >= t_bad]
+    assert after and all(s.vx == 0.0 and s.yaw_rate == 0.0 for s in after), after[:3]
+    assert after[0].time == pytest.approx(t_bad, abs=1e-9)  # the stop went out at once
+    assert len(after) == 1 + FINAL_STOP_SETPOINTS  # the bad pose's tick's zero, then the final stop
 
 
 BAD_POSES = {
@@ -134,6 +125,7 @@ def test_a_bad_pose_is_a_named_stop_with_zero_setpoints(field, bad):
     assert sim.mode == HOLD  # the gateway had set GUIDED and armed it: --on-exit hold
 
 
+@pytest.mark.build
 def test_the_fmu_law_gives_the_same_stop_as_the_in_process_law(field, fmu_dir):
     change, reason = BAD_POSES["nan north"]
     fmu = fmu_dir / "AGVTracker.fmu"
@@ -190,54 +182,44 @@ PAPER = "[tracker]\nk1 = 1.0\nk2 = 1.0\nk3 = 25.0\nk4 = 5.0\n"  # the paper's ga
 @pytest.mark.parametrize(
     "extra, fault, left_in",
     [
-        ([], "commands pinned at their limits for ", HOLD),
-        (["--pinned-time", "60", "--max-error", "0.1", "--on-exit", "stay"], "position error ", GUIDED),
+        ({}, "commands pinned at their limits for ", HOLD),
+        ({"pinned_time": 60.0, "max_error": 0.1, "on_exit": OnExit.STAY}, "position error ", GUIDED),
     ],
 )
-def test_a_diverging_run_stops_exits_non_zero_and_leaves_the_vehicle(tmp_path, extra, fault, left_in):
-    port = free_port()
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", UNSTABLE) as sim:
-        args = [
-            "--connect", f"tcp:{LOOPBACK}:{port}", "--trajectory", "paper-circle", "--duration", "25",
-            "--arm", "--gains", str(gains_file(tmp_path, PAPER)), *extra,
-        ]  # fmt: skip
-        with gateway_process(args) as gateway:
-            out, err = gateway.communicate(timeout=60)
-        time.sleep(1.2)
-    assert gateway.returncode == 1, out + err
-    summary = summary_of(out)
-    assert summary["fault"].startswith(fault) and summary["reason"] == summary["fault"]
-    last = err.strip().splitlines()[-1]
-    assert last == f"error: stopped: {summary['fault']}"  # one line, after the stop was sent
+def test_a_diverging_run_stops_and_leaves_the_vehicle(tmp_path, extra, fault, left_in):
+    # the command's exit status and last line on such a run: tests/test_mavlink_realtime.py
+    plan = make_plan("paper-circle", gains_file(tmp_path, PAPER))
+    config = GatewayConfig(duration=25.0, arm=True, **extra)
+    run = simulate_gateway(plan, config, UNSTABLE, datagrams=False, until=60.0, after=1.2)
+    assert run.error is None, run.error
+    result, sim = run.result, run.rover
+    assert result.fault is not None and result.fault.startswith(fault) and result.reason == result.fault
     assert sim.setpoints[-1].vx == 0.0 and sim.setpoints[-1].yaw_rate == 0.0
     assert sim.mode == left_in and sim.armed
     if fault.startswith("position"):
-        assert summary["fault"].endswith("m: diverging (max error 0.1 m)")
+        assert result.fault.endswith("m: diverging (max error 0.1 m)")
+    moving = [s for s in sim.setpoints if s.vx != 0.0 or s.yaw_rate != 0.0]
+    stop = [s for s in sim.setpoints if s.time > moving[-1].time]
+    assert len(stop) == 1 + FINAL_STOP_SETPOINTS  # the fault's tick's zero and the final stop, no more
 
 
 def engaged_run(plan, on_exit, person=None, arm=True, rover=QUICK):
-    """A short library run that ends by request_stop; ``person`` acts on the rover while it tracks."""
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
-            if not arm:
-                assert wait_for(lambda: sim.ready, 5.0)
-                sim.set_mode(GUIDED)
-                sim.armed = True
-            law = InProcessLaw(plan.scenario)
-            gateway = Gateway(link, plan, law, GatewayConfig(arm=arm, on_exit=on_exit))
-            outcome = {}
-            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
-            thread.start()
-            assert wait_for(lambda: gateway._result.engaged, 15.0)
-            time.sleep(1.0)
-            if person is not None:
-                person(sim)
-                time.sleep(1.5)
-            gateway.request_stop("done")
-            thread.join(timeout=10.0)
-            time.sleep(0.2)
-            return outcome["result"], sim.mode, sim.armed
+    """A short run that ends by request_stop 1 s after engaging (2.5 s when ``person`` acts on the
+    rover 1 s after engaging); with ``arm`` False a person puts the rover in GUIDED and arms it once ready."""
+
+    def events(start):
+        sim, gateway, clock = start.rover, start.program, start.world.clock
+        if not arm:
+            watch(clock, lambda: sim.ready, lambda: (sim.set_mode(GUIDED), setattr(sim, "armed", True)))
+        if person is not None:
+            after_engaging(start, 1.0, lambda: person(sim))
+        after_engaging(start, 1.0 if person is None else 2.5, lambda: gateway.request_stop("done"))
+
+    config = GatewayConfig(arm=arm, on_exit=on_exit)
+    run = simulate_gateway(plan, config, rover, on_start=events, until=30.0, after=0.2)
+    assert run.error is None, run.error
+    assert run.result.engaged and run.result.reason == "done"
+    return run.result, run.rover.mode, run.rover.armed
 
 
 def test_exit_undoes_only_what_the_gateway_did(field):
@@ -258,11 +240,10 @@ def test_the_yaw_rate_is_limited_by_the_vehicles_turn_rate(tmp_path):
     # ATC_STR_RAT_MAX 20 deg/s read from the vehicle; paper gains ask for far more
     rover = SimRoverOptions(ready_delay=0.3, turn_rate_max=20.0, response=Response())
     plan = make_plan("arc v=0.3 omega=0.2", None)
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0) as sim:
-            config = GatewayConfig(duration=2.0, arm=True, absolute=True, pinned_time=30.0, max_error=30.0)
-            result = Gateway(link, plan, InProcessLaw(plan.scenario), config).run()
+    config = GatewayConfig(duration=2.0, arm=True, absolute=True, pinned_time=30.0, max_error=30.0)
+    run = simulate_gateway(plan, config, rover, until=30.0)
+    assert run.error is None, run.error
+    result, sim = run.result, run.rover
     cap = math.radians(20.0)
     assert result.yaw_rate_max == pytest.approx(cap)
     acted = [abs(s.yaw_rate) for s in sim.setpoints if s.acted_on]
@@ -274,24 +255,18 @@ def test_a_pause_starts_the_pinned_time_again(field, caplog):
     # rover's poses stop for 0.9 s every 1.5 s, so each stretch of tracking (0.6 s of poses and
     # 0.5 s until the pose is stale) is shorter than the pinned time, and all of them are longer
     caplog.set_level(logging.INFO, logger="agvfmu")
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", QUICK, duration=30.0) as sim:
-            config = GatewayConfig(arm=True, speed_max=0.05, pinned_time=1.5, max_error=5.0)
-            gateway = Gateway(link, field, InProcessLaw(field.scenario), config)
-            outcome = {}
-            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
-            thread.start()
-            assert wait_for(lambda: gateway._result.engaged, 15.0)
-            for _ in range(3):
-                time.sleep(0.6)
-                sim.send_poses(False)
-                time.sleep(0.9)
-                sim.send_poses(True)
-            time.sleep(0.6)
-            gateway.request_stop("done")
-            thread.join(timeout=10.0)
-    result = outcome["result"]
+
+    def pauses(start):
+        sim, gateway = start.rover, start.program
+        for k in range(3):
+            after_engaging(start, 1.5 * k + 0.6, lambda: sim.send_poses(False))
+            after_engaging(start, 1.5 * k + 1.5, lambda: sim.send_poses(True))
+        after_engaging(start, 5.1, lambda: gateway.request_stop("done"))
+
+    config = GatewayConfig(arm=True, speed_max=0.05, pinned_time=1.5, max_error=5.0)
+    run = simulate_gateway(field, config, QUICK, on_start=pauses, until=30.0)
+    assert run.error is None, run.error
+    result, sim = run.result, run.rover
     assert result.fault is None and result.reason == "done", result.fault
     stops = [r for r in caplog.records if r.getMessage() == "zero setpoints: stopped: pose stale"]
     assert len(stops) == 3  # three pauses, each a stop
@@ -306,11 +281,10 @@ def test_a_large_heading_error_before_convergence_is_no_fault(tmp_path):
     rover = SimRoverOptions(ready_delay=0.3, yaw=-math.pi / 2, response=QUICK.response)
     plan = make_plan("line v=0.2", gains_file(tmp_path))
     log_path = tmp_path / "run.csv"
-    port = free_port()
-    with Link(f"udpin:{LOOPBACK}:{port}", 1, 191) as link:
-        with rover_thread(f"udpout:{LOOPBACK}:{port}", rover, duration=30.0):
-            config = GatewayConfig(duration=3.0, arm=True, absolute=True, pinned_time=30.0, max_error=5.0)
-            result = Gateway(link, plan, InProcessLaw(plan.scenario), config, log_path).run()
+    config = GatewayConfig(duration=3.0, arm=True, absolute=True, pinned_time=30.0, max_error=5.0)
+    run = simulate_gateway(plan, config, rover, log_path=log_path, until=30.0)
+    assert run.error is None, run.error
+    result = run.result
     assert result.fault is None and result.reason == "tracked 3 s", result.fault
     with log_path.open() as stream:
         heading_errors = [
