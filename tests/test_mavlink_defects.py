@@ -1,51 +1,43 @@
-"""The smaller defects of the field runs, over loopback against the simulated rover: what comes from
-whom (the vehicle's own messages before its first HEARTBEAT are early, not foreign), a STATUSTEXT of
-exactly two full chunks shown, a late COMMAND_ACK not credited to the next rate request, and no
-setpoint before the vehicle's speed limit is known.
+"""The smaller defects of the field runs, in simulated time against the simulated rover: what comes
+from whom (the vehicle's own messages before its first HEARTBEAT are early, not foreign), a
+STATUSTEXT of exactly two full chunks shown, a late COMMAND_ACK not credited to the next rate
+request, and no setpoint before the vehicle's speed limit is known.
 
-The wire between the gateway and the rover is a relay (:class:`tests.helpers.loopback.Relay`) that
-drops, delays or adds messages; the gateway and the rover are the real ones.
+The wire between the gateway and the rover (an in-memory stream) drops, delays or adds messages
+(:func:`tests.helpers.simulated.message_wire`, and bytes put in the gateway's input); the
+gateway and the rover are the real ones.
 """
 
 import logging
-import socket
-import threading
-import time
 
 from agvfmu.core import Response
 from agvfmu.mavlink.ardupilot import GUIDED
-from agvfmu.mavlink.control import InProcessLaw
-from agvfmu.mavlink.gateway import Gateway, GatewayConfig
-from agvfmu.mavlink.link import Link, mavlink
+from agvfmu.mavlink.gateway import GatewayConfig
+from agvfmu.mavlink.link import mavlink
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.simrover import SimRoverOptions
-from tests.helpers.loopback import LOOPBACK, free_port, packet, relay_thread, rover_thread, wait_for
+from agvfmu.mavlink.simrun import simulate_gateway
+from tests.helpers.loopback import packet
+from tests.helpers.simulated import message_wire, watch
 
 GAINS = 'name = "field"\n[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n'
 QUICK = Response(speed_dead_time=0.1, yaw_dead_time=0.05)
 
 
-def run_through_relay(tmp_path, rewrite, config, rover, during=None, trajectory="arc v=0.3 omega=0.2"):
-    """A library gateway run through a relay with ``rewrite``; ``during(gateway, relay, sim)`` in the meantime."""
+def run_through_wire(tmp_path, rewrite, config, rover, during=None, trajectory="arc v=0.3 omega=0.2"):
+    """A gateway run whose downlink goes through ``rewrite``; ``during(start)`` schedules what else
+    happens (:class:`agvfmu.mavlink.simrun.SimStart`). Returns the result, the rover, and
+    (simulated s, type) of each message the rover sent."""
     gains = tmp_path / "gains.toml"
     gains.write_text(GAINS)
     plan = make_plan(trajectory, gains)
-    port = free_port(socket.SOCK_STREAM)
-    with rover_thread(f"tcpin:{LOOPBACK}:{port}", rover, duration=40.0) as sim:
-        with relay_thread(port, rewrite) as relay, Link(relay.url, 1, 191) as link:
-            gateway = Gateway(link, plan, InProcessLaw(plan.scenario), config)
-            outcome = {}
-            thread = threading.Thread(target=lambda: outcome.update(result=gateway.run()), daemon=True)
-            thread.start()
-            if during is not None:
-                during(gateway, relay, sim)
-            thread.join(timeout=20.0)
-            if thread.is_alive():  # a run that never got going: stop it, and say where it was
-                gateway.request_stop("test timeout")
-                thread.join(timeout=10.0)
-            assert not thread.is_alive()
-        time.sleep(0.2)
-    return outcome["result"], sim, relay
+    forwarded = []
+    downlink = message_wire(rewrite or (lambda msg, now: None), forwarded)
+    run = simulate_gateway(
+        plan, config, rover, datagrams=False, downlink=downlink, on_start=during, until=40.0, after=0.2
+    )
+    assert run.error is None, run.error
+    return run.result, run.rover, forwarded
 
 
 def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp_path, caplog):
@@ -60,8 +52,14 @@ def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp
 
     words = "Rover: " + "z" * 93  # 100 characters: two full chunks, no short one to end the text
 
-    def others_speak(gateway, relay, sim):
-        assert wait_for(lambda: gateway.vehicle.system is not None, 10.0)
+    def others_speak(start):
+        watch(
+            start.world.clock,
+            lambda: start.program.vehicle.system is not None,
+            lambda: speak(start.transport),
+        )
+
+    def speak(gateway_input):
         gcs = mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
         )
@@ -69,23 +67,23 @@ def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp
             mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, GUIDED, 4, 3
         )
         gimbal_says = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO, b"gimbal ready", 0, 0)
-        relay.inject(packet(gcs, 255, 190))  # a ground station: another system
-        relay.inject(packet(other_vehicle, 2, 1))  # another vehicle
-        relay.inject(packet(gimbal_says, 1, mavlink.MAV_COMP_ID_GIMBAL))  # the vehicle's own gimbal
+        gateway_input.deliver(packet(gcs, 255, 190))  # a ground station: another system
+        gateway_input.deliver(packet(other_vehicle, 2, 1))  # another vehicle
+        gateway_input.deliver(packet(gimbal_says, 1, mavlink.MAV_COMP_ID_GIMBAL))  # the vehicle's own gimbal
         data = words.encode()
         for seq in range(2):
             chunk = mavlink.MAVLink_statustext_message(
                 mavlink.MAV_SEVERITY_WARNING, data[50 * seq : 50 * seq + 50], 21, seq
             )
-            relay.inject(packet(chunk), 0.05 * seq)
+            gateway_input.deliver(packet(chunk), 0.05 * seq)
 
     rover = SimRoverOptions(ready_delay=0.2, response=QUICK)
     config = GatewayConfig(duration=1.0, arm=True)
-    result, sim, relay = run_through_relay(tmp_path, late_heartbeats, config, rover, others_speak)
+    result, sim, forwarded = run_through_wire(tmp_path, late_heartbeats, config, rover, others_speak)
     assert result.reason == "tracked 1 s"
-    early_poses = [t for t, kind in relay.forwarded if kind == "LOCAL_POSITION_NED" and t < start[0] + 2.5]
-    assert len(early_poses) >= 2  # the vehicle spoke before its first HEARTBEAT came through
-    assert result.early >= 2 * len(early_poses)  # its poses (both halves) before it was known: early
+    early_poses = [t for t, kind in forwarded if kind == "LOCAL_POSITION_NED" and t < start[0] + 2.5]
+    assert len(early_poses) == 3  # the vehicle spoke before its first HEARTBEAT came through (1 Hz poses)
+    assert result.early == 2 * len(early_poses)  # its poses (both halves) before it was known: early
     assert result.foreign == 2  # the ground station and the other vehicle, only
     assert result.other_components == 1  # the gimbal: the vehicle's system, not the vehicle
     said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("vehicle says: ")]
@@ -107,7 +105,7 @@ def test_a_late_ack_of_a_repeated_rate_request_is_not_taken_for_the_next_request
 
     rover = SimRoverOptions(ready_delay=0.2, response=QUICK)
     config = GatewayConfig(rate=50.0, duration=1.0, arm=True)
-    result, sim, relay = run_through_relay(tmp_path, slow_rate_acks, config, rover)
+    result, sim, _ = run_through_wire(tmp_path, slow_rate_acks, config, rover)
     denied = mavlink.MAV_RESULT_DENIED
     assert delays[:2] == [(1.2, denied), (0.3, denied)]  # the request was repeated: two answers to 50 Hz
     assert result.reason == "tracked 1 s"
@@ -126,14 +124,15 @@ def test_no_setpoint_goes_out_before_the_vehicles_speed_limit_is_known(tmp_path,
             return [(2.0, bytes(msg.get_msgbuf()))]
         return None
 
-    def person_arms(gateway, relay, sim):
-        assert wait_for(lambda: sim.ready, 5.0)
-        sim.set_mode(GUIDED)
-        sim.armed = True
+    def person_arms(start):
+        sim = start.rover
+        watch(
+            start.world.clock, lambda: sim.ready, lambda: (sim.set_mode(GUIDED), setattr(sim, "armed", True))
+        )
 
     rover = SimRoverOptions(ready_delay=0.1, wp_speed=0.25, response=QUICK)
     config = GatewayConfig(duration=1.5, pinned_time=30.0)  # held at 0.25 m/s all along
-    result, sim, relay = run_through_relay(tmp_path, late_wp_speed, config, rover, person_arms, "line v=0.5")
+    result, sim, _ = run_through_wire(tmp_path, late_wp_speed, config, rover, person_arms, "line v=0.5")
     assert result.reason == "tracked 1.5 s" and answered
     assert abs(result.speed_max - 0.25) < 1e-7
     moving = [s for s in sim.setpoints if s.vx != 0.0]
