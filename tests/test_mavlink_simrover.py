@@ -1,29 +1,38 @@
-"""The simulated rover answers as DESIGN §8 (and Rover's own sources) say, over loopback UDP."""
+"""The simulated rover answers as DESIGN §8 (and Rover's own sources) say, in simulated time.
+
+A ground station (:class:`Client`, system 255) talks to the rover over an in-memory datagram link
+(UDP-like); its waits are simulated (it runs as an actor on the rover's clock,
+:func:`tests.helpers.simulated.run_actor`), so what it sees at each moment is exact.
+"""
 
 import math
-import time
 
 import pytest
 
 from agvfmu.core import Response
 from agvfmu.mavlink.ardupilot import GUIDED, HOLD, MANUAL, VELOCITY_YAW_RATE_MASK
-from agvfmu.mavlink.link import Link, mavlink
+from agvfmu.mavlink.link import mavlink
 from agvfmu.mavlink.simrover import ACKERMANN, SimRoverOptions
-from tests.helpers.loopback import LOOPBACK, rover_thread
+from agvfmu.mavlink.simrun import SimWorld
+from tests.helpers.simulated import run_actor
 
 
 class Client:
-    """A ground station on the rover's UDP port that collects what comes back."""
+    """A ground station on the rover's link that collects what comes back (with the arrival times)."""
 
-    def __init__(self, port):
-        self.link = Link(f"udpout:{LOOPBACK}:{port}", 255, 190)
+    def __init__(self, world, end):
+        self.link = world.link(end, 255, 190)
+        self.clock = world.clock
         self.received = []
+        self.arrivals = []
 
     def pump(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            if self.link.wait(end - time.monotonic()):
-                self.received.extend(item.message for item in self.link.receive())
+        end = self.clock.monotonic() + seconds
+        while self.clock.monotonic() < end:
+            if self.link.wait(end - self.clock.monotonic()):
+                for item in self.link.receive():
+                    self.received.append(item.message)
+                    self.arrivals.append(item.arrival)
 
     def command(self, command, *params):
         self.link.send(
@@ -55,17 +64,21 @@ class Client:
 @pytest.fixture
 def rover_and_client():
     options = SimRoverOptions(ready_delay=1.0, response=Response(), wp_speed=1.5)
-    with rover_thread(f"udpin:{LOOPBACK}:0", options, duration=30.0) as rover:
-        client = Client(rover.link.local_address()[1])
+    with SimWorld() as world:
+        rover, end = world.rover(options, duration=30.0)
+        client = Client(world, end)
         client.link.send(
             client.link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         )
-        yield rover, client
-        client.link.close()
+        yield world, rover, client
 
 
 def test_simrover_speaks_ardupilot_rover(rover_and_client):
-    rover, client = rover_and_client
+    world, rover, client = rover_and_client
+    run_actor(world, lambda: speaks_ardupilot_rover(rover, client))
+
+
+def speaks_ardupilot_rover(rover, client):
     client.pump(0.5)
     beat = client.of("HEARTBEAT")[-1]
     assert (beat.type, beat.autopilot, beat.custom_mode) == (
@@ -138,20 +151,28 @@ def test_simrover_speaks_ardupilot_rover(rover_and_client):
     assert math.hypot(last.x, last.y) > 1.0  # it drove
 
 
-def _armed_client(options, duration=20.0):
-    """A rover in a thread, and a client that has put it in GUIDED, armed, with 25 Hz poses."""
-    context = rover_thread(f"udpin:{LOOPBACK}:0", options, duration=duration)
-    rover = context.__enter__()
-    client = Client(rover.link.local_address()[1])
-    client.link.send(
-        client.link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    )
-    client.pump(0.3)
-    for msg_id in (32, 30):
-        assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / 25) == 0
-    assert client.command(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED) == 0
-    assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
-    return context, rover, client
+def armed_client(options, body, duration=20.0):
+    """``body(rover, client)`` in simulated time, with a rover that a client has put in GUIDED, armed,
+    with 25 Hz poses."""
+    with SimWorld() as world:
+        rover, end = world.rover(options, duration=duration)
+        client = Client(world, end)
+
+        def prepared():
+            client.link.send(
+                client.link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            )
+            client.pump(0.3)
+            for msg_id in (32, 30):
+                assert client.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / 25) == 0
+            mode = client.command(
+                mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED
+            )
+            assert mode == 0
+            assert client.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+            body(rover, client)
+
+        run_actor(world, prepared)
 
 
 def _param(client, name):
@@ -163,60 +184,61 @@ def _param(client, name):
 
 def test_turn_rate_parameter_caps_the_yaw_rate_and_timesync_is_answered():
     options = SimRoverOptions(ready_delay=0.0, response=Response(), turn_rate_max=45.0)
-    context, rover, client = _armed_client(options)
-    try:
+
+    def body(rover, client):
         assert _param(client, "ATC_STR_RAT_MAX") == 45.0
         assert _param(client, "WP_SPEED") == options.wp_speed
         client.setpoint(0.0, 3.0)
         client.pump(0.3)
         assert rover.motion[-1].omega == pytest.approx(-math.radians(45.0))
-        sent = time.monotonic()
+        sent = client.clock.monotonic()
         client.link.send(client.link.mav.timesync_encode(0, 123456789))
         client.pump(0.2)
-        reply = [m for m in client.of("TIMESYNC") if m.ts1 == 123456789]
-        assert reply and reply[-1].tc1 > 0
-        # tc1 is the rover's boot clock in ns: it matches the time_boot_ms of its poses
-        boot_ms = client.of("LOCAL_POSITION_NED")[-1].time_boot_ms
-        assert abs(reply[-1].tc1 * 1e-6 - boot_ms) < 300.0
-        assert time.monotonic() - sent < 1.0
-    finally:
-        client.link.close()
-        context.__exit__(None, None, None)
+        replies = [(t, m) for t, m in zip(client.arrivals, client.received, strict=True)
+                   if m.get_type() == "TIMESYNC" and m.ts1 == 123456789]  # fmt: skip
+        assert len(replies) == 1 and replies[0][1].tc1 > 0
+        arrival, reply = replies[0]
+        assert arrival - sent <= 1.0 / options.physics_rate + 1e-9  # answered within the rover's tick
+        # tc1 is the rover's boot clock in ns: it matches the time_boot_ms of the poses before it (25 Hz)
+        boot_ms = max(
+            m.time_boot_ms
+            for t, m in zip(client.arrivals, client.received, strict=True)
+            if m.get_type() == "LOCAL_POSITION_NED" and t <= arrival
+        )
+        assert 0.0 <= reply.tc1 * 1e-6 - boot_ms <= 1000.0 / 25 + 1.0
+
+    armed_client(options, body)
 
 
 def test_poses_go_out_late_by_the_pose_delay_stamped_with_their_measurement_time():
     options = SimRoverOptions(ready_delay=0.0, response=Response(pose_delay=0.2))
-    context, rover, client = _armed_client(options)
-    try:
+
+    def body(rover, client):
         client.setpoint(0.5, 0.0)
         client.pump(1.0)
-        arrivals = []
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:
-            if client.link.wait(end - time.monotonic()):
-                for item in client.link.receive():
-                    if item.message.get_type() == "LOCAL_POSITION_NED":
-                        arrivals.append(
-                            (item.arrival - rover._boot, item.message.time_boot_ms * 1e-3, item.message)
-                        )
-        assert len(arrivals) > 15
+        start = len(client.received)
+        client.pump(1.0)
+        arrivals = [
+            (arrival - rover._boot, msg.time_boot_ms * 1e-3, msg)
+            for arrival, msg in zip(client.arrivals[start:], client.received[start:], strict=True)
+            if msg.get_type() == "LOCAL_POSITION_NED"
+        ]
+        assert len(arrivals) == 25  # 25 Hz
         ages = [arrival - stamp for arrival, stamp, _ in arrivals]
-        assert min(ages) > 0.19 and max(ages) < 0.25
+        assert min(ages) > 0.2 - 1e-9 and max(ages) < 0.2 + 1e-3 + 1e-9  # the delay, and the ms of the stamp
         # the position is the one at the stamp, not at the sending: a straight line at 0.5 m/s
         motion = {round(m.time - rover._boot, 2): m for m in rover.motion}
         for _, stamp, msg in arrivals:
-            true = motion.get(round(stamp, 2))
-            if true is not None:
-                assert (msg.x, msg.y) == pytest.approx((true.y, true.x), abs=2e-3)
-    finally:
-        client.link.close()
-        context.__exit__(None, None, None)
+            true = motion[round(stamp, 2)]
+            assert (msg.x, msg.y) == pytest.approx((true.y, true.x), abs=1e-6)
+
+    armed_client(options, body)
 
 
 def test_ackermann_frame_cannot_turn_in_place_and_noise_is_seeded():
     options = SimRoverOptions(ready_delay=0.0, response=ACKERMANN, noise_position_std=0.01, noise_seed=3)
-    context, rover, client = _armed_client(options)
-    try:
+
+    def body(rover, client):
         client.setpoint(0.0, 1.0)
         client.pump(0.6)
         assert abs(rover.motion[-1].omega) < 1e-9  # asked to turn at rest: it does not
@@ -225,12 +247,7 @@ def test_ackermann_frame_cannot_turn_in_place_and_noise_is_seeded():
         assert rover.motion[-1].omega == pytest.approx(-0.1, abs=1e-3)  # half the yaw rate at 0.5 m/s
         positions = client.of("LOCAL_POSITION_NED")[-10:]
         truth = {round(m.time - rover._boot, 2): m for m in rover.motion}
-        errors = [
-            msg.x - truth[round(msg.time_boot_ms * 1e-3, 2)].y
-            for msg in positions
-            if round(msg.time_boot_ms * 1e-3, 2) in truth
-        ]
+        errors = [msg.x - truth[round(msg.time_boot_ms * 1e-3, 2)].y for msg in positions]
         assert errors and 0.0 < max(abs(e) for e in errors) < 0.05
-    finally:
-        client.link.close()
-        context.__exit__(None, None, None)
+
+    armed_client(options, body)
