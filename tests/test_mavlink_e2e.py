@@ -17,11 +17,13 @@ import pytest
 from agvfmu.core import Gains, ReferenceSample, Vehicle, body_velocity, track
 from agvfmu.core.params import FIELD_GAINS as DEFAULT_GAINS
 from agvfmu.mavlink.ardupilot import HOLD
-from agvfmu.mavlink.gateway import GatewayConfig
+from agvfmu.mavlink.control import InProcessLaw
+from agvfmu.mavlink.gateway import Gateway, GatewayConfig
+from agvfmu.mavlink.identify import Identifier, IdentifyConfig
 from agvfmu.mavlink.plan import make_plan
 from agvfmu.mavlink.safety import FINAL_STOP_SETPOINTS
 from agvfmu.mavlink.simrover import SKID_STEER, SimRoverOptions
-from agvfmu.mavlink.simrun import simulate_gateway
+from agvfmu.mavlink.simrun import SimWorld, simulate_gateway
 
 FIELD_GAINS = Gains(k1=0.5, k2=1.0, k3=4.0, k4=3.0)
 ROVER = SimRoverOptions(ready_delay=1.0, response=SKID_STEER, north=3.0, east=-2.0, yaw=0.7)
@@ -127,3 +129,32 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
         assert abs(m.time - arrival) < 1e-6
         assert math.hypot(m.x - log["x"][i], m.y - log["y"][i]) < 1e-5
         assert abs(math.remainder(m.theta - log["theta"][i], math.tau)) < 1e-5
+
+
+@pytest.mark.parametrize("phase", [0.001, 0.25, 0.5, 0.75, 0.999])
+def test_after_identify_the_gateway_engages_within_two_heartbeats(tmp_path, phase):
+    """The README's workflow on one simrover: ``identify`` (asks 40 Hz), then ``gateway`` (asks 25 Hz).
+
+    The gateway knows the vehicle at its first HEARTBEAT and its GUIDED at the next one (the rover's
+    HEARTBEATs are 1 s apart), so it engages 1-2 s after it starts, whatever the phase of its start
+    against the rover's HEARTBEAT (``phase`` s after one). It stalled a minute on "pose stale"
+    when the simrover kept the 40 Hz stream's slot index for the 25 Hz one.
+    """
+    log_path = tmp_path / "gateway.csv"
+    with SimWorld() as world:
+        rover, end = world.rover(SimRoverOptions(ready_delay=0.5), datagrams=False)
+        identifier = Identifier(world.link(end), IdentifyConfig(arm=True))
+        recording, error = world.run(identifier.run, "identify", until=120.0)
+        assert error is None and recording is not None and identifier.pose_rate == 40.0
+        world.clock.run(until=math.ceil(world.clock.monotonic()) + 1.0 + phase)  # HEARTBEATs: whole s
+        while end.read():  # a new connection: nothing of the old one waiting in it
+            pass
+        plan = make_plan("warehouse-route", None, DEFAULT_GAINS)
+        gateway = Gateway(world.link(end), plan, InProcessLaw(plan.scenario), GatewayConfig(duration=1.0, arm=True),
+                          log_path)  # fmt: skip
+        started = world.clock.monotonic()
+        result, error = world.run(gateway.run, "gateway", until=started + 90.0)
+    assert error is None and result.reason == "tracked 1 s" and result.pose_rate == 25.0
+    log = read_log(log_path)
+    engaged = log["wall_time"][log["state"] == "tracking"][0] - started
+    assert engaged == pytest.approx(2.0 - phase, abs=1e-6)  # the HEARTBEAT after the next
