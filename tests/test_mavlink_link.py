@@ -1,6 +1,7 @@
 """The link and its transports over loopback sockets and a pseudo-terminal: MAVLink 2 on the
 wire, the setpoint's bytes, arrival times, TCP peers leaving, serial ports, and no change to
-the process environment on import."""
+the process environment on import. The transports' own tests are ``realtime`` (real sockets, a
+second or so in all); everything above the transport is tested in simulated time."""
 
 import os
 import select
@@ -31,6 +32,7 @@ def test_velocity_yaw_rate_mask_is_1479():
     assert VELOCITY_YAW_RATE_MASK == 1479 == 0x5C7
 
 
+@pytest.mark.realtime
 def test_a_setpoint_goes_out_as_mavlink_2_with_mask_1479_in_body_ned():
     with raw_udp() as vehicle, Link(f"udpout:{LOOPBACK}:{vehicle.getsockname()[1]}", 1, 191) as link:
         link.send(Setpoint(0.25, -0.125).message(123456, (7, 9)))
@@ -52,6 +54,7 @@ def test_a_setpoint_goes_out_as_mavlink_2_with_mask_1479_in_body_ned():
     assert (x, y, z, vy, vz, afx, afy, afz, yaw) == (0.0,) * 9
 
 
+@pytest.mark.realtime
 def test_received_messages_carry_their_arrival_time():
     port = free_port()
     with (
@@ -80,6 +83,7 @@ def pump(link, seconds):
     return found
 
 
+@pytest.mark.realtime
 def test_a_tcp_listener_takes_a_new_peer_after_one_leaves_and_a_client_sees_the_end():
     port = free_port(socket.SOCK_STREAM)
     with Link(f"tcpin:{LOOPBACK}:{port}", 1, 1) as listener:
@@ -100,6 +104,7 @@ def test_a_tcp_listener_takes_a_new_peer_after_one_leaves_and_a_client_sees_the_
         client.close()
 
 
+@pytest.mark.realtime
 def test_a_serial_port_carries_mavlink_2_both_ways():
     controller, device = os.openpty()
     try:

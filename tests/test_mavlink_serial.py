@@ -1,6 +1,7 @@
 """Serial links: the whole exchange between the gateway command and the simulated rover over two
-pseudo-terminals joined back to back (a null-modem cable in software), in both URL forms; a bad
-device is one line and status 1."""
+pseudo-terminals joined back to back (a null-modem cable in software), in real time (the
+real-time set's serial transport); the ``--baud`` form opens the port at that rate; a bad device
+is one line and status 1."""
 
 import subprocess
 import sys
@@ -17,15 +18,14 @@ ROVER = SimRoverOptions(ready_delay=0.3, response=Response(speed_dead_time=0.1, 
 GAINS = 'name = "field"\n[tracker]\nk1 = 0.5\nk2 = 1.0\nk3 = 4.0\nk4 = 3.0\n'
 
 
-@pytest.mark.parametrize("form", ["DEVICE,BAUD", "--baud"])
-def test_gateway_and_rover_over_joined_pseudo_terminals(tmp_path, form):
+@pytest.mark.realtime
+def test_gateway_and_rover_over_joined_pseudo_terminals(tmp_path):
     gains = tmp_path / "gains.toml"
     gains.write_text(GAINS)
     with pty_pair() as (gateway_end, rover_end):
         with rover_thread(f"{rover_end},57600", ROVER) as sim:
-            connect = [f"{gateway_end},57600"] if form == "DEVICE,BAUD" else [gateway_end, "--baud", "57600"]
-            args = ["--connect", *connect, "--trajectory", "arc v=0.3 omega=0.2", "--duration", "3", "--arm",
-                    "--gains", str(gains)]  # fmt: skip
+            args = ["--connect", f"{gateway_end},57600", "--trajectory", "arc v=0.3 omega=0.2", "--duration", "3",
+                    "--arm", "--gains", str(gains)]  # fmt: skip
             with gateway_process(args) as gateway:
                 out, err = gateway.communicate(timeout=40)
             time.sleep(0.5)
@@ -39,6 +39,19 @@ def test_gateway_and_rover_over_joined_pseudo_terminals(tmp_path, form):
     assert sum(s.acted_on and s.vx != 0.0 for s in sim.setpoints) > 50  # it drove, over the wire
     assert sim.setpoints[-1].vx == 0.0 and sim.mode == HOLD
     assert speeds == ((57600, 57600), (57600, 57600))
+
+
+@pytest.mark.realtime
+def test_the_baud_option_opens_the_port_at_that_rate():
+    with pty_pair() as (gateway_end, _silent):
+        run = subprocess.run(
+            [sys.executable, "-m", "agvfmu", "gateway", "--connect", gateway_end, "--baud", "57600",
+             "--trajectory", "line v=0.3", "--connect-timeout", "0.5"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        speed = line_speed(gateway_end)
+    assert run.returncode == 1 and "no HEARTBEAT" in run.stderr, run.stderr  # nobody on the other end
+    assert speed == (57600, 57600)
 
 
 @pytest.mark.parametrize(

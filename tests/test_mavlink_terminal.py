@@ -17,6 +17,8 @@ import sys
 import termios
 import time
 
+import pytest
+
 from agvfmu.core import Response
 from agvfmu.mavlink.simrover import SimRoverOptions
 from tests.helpers.loopback import LOOPBACK, free_port, rover_thread
@@ -168,6 +170,7 @@ def run_on_a_terminal(args: list[str], timeout: float = 60.0) -> tuple[int, byte
     return status, bytes(output)
 
 
+@pytest.mark.realtime
 def test_the_status_line_and_the_log_lines_do_not_overwrite_each_other(tmp_path):
     gains = tmp_path / "gains.toml"
     gains.write_text(GAINS)
