@@ -1,12 +1,13 @@
-"""Loopback helpers for tests: free ports, a rover in a thread, a message through the wire.
+"""Loopback helpers for the real-time tests: free ports, a rover in a thread, the gateway command
+in a process, pseudo-terminals joined back to back; and a message through the wire.
 
 Everything binds to 127.0.0.1 and to ports the operating system picks, so parallel runs do
-not collide, and everything stops by itself.
+not collide, and everything stops by itself. (A fault on the wire between two programs is put
+there in simulated time: :func:`tests.helpers.simulated.message_wire`.)
 """
 
 from __future__ import annotations
 
-import heapq
 import json
 import os
 import pty
@@ -20,7 +21,6 @@ import time
 import tty
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from typing import Any
 
 from agvfmu.mavlink.link import mavlink
@@ -28,7 +28,7 @@ from agvfmu.mavlink.simrover import SimRover, SimRoverOptions
 
 __all__ = [
     "LOOPBACK", "free_port", "rover_thread", "gateway_process", "summary_of", "wait_for", "through_the_wire",
-    "Relay", "relay_thread", "packet", "pty_pair", "line_speed",
+    "packet", "pty_pair", "line_speed",
 ]  # fmt: skip
 
 LOOPBACK = "127.0.0.1"
@@ -101,95 +101,6 @@ def through_the_wire(message: Any, system: int = 1, component: int = 1) -> Any:
     parsed = mavlink.MAVLink(None).parse_buffer(bytes(packet))
     assert parsed is not None and len(parsed) == 1, parsed
     return parsed[0]
-
-
-Rewrite = Callable[[Any, float], "list[tuple[float, bytes]] | None"]
-"""A relay's hook: a message from the rover and the time (monotonic s) -> what to forward instead,
-as (delay s, packet bytes) pairs, or None to forward it as it came."""
-
-
-@dataclass
-class Relay:
-    """A MAVLink-aware TCP relay between a gateway (connecting to :attr:`url`) and a rover's ``tcpin``.
-
-    Bytes from the gateway go to the rover as they are; each message from the rover goes through
-    :attr:`rewrite` (change it, drop it, delay it), and :meth:`inject` puts extra packets on the
-    way to the gateway. It is the wire a fault shows up on: the gateway and the rover are the
-    real ones.
-    """
-
-    rover_port: int
-    port: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
-    rewrite: Rewrite | None = None
-    forwarded: list[tuple[float, str]] = field(default_factory=list)
-    """(monotonic s, message type) of each message forwarded to the gateway."""
-    _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
-    _count: int = 0
-    _lock: threading.Lock = field(default_factory=threading.Lock)
-    _stop: threading.Event = field(default_factory=threading.Event)
-
-    @property
-    def url(self) -> str:
-        return f"tcp:{LOOPBACK}:{self.port}"
-
-    def inject(self, packet: bytes, delay: float = 0.0) -> None:
-        """Send ``packet`` to the gateway ``delay`` s from now."""
-        with self._lock:
-            self._count += 1
-            heapq.heappush(self._queue, (time.monotonic() + delay, self._count, bytes(packet)))
-
-    def stop(self) -> None:
-        self._stop.set()
-
-    def run(self) -> None:
-        with socket.create_server((LOOPBACK, self.port)) as server:
-            server.settimeout(10.0)
-            gateway, _ = server.accept()
-        rover = socket.create_connection((LOOPBACK, self.rover_port))
-        parser = mavlink.MAVLink(None)
-        parser.robust_parsing = True
-        try:
-            while not self._stop.is_set():
-                readable, _, _ = select.select([gateway, rover], [], [], 0.005)
-                if gateway in readable:
-                    data = gateway.recv(4096)
-                    if not data:
-                        break
-                    rover.sendall(data)
-                if rover in readable:
-                    data = rover.recv(4096)
-                    if not data:
-                        break
-                    now = time.monotonic()
-                    for msg in parser.parse_buffer(data) or []:
-                        out = self.rewrite(msg, now) if self.rewrite is not None else None
-                        for delay, packet in out if out is not None else [(0.0, bytes(msg.get_msgbuf()))]:
-                            self.inject(packet, delay)
-                        self.forwarded.append((now, msg.get_type()))
-                with self._lock:
-                    due = []
-                    while self._queue and self._queue[0][0] <= time.monotonic():
-                        due.append(heapq.heappop(self._queue)[2])
-                for packet in due:
-                    gateway.sendall(packet)
-        except OSError:
-            pass
-        finally:
-            gateway.close()
-            rover.close()
-
-
-@contextmanager
-def relay_thread(rover_port: int, rewrite: Rewrite | None = None) -> Iterator[Relay]:
-    """A :class:`Relay` to the rover listening on ``rover_port``, in a daemon thread."""
-    relay = Relay(rover_port, rewrite=rewrite)
-    thread = threading.Thread(target=relay.run, name="relay", daemon=True)
-    thread.start()
-    try:
-        yield relay
-    finally:
-        relay.stop()
-        thread.join(timeout=5.0)
 
 
 def packet(message: Any, system: int = 1, component: int = 1) -> bytes:
