@@ -79,10 +79,9 @@ def test_default_run_tracks_every_member_without_diverging(outcomes):
         assert o.max_error < bound, (c.trajectory, c.name, o.max_error)
 
 
-def test_default_commands_are_the_law_with_the_field_gains(outcomes):
-    """Every tracking row of a default run is agvfmu.core.track with FIELD_GAINS (not the scenario's)."""
+def assert_the_law_with_the_field_gains(log):
+    """Every tracking row (every 7th) is agvfmu.core.track with FIELD_GAINS (not the scenario's)."""
     assert FIELD_GAINS != PAPER_CIRCLE_GAINS
-    log = next(o.log for o in outcomes if o.case.trajectory == "paper-circle" and o.case.name == "ideal")
     vehicle = Vehicle(0.1, 0.5)
     tracking = np.flatnonzero(log["state"] == "tracking")
     assert tracking.size > 100
@@ -95,6 +94,14 @@ def test_default_commands_are_the_law_with_the_field_gains(outcomes):
         if not limited:
             np.testing.assert_allclose([log["v_sp"][i], log["yaw_rate_sp"][i]], [v, -omega], atol=1e-9)
         np.testing.assert_allclose([log["x_e"][i], log["y_e"][i]], [out.x_e, out.y_e], atol=1e-12)
+
+
+def test_default_commands_are_the_law_with_the_field_gains(outcomes):
+    # the simulated runs take the command's configuration from tests/helpers/simulated.py; that the
+    # command itself defaults to the field gains is checked on the real-time run below
+    assert_the_law_with_the_field_gains(
+        next(o.log for o in outcomes if o.case.trajectory == "paper-circle" and o.case.name == "ideal")
+    )
 
 
 @pytest.mark.realtime
@@ -112,3 +119,4 @@ def test_one_member_over_two_processes_as_a_user_runs_it(tmp_path):
     assert o.returncode == 0 and o.reason.startswith(f"tracked {duration:g} s"), o.stderr[-2000:]
     assert "vehicle HOLD" in o.reason
     assert o.rows > 100 and o.max_error < 0.10  # the loopback bound: a margin for a loaded machine
+    assert_the_law_with_the_field_gains(o.log)  # the command's default gains
