@@ -42,13 +42,13 @@ def run_through_wire(tmp_path, rewrite, config, rover, during=None, trajectory="
 
 def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp_path, caplog):
     caplog.set_level(logging.INFO, logger="agvfmu")
-    start = []
+    first = []  # simulated s of the rover's first message
 
     def late_heartbeats(msg, now):
         # the rover's HEARTBEATs of its first 2.5 s are lost; its 1 Hz poses come through meanwhile
-        if not start:
-            start.append(now)
-        return [] if msg.get_type() == "HEARTBEAT" and now < start[0] + 2.5 else None
+        if not first:
+            first.append(now)
+        return [] if msg.get_type() == "HEARTBEAT" and now < first[0] + 2.5 else None
 
     words = "Rover: " + "z" * 93  # 100 characters: two full chunks, no short one to end the text
 
@@ -81,7 +81,7 @@ def test_only_other_systems_are_foreign_and_the_vehicles_early_poses_are_not(tmp
     config = GatewayConfig(duration=1.0, arm=True)
     result, sim, forwarded = run_through_wire(tmp_path, late_heartbeats, config, rover, others_speak)
     assert result.reason == "tracked 1 s"
-    early_poses = [t for t, kind in forwarded if kind == "LOCAL_POSITION_NED" and t < start[0] + 2.5]
+    early_poses = [t for t, kind in forwarded if kind == "LOCAL_POSITION_NED" and t < first[0] + 2.5]
     assert len(early_poses) == 3  # the vehicle spoke before its first HEARTBEAT came through (1 Hz poses)
     assert result.early == 2 * len(early_poses)  # its poses (both halves) before it was known: early
     assert result.foreign == 2  # the ground station and the other vehicle, only

@@ -10,6 +10,7 @@ itself over loopback TCP is tests/test_mavlink_realtime.py's.
 import csv
 import logging
 import math
+import random
 
 import numpy as np
 import pytest
@@ -158,3 +159,30 @@ def test_after_identify_the_gateway_engages_within_two_heartbeats(tmp_path, phas
     log = read_log(log_path)
     engaged = log["wall_time"][log["state"] == "tracking"][0] - started
     assert engaged == pytest.approx(2.0 - phase, abs=1e-6)  # the HEARTBEAT after the next
+
+
+def test_a_stream_cut_anywhere_is_put_together_again(tmp_path):
+    """TCP delivers bytes, not packets: every write of the rover arrives in up to three pieces, the
+    later ones 0.5 ms after the first, cut at seeded random places, in order (a piece is never
+    overtaken by the next write's). Nothing is lost or malformed."""
+    rng = random.Random(16)
+    written = []
+    last = [0.0]  # simulated s at which the latest piece arrives
+
+    def cut(data, now):
+        written.append(len(data))
+        cuts = sorted(rng.sample(range(1, len(data)), k=min(2, len(data) - 1)))
+        pieces = [data[a:b] for a, b in zip([0, *cuts], [*cuts, len(data)], strict=True)]
+        out = []
+        for i, piece in enumerate(pieces):
+            last[0] = max(last[0], now + 0.0005 * bool(i))
+            out.append((last[0] - now, piece))
+        return out
+
+    plan = make_plan("arc v=0.3 omega=0.2", write_gains(tmp_path / "gains.toml"), DEFAULT_GAINS)
+    run = simulate_gateway(plan, GatewayConfig(duration=3.0, arm=True), ROVER, datagrams=False, downlink=cut)
+    assert run.error is None and run.result.reason == "tracked 3 s"
+    counters = run.result.counters
+    assert counters["bad_data"] == 0 and counters["bad_datagrams"] == 0 and counters["unknown"] == 0
+    # every message the rover wrote before the gateway's end was taken (the last ones may be under way)
+    assert len(written) - 3 <= counters["messages"] <= len(written)
