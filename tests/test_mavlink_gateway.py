@@ -7,7 +7,6 @@ import logging
 import math
 
 import numpy as np
-import pytest
 
 from agvfmu.core import Response
 from agvfmu.mavlink.control import InProcessLaw
