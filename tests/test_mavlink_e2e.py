@@ -136,10 +136,12 @@ def test_gateway_drives_the_simulated_rover_along_the_reference(
 def test_after_identify_the_gateway_engages_within_two_heartbeats(tmp_path, phase):
     """The README's workflow on one simrover: ``identify`` (asks 40 Hz), then ``gateway`` (asks 25 Hz).
 
-    The gateway knows the vehicle at its first HEARTBEAT and its GUIDED at the next one (the rover's
-    HEARTBEATs are 1 s apart), so it engages 1-2 s after it starts, whatever the phase of its start
-    against the rover's HEARTBEAT (``phase`` s after one). It stalled a minute on "pose stale"
-    when the simrover kept the 40 Hz stream's slot index for the 25 Hz one.
+    The gateway knows the vehicle at its first HEARTBEAT (the rover's are 1 s apart: ``1 - phase`` s
+    after it starts), and takes GUIDED from the mode change's ACCEPTED acknowledgement without
+    waiting for the next HEARTBEAT; with the limits read and the rate granted it engages a few
+    pose periods later, within 2 s whatever the phase. It stalled a minute on "pose stale" when the
+    simrover kept the 40 Hz stream's slot index for the 25 Hz one, and took 1-2 s (the HEARTBEAT
+    after the next) when it waited for a HEARTBEAT to show GUIDED.
     """
     log_path = tmp_path / "gateway.csv"
     with SimWorld() as world:
@@ -158,7 +160,8 @@ def test_after_identify_the_gateway_engages_within_two_heartbeats(tmp_path, phas
     assert error is None and result.reason == "tracked 1 s" and result.pose_rate == 25.0
     log = read_log(log_path)
     engaged = log["wall_time"][log["state"] == "tracking"][0] - started
-    assert engaged == pytest.approx(2.0 - phase, abs=1e-6)  # the HEARTBEAT after the next
+    first_heartbeat = 1.0 - phase
+    assert first_heartbeat < engaged < first_heartbeat + 0.1, engaged
 
 
 def test_a_stream_cut_anywhere_is_put_together_again(tmp_path):

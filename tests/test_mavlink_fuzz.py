@@ -123,7 +123,7 @@ def clean():
 
 
 def test_a_hundred_thousand_hostile_frames_change_nothing_on_a_datagram_link(clean):
-    fuzzer = Fuzzer(seed=16, per_datagram=150, total=FRAMES)
+    fuzzer = Fuzzer(seed=16, per_datagram=200, total=FRAMES)
     run = simulate_gateway(PLAN, CONFIG, ROVER, downlink=fuzzer, until=60.0)
     assert fuzzer.sent == FRAMES
     assert run.error is None, run.error

@@ -280,6 +280,8 @@ class Gateway:
                     self._settle_rate(now)
                     wake = min(self.control.deadline(session.poses.fresh is not None), session.next_service())
                     session.pump(wake)
+                    if self._stop_reason is not None:
+                        break  # asked to stop meanwhile (a signal): no further tracking tick
                     now = self.clock.monotonic()
                     fresh = session.poses.fresh
                     tick = self.control.take(now, fresh.arrival if fresh is not None else None)

@@ -261,12 +261,21 @@ class MemoryTransport:
         self._count = itertools.count()
         self._closed = False
         self._peer_closed_at: float | None = None
+        self._last_delivery = -math.inf
         self.written = 0
         """Bytes written by this end."""
 
     def deliver(self, data: bytes, delay: float = 0.0) -> None:
-        """Put ``data`` in this end's input, ``delay`` s from now (a test's injection)."""
-        heapq.heappush(self._inbox, (self.clock.monotonic() + delay, next(self._count), bytes(data)))
+        """Put ``data`` in this end's input, ``delay`` s from now (a test's injection).
+
+        On a stream, bytes keep their order (as TCP's): nothing is delivered before what was put
+        in earlier, whatever its delay.
+        """
+        when = self.clock.monotonic() + delay
+        if not self.datagrams:
+            when = max(when, self._last_delivery)
+            self._last_delivery = when
+        heapq.heappush(self._inbox, (when, next(self._count), bytes(data)))
 
     def ready(self, now: float) -> bool:
         return bool(self._inbox and self._inbox[0][0] <= now) or self._gone(now)

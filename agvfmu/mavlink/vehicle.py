@@ -199,10 +199,14 @@ class VehicleTracker:
                     self.mode = HOLD
                 elif self._asking == "disarmed" and arming:
                     self.armed = False
-                elif arming and self._asked_arm:
-                    self.armed_by_gateway = True
-                elif not arming and self._asked_guided:
+                elif arming and self._asked_arm and self._asking == "arming":
+                    # taken: armed now (ArduPilot acknowledges once armed), before a HEARTBEAT says so
+                    self.armed_by_gateway = self.armed = True
+                elif not arming and self._asked_guided and self._asking == "GUIDED":
+                    # taken: in GUIDED now; the next step (arming) need not wait for the next HEARTBEAT
                     self.switched_to_guided = True
+                    self.mode = GUIDED
+                    self._arm_sent = -math.inf
             else:
                 self._refused = _Refusal(self._asking, int(msg.result), arrival)
 
