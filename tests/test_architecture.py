@@ -18,7 +18,7 @@ LAYERS = {
     "fmi": 2,
     "sim": 3,
     "mavlink": 4,
-    "tools": 5,
+    "tools": 5, "onboard": 5,
     "cli": 6, "__main__": 6,
 }  # fmt: skip
 LAYER_NAMES = {0: "base", 1: "core", 2: "fmi", 3: "sim", 4: "mavlink", 5: "tools", 6: "cli"}

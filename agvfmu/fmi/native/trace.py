@@ -167,10 +167,14 @@ class Traced:
     def __le__(self, other: Traced | float) -> Traced:
         return self._op("le", other)
 
-    def __and__(self, other: Traced) -> Traced:
+    def __and__(self, other: Traced | bool) -> Traced | bool:
+        if isinstance(other, bool):  # a condition the tracer decided: True & c is c, False & c is False
+            return self if other else False
         return self._op("and", other)
 
-    def __rand__(self, other: Traced) -> Traced:
+    def __rand__(self, other: Traced | bool) -> Traced | bool:
+        if isinstance(other, bool):
+            return self if other else False
         return self._rop("and", other)
 
     def __abs__(self) -> Traced:

@@ -1,0 +1,1 @@
+"""agvfmu onboard: the law as an ArduPilot Lua script, generated from the core."""
