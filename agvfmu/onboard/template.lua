@@ -38,7 +38,8 @@ local function finite(a)
   return a == a and a > -huge and a < huge
 end
 
--- ------------------------------------------------------------------ generated kernels
+-- ------------------------------------------------------------------
+-- generated kernels
 @@KERNELS@@
 -- ------------------------------------------------------------------ the trajectory and the vehicle
 @@ARRAYS@@
