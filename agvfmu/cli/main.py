@@ -48,7 +48,7 @@ app.command("gateway")(mavlink.gateway)
 app.command("simrover")(simrover.simrover)
 app.command("identify")(identify.identify)
 app.command("plot")(plot.plot)
-app.add_typer(__import__(f"{__package__}.onboard", fromlist=["app"]).app, name="onboard")  # imports its work lazily
+app.add_typer(__import__(f"{__package__}.onboard", fromlist=["app"]).app, name="onboard")  # lazy inside
 
 
 def main() -> None:

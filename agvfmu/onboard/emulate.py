@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core import Route
 from ..core.response import Response, RoverModel
 from ..fmi.native.trace import INPUTS, PARAMETERS, Branch, Kernel, Leaf, Node, Program
 from ..mavlink.frames import Pose, ned_from_pose, omega_from_yaw_rate
@@ -52,7 +53,9 @@ def _copysign(a: Any, b: Any, number: Number) -> Any:
     return -m if b < number(0.0) or (b == number(0.0) and math.copysign(1.0, float(b)) < 0.0) else m
 
 
-def _value(nodes: tuple[Node, ...], index: int, inputs: Mapping[str, Any], memo: dict[int, Any], number: Number) -> Any:
+def _value(
+    nodes: tuple[Node, ...], index: int, inputs: Mapping[str, Any], memo: dict[int, Any], number: Number
+) -> Any:
     if index in memo:
         return memo[index]
     node = nodes[index]
@@ -67,7 +70,8 @@ def _value(nodes: tuple[Node, ...], index: int, inputs: Mapping[str, Any], memo:
         value = {
             "add": lambda: a[0] + a[1], "sub": lambda: a[0] - a[1], "mul": lambda: a[0] * a[1],
             "div": lambda: a[0] / a[1], "neg": lambda: -a[0], "gt": lambda: bool(a[0] > a[1]),
-            "lt": lambda: bool(a[0] < a[1]), "ge": lambda: bool(a[0] >= a[1]), "le": lambda: bool(a[0] <= a[1]),
+            "lt": lambda: bool(a[0] < a[1]), "ge": lambda: bool(a[0] >= a[1]),
+            "le": lambda: bool(a[0] <= a[1]),
             "eq": lambda: bool(a[0] == a[1]), "ne": lambda: bool(a[0] != a[1]), "and": lambda: a[0] and a[1],
             "select": lambda: a[1] if a[0] else a[2], "sin": lambda: f.sin(a[0]), "cos": lambda: f.cos(a[0]),
             "sqrt": lambda: f.sqrt(a[0]), "exp": lambda: f.exp(a[0]), "fabs": lambda: abs(a[0]),
@@ -77,7 +81,9 @@ def _value(nodes: tuple[Node, ...], index: int, inputs: Mapping[str, Any], memo:
     return value
 
 
-def evaluate(graph: Program | Kernel, inputs: Mapping[str, float], number: Number = np.float32) -> tuple[Any, ...]:
+def evaluate(
+    graph: Program | Kernel, inputs: Mapping[str, float], number: Number = np.float32
+) -> tuple[Any, ...]:
     """The outputs of a traced program or kernel on ``inputs`` (by name), in ``number`` arithmetic."""
     memo: dict[int, Any] = {}
     if isinstance(graph, Kernel):  # a kernel's parameters may be nodes where a loop was cut
@@ -87,7 +93,8 @@ def evaluate(graph: Program | Kernel, inputs: Mapping[str, float], number: Numbe
             return tuple(_value(graph.nodes, i, inputs, memo, number) for _, i in graph.outputs)
         tree = graph.tree
         while isinstance(tree, Branch):
-            tree = tree.if_true if _value(graph.nodes, tree.condition, inputs, memo, number) else tree.if_false
+            true = _value(graph.nodes, tree.condition, inputs, memo, number)
+            tree = tree.if_true if true else tree.if_false
         assert isinstance(tree, Leaf) and tree.outputs is not None
         return tuple(_value(graph.nodes, i, inputs, memo, number) for i in tree.outputs)
 
@@ -119,7 +126,6 @@ def closed_loop(
         raise ValueError("the emulated loop has no predictor or mapping: a plan without a vehicle file")
     kernels = plan.kernels()
     k = {kernel.name: kernel for kernel in kernels.kernels}
-    route = "agv_route_progress" in k
     gains = plan.gains
     vehicle = RoverModel(*start, response)
     ref, s0 = plan.reference, plan.start_pose
@@ -130,33 +136,40 @@ def closed_loop(
         "start_theta": s0.theta, "x": pose0[0], "y": pose0[1], "theta": pose0[2],
     }, number)  # fmt: skip
     starts: list[tuple[Any, Any, Any]] = []
-    if route:
+    if isinstance(ref, Route):
         x, y, th, s = x0, y0, th0, number(0.0)
-        for segment in ref.segments:  # type: ignore[union-attr]
+        for segment in ref.segments:
             starts.append((x, y, th))
-            x, y, th, s = evaluate(k["agv_route_join"], {
-                "x": x, "y": y, "theta": th, "s": s, "length": segment.length, "curvature": segment.curvature,
-            }, number)  # fmt: skip
+            join = {
+                "x": x,
+                "y": y,
+                "theta": th,
+                "s": s,
+                "length": segment.length,
+                "curvature": segment.curvature,
+            }
+            x, y, th, s = evaluate(k["agv_route_join"], join, number)
     exact = place_reference(ref, s0, Pose(*(float(v) for v in pose0)), 0.0)
 
     def sample(t: float) -> tuple[Any, ...]:
-        if not route:
-            return evaluate(k["agv_constant_curvature"], {
-                "t": t, "x0": x0, "y0": y0, "theta0": th0, "v": ref.v, "omega": ref.omega, "t0": 0.0,  # type: ignore[union-attr]
-            }, number)  # fmt: skip
-        s, v, dv = evaluate(k["agv_route_progress"], {
-            "t": t, "cruise_speed": ref.cruise_speed, "ramp_time": ref.ramp_time, "t0": 0.0,  # type: ignore[union-attr]
-            "duration": ref.duration, "length": ref.length,  # type: ignore[union-attr]
-        }, number)  # fmt: skip
-        s_starts = ref._s_starts  # type: ignore[union-attr]
+        if not isinstance(ref, Route):
+            fields = {"t": t, "x0": x0, "y0": y0, "theta0": th0, "v": ref.v, "omega": ref.omega, "t0": 0.0}
+            return evaluate(k["agv_constant_curvature"], fields, number)
+        progress = {
+            "t": t, "cruise_speed": ref.cruise_speed, "ramp_time": ref.ramp_time, "t0": 0.0,
+            "duration": ref.duration, "length": ref.length,
+        }  # fmt: skip
+        s, v, dv = evaluate(k["agv_route_progress"], progress, number)
+        s_starts = ref._s_starts
         i = len(s_starts) - 1
-        while i > 0 and s_starts[i] > s:
+        while i > 0 and s_starts[i] > s:  # the script's search: Route.sample's bisect
             i -= 1
         seg_x, seg_y, seg_th = starts[i]
-        return evaluate(k["agv_route_sample"], {
+        segment = {
             "s": s, "v": v, "dv": dv, "seg_x": seg_x, "seg_y": seg_y, "seg_theta": seg_th,
-            "seg_kappa": ref.segments[i].curvature, "seg_s": s_starts[i],  # type: ignore[union-attr]
-        }, number)  # fmt: skip
+            "seg_kappa": ref.segments[i].curvature, "seg_s": s_starts[i],
+        }  # fmt: skip
+        return evaluate(k["agv_route_sample"], segment, number)
 
     period = plan.period_ms
     times, poses, commands, errors = [], [], [], []
@@ -168,8 +181,8 @@ def closed_loop(
         pose = evaluate(k["agv_pose"], {"north": ned.north, "east": ned.east, "yaw": ned.yaw}, number)
         reference = sample(t)
         inputs = dict(zip(INPUTS, (*reference, *pose), strict=True))
-        inputs.update(zip(PARAMETERS, (gains.k1, gains.k2, gains.k3, gains.k4, plan.vehicle.wheel_radius,
-                                       plan.vehicle.track_width, plan.vehicle.wheel_speed_max), strict=True))  # fmt: skip
+        geometry = (plan.vehicle.wheel_radius, plan.vehicle.track_width, plan.vehicle.wheel_speed_max)
+        inputs.update(zip(PARAMETERS, (gains.k1, gains.k2, gains.k3, gains.k4, *geometry), strict=True))
         left, right, *_ = evaluate(kernels.tracker, inputs, number)
         v, w, _ = evaluate(k["agv_limit"], {
             "omega_left": left, "omega_right": right, "speed_max": speed_max, "yaw_rate_max": yaw_rate_max,
