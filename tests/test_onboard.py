@@ -567,6 +567,17 @@ def test_onboard_script_writes_a_script_and_refuses_what_the_gateway_refuses(tmp
         assert bad.exit_code == 1 and message in bad.output, (args, bad.output)
 
 
+def test_the_shipped_route_is_refused_for_the_car_with_its_reason(vehicle_files):
+    """The warehouse route's 0.8 m arc is tighter than the car's 0.9 m minimum turning radius."""
+    from agvfmu.errors import AgvfmuError
+
+    with pytest.raises(
+        AgvfmuError, match=r"radius of 0\.8 m, tighter than the vehicle's minimum turning radius of 0\.9"
+    ):
+        make_onboard_plan(ROUTE, vehicle_files["car"])
+    make_onboard_plan(CAR_ROUTE, vehicle_files["car"])  # 1.5 m arcs: driven
+
+
 def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
     from typer.testing import CliRunner
 
@@ -579,6 +590,12 @@ def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
     script = tmp_path / "x.lua"
     missing = runner.invoke(app, ["onboard", "upload", "--connect", "tcp:127.0.0.1:1", str(script)])
     assert missing.exit_code == 1 and "no such file" in missing.output
+    neither = runner.invoke(app, ["onboard", "log", "--out", str(tmp_path / "x.csv")])
+    assert neither.exit_code == 1 and "give --connect URL" in neither.output
+    garbage = tmp_path / "00000001.BIN"
+    garbage.write_bytes(b"not a log" * 100)
+    unread = runner.invoke(app, ["onboard", "log", "--file", str(garbage), "--out", str(tmp_path / "x.csv")])
+    assert unread.exit_code == 1 and "not a dataflash log" in unread.output
 
 
 # -- single precision ---------------------------------------------------------------------------

@@ -130,8 +130,13 @@ def stop(
 
 @app.command("log")
 def log(
-    connect: str = typer.Option(..., "--connect", help=_CONNECT_HELP),
     out: Path = typer.Option(..., "--out", help="The CSV to write (the gateway's --log columns, and more)."),
+    connect: str | None = typer.Option(
+        None, "--connect", help=_CONNECT_HELP + " The logs are read over FTP."
+    ),
+    log_file: list[Path] = typer.Option(
+        [], "--file", help="A dataflash log (.BIN) already copied from the vehicle (its SD card), instead."
+    ),
     plot: bool = typer.Option(True, "--plot/--no-plot", help="Also draw the run's figure (OUT with .png)."),
     run: int | None = typer.Option(None, "--run", help="The run to read [default: the last one logged]."),
     after: float = typer.Option(8.0, "--after", help="The summary's errors after this many s of the run."),
@@ -141,16 +146,24 @@ def log(
     ),
     timeout: float = typer.Option(10.0, "--timeout", help="s to wait for each answer of the vehicle."),
 ) -> None:
-    """The last run's log (dataflash, over MAVLink FTP) as the gateway's CSV and figure."""
+    """The last run's log (dataflash, over MAVLink FTP or from a file) as the gateway's CSV and figure."""
     from ..onboard.logread import plot_run, read_dataflash, run_errors, runs_from_records, write_csv
     from ..onboard.session import open_session
 
     try:
+        if (connect is None) == (not log_file):
+            raise AgvfmuError("give --connect URL (the logs over MAVLink FTP) or --file LOG.BIN, one of them")
+        for path in log_file:
+            if not path.is_file():
+                raise AgvfmuError(f"--file {path}: no such file")
         output_file(out, "--out")
         with tempfile.TemporaryDirectory(prefix="agvfmu-onboard-") as folder:
-            with open_session(connect, timeout) as session:
-                paths = session.fetch_logs(Path(folder), logs, remote_dir)
-            found = None
+            if connect is not None:
+                with open_session(connect, timeout) as session:
+                    paths = session.fetch_logs(Path(folder), logs, remote_dir)
+            else:
+                paths = list(reversed(log_file))  # the last one given is the newest
+            found, source = None, ""
             for path in paths:  # newest first
                 runs = [r for r in runs_from_records(read_dataflash(path)) if r.rows]
                 if run is not None:
@@ -160,7 +173,7 @@ def log(
                     break
         if found is None:
             which = f"run {run}" if run is not None else "a run of the onboard script"
-            raise AgvfmuError(f"no {which} in the newest {len(paths)} dataflash log(s)")
+            raise AgvfmuError(f"no {which} in {len(paths)} dataflash log(s)")
         write_csv(found, out)
         figure = plot_run(found, out.with_suffix(".png")) if plot and found.tracking else None
     except (AgvfmuError, ValueError, OSError) as error:

@@ -20,8 +20,10 @@ the error the vehicle really has. ``wall_time`` is the autopilot's clock (s sinc
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import importlib
+import io
 import math
 import os
 from collections.abc import Iterable, Iterator
@@ -70,27 +72,37 @@ def import_pymavlink(name: str) -> Any:
                 os.environ[key] = value
 
 
+_DATAFLASH_HEAD = b"\xa3\x95"  # every dataflash message starts with these two bytes
+
+
 def read_dataflash(path: Path) -> Iterator[tuple[str, dict[str, Any]]]:
     """The script's messages in a dataflash log (``.BIN``), in order: (name, fields with TimeUS).
 
     Raises
     ------
     AgvfmuError
-        The file cannot be read as a dataflash log.
+        The file is not a dataflash log.
     """
-    dfreader = import_pymavlink("DFReader")
     try:
+        with path.open("rb") as stream:
+            head = stream.read(2)
+    except OSError as error:
+        raise AgvfmuError(f"{path}: cannot read it ({error.strerror or error})") from None
+    if head != _DATAFLASH_HEAD:
+        raise AgvfmuError(f"{path}: not a dataflash log (.BIN): it does not start with a log message")
+    dfreader = import_pymavlink("DFReader")
+    noise = io.StringIO()  # DFReader prints each bad header it skips (a log cut by a power loss has some)
+    with contextlib.redirect_stdout(noise):
         log = dfreader.DFReader_binary(str(path), zero_time_base=True)
-    except (OSError, ValueError, IndexError, KeyError) as error:
-        raise AgvfmuError(f"{path}: not a dataflash log ({error})") from None
     try:
         while True:
-            message = log.recv_match(type=sorted(_NAMES))
+            with contextlib.redirect_stdout(noise):
+                message = log.recv_match(type=sorted(_NAMES))
             if message is None:
                 return
             yield message.get_type(), message.to_dict()
     finally:
-        log.filehandle.close() if hasattr(log, "filehandle") else None
+        log.close()
 
 
 def state_text(code: int, a: float = _NAN, b: float = _NAN) -> str:

@@ -40,6 +40,8 @@ log.addHandler(logging.NullHandler())
 
 _HEARTBEAT_PERIOD = 1.0
 _RETRY = 1.0
+_FTP_BURST = 239  # bytes a burst read asks per packet: MAVLink FTP's most (pymavlink's default is 80)
+_FTP_RATE_MIN = 10_000.0  # bytes/s a download is waited for at least
 _SCRIPT_ERROR = r"(Lua|Scripting): .*([Ee]rror|fail).*"  # ArduPilot's texts of a script that does not run
 
 
@@ -104,6 +106,7 @@ class OnboardSession:
         self.acks: dict[int, int] = {}
         """The latest COMMAND_ACK result of each command, by command id."""
         self._chunks: dict[int, list[str]] = {}
+        self._collected: dict[str, list[Any]] = {}
         self._heartbeat = -math.inf
         self._ftp: Any = None
 
@@ -122,7 +125,18 @@ class OnboardSession:
             self.acks[int(msg.command)] = int(msg.result)
         elif kind == "STATUSTEXT":
             self._statustext(str(msg.text).rstrip("\x00"), int(getattr(msg, "id", 0)))
+        if kind in self._collected:
+            self._collected[kind].append(msg)
         self.vehicle.handle(msg, arrival)
+
+    def collect(self, kind: str, seconds: float) -> list[Any]:
+        """The vehicle's messages of type ``kind`` received while pumping for ``seconds``."""
+        self._collected[kind] = []
+        try:
+            self.pump(seconds)
+            return self._collected[kind]
+        finally:
+            del self._collected[kind]
 
     def _statustext(self, text: str, chunk_id: int) -> None:
         """Every text the vehicle says, in order (MAVLink 2 chunks joined: the last one is short)."""
@@ -326,20 +340,24 @@ class OnboardSession:
         logs = remote_dir or self._folder(("APM/LOGS", "logs"))
         entries = self._list(logs)
         numbered = sorted(
-            (int(e.name[:-4]), e.name) for e in entries if re.fullmatch(r"\d+\.BIN", e.name, re.IGNORECASE)
+            (int(e.name[:-4]), e.name, e.size_b)
+            for e in entries
+            if re.fullmatch(r"\d+\.BIN", e.name, re.IGNORECASE)
         )
         if not numbered:
             raise OnboardError(f"no dataflash logs in {logs} on the vehicle")
         paths = []
-        for _, name in reversed(numbered[-newest:]):
+        for _, name, size in reversed(numbered[-newest:]):
             local = folder / name
             mavftp = self._mavftp()
             reply = mavftp.cmd_get([f"{logs}/{name}", str(local)])
             if reply.error_code == 0:
-                reply = mavftp.process_ftp_reply("OpenFileRO", timeout=max(60.0, self.timeout))
+                # SITL serves about 40 kB/s over TCP; a radio link far less
+                wait = max(60.0, self.timeout) + size / _FTP_RATE_MIN
+                reply = mavftp.process_ftp_reply("OpenFileRO", timeout=wait)
             if reply.error_code != 0 or not local.is_file():
                 raise OnboardError(
-                    f"could not read {logs}/{name} over MAVLink FTP (error {reply.error_code})"
+                    f"could not read {logs}/{name} ({size} bytes) over MAVLink FTP (error {reply.error_code})"
                 )
             paths.append(local)
         return paths
@@ -352,6 +370,7 @@ class OnboardSession:
             with _quiet("pymavlink", "root"):
                 master = _FtpMaster(self.link, self._handle)
                 self._ftp = mavftp.MAVFTP(master, *self.target)
+                self._ftp.ftp_settings.burst_read_size = _FTP_BURST
         return self._ftp
 
     def _list(self, folder: str) -> list[Any]:
