@@ -468,7 +468,7 @@ def test_an_update_runs_well_within_ardupilots_instruction_budget_and_allocates_
     unbounded = {"AGV_MAX_ERR": 1e9, "AGV_PIN_TIME": 1e9, "AGV_HDG_MAX": 1e9, "AGV_DUR": 0.0}
     closed_loop(autopilot, CAR, 12.0, params=unbounded, late=lambda d: rng.choice([d, d, d + 30, gap]))
     print(f"\nworst update: {worst} Lua instructions (ArduPilot's SCR_VM_I_COUNT default: 10000)")
-    assert worst < 6000
+    assert worst < 7000  # after a gap of UPDATE_STALE, the longest an update can have
     lua.execute("debug.sethook()")
     loaded = lua54.LuaRuntime()
     loaded.execute(_bindings_with_limits())

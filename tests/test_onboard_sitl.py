@@ -57,8 +57,10 @@ def _files(tmp_path: Path, response: Response) -> tuple[Path, Path]:
     return vehicle, params
 
 
-def _script(tmp_path: Path, spec: str, vehicle: Path, duration: float | None = None) -> Path:
-    plan = make_onboard_plan(spec, vehicle, PAPER_GAINS, duration=duration)
+def _script(
+    tmp_path: Path, spec: str, vehicle: Path, duration: float | None = None, predict: bool | None = None
+) -> Path:
+    plan = make_onboard_plan(spec, vehicle, PAPER_GAINS, predict=predict, duration=duration)
     script = tmp_path / "agv_onboard.lua"
     script.write_text(generate_script(plan))
     return script
@@ -111,9 +113,11 @@ def _report(name: str, run: OnboardRun, after: float, until: float = math.inf) -
     return errors
 
 
-def _track(tmp_path: Path, spec: str, model: str, response: Response, duration: float) -> OnboardRun:
+def _track(
+    tmp_path: Path, spec: str, model: str, response: Response, duration: float, predict: bool | None = None
+) -> OnboardRun:
     vehicle, params = _files(tmp_path, response)
-    script = _script(tmp_path, spec, vehicle, duration)
+    script = _script(tmp_path, spec, vehicle, duration, predict)
     with sitl_vehicle(tmp_path / "sitl", model, SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
             session.start(arm=True)
@@ -121,14 +125,20 @@ def _track(tmp_path: Path, spec: str, model: str, response: Response, duration: 
         return _last_run(sitl)
 
 
-def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path):
+@pytest.mark.parametrize(
+    ("predict", "bound"),
+    # measured, prediction: 5.9-6.2 cm in the final stop (once 13.8), 2.6-5.1 cm before it, rms 1.95 cm;
+    # the mapping alone: 2.7-3.0 cm, rms 1.2 cm. The target is 2 cm.
+    [(True, 0.15), (False, 0.06)],
+    ids=["prediction", "mapping-only"],
+)
+def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound):
     end = _route_end("warehouse-route")
-    run = _track(tmp_path, "warehouse-route", "rover-skid", SKID, end)
-    errors = _report("skid steer, warehouse route, onboard", run, 8.0, end - 6.0)
+    run = _track(tmp_path, "warehouse-route", "rover-skid", SKID, end, predict)
+    what = "prediction and mapping" if predict else "mapping, no prediction"
+    errors = _report(f"skid steer, warehouse route, onboard, {what}", run, 8.0, end - 6.0)
     assert run.stop == f"stopped: tracked {end:g} s"
-    # measured in 4 runs: 5.9-6.2 cm in the final stop (once 13.8 cm), 2.6-5.1 cm before it, rms 1.95 cm;
-    # the target is 2 cm
-    assert errors["max"] < 0.15 and errors["rms"] < 0.03
+    assert errors["max"] < bound and errors["rms"] < 0.03
 
 
 def test_skid_steer_tracks_the_paper_circle_onboard(tmp_path):

@@ -51,13 +51,14 @@ PREFIX = "AGV_"
 ONBOARD_INTERNAL_STEP = 0.02
 """s: the shortest sub-step of the onboard predictor's model (the gateway's is the vehicle file's,
 1 ms from identify). ArduPilot lets one update of a script run 10,000 Lua instructions
-(SCR_VM_I_COUNT) and stops the script beyond; a sub-step of the model takes about 200. With 1 ms
-a 50 Hz tick took 20 sub-steps (8,000 instructions in Lua 5.4) and SITL's late ticks more; with
-20 ms a tick takes one or two, and an update gap is bounded by :data:`UPDATE_STALE`."""
+(SCR_VM_I_COUNT) and stops the script beyond; a sub-step of the model takes about 220 (the car's).
+With 1 ms a 50 Hz tick took 20 sub-steps (8,000 instructions in Lua 5.4) and SITL's late ticks
+more; with 20 ms a tick takes one or two, and :data:`UPDATE_STALE` bounds an update's gap."""
 
-UPDATE_STALE = 0.3
-"""s: a run stops when two of the script's updates are further apart: the autopilot is not running it
-(SITL at speed-up 5 on a loaded 2-core machine: 99 % of updates within 57 ms, the longest gap 80 ms)."""
+UPDATE_STALE = 0.4
+"""s: a run stops when two of the script's updates are further apart: the autopilot is not running
+it at its rate (SITL at speed-up 5 on a loaded 2-core machine: 99 % of updates within 60 ms, the
+longest gap seen 206 ms). The worst update, after such a gap, stays below 7,000 instructions."""
 
 TRACKING = 1
 """The state code of a tracking row in the log (a stop's code is its :class:`Cause`'s)."""
