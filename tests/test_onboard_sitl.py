@@ -1,7 +1,7 @@
 """agvfmu onboard on the real autopilot: ArduPilot Rover SITL runs the generated script in its 32-bit Lua.
 
 Each test boots a SITL of its own (tests/helpers/sitl.py) with the script (or a placeholder the
-MAVLink FTP upload replaces), runs at speed-up 5 (the script runs in simulated time), starts a
+MAVLink FTP upload replaces), runs at speed-up 4 (the script runs in simulated time), starts a
 run over MAVLink and reads the run's dataflash log. The errors are measured at each measured
 pose's own instant (the log's ``x_e_pose``, ``y_e_pose``). Skipped without AGVFMU_SITL.
 
@@ -35,7 +35,7 @@ from tests.helpers.sitl import Sitl, sitl_vehicle
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
-SPEEDUP = 5.0
+SPEEDUP = 4.0  # a 0.1 s stall of the loaded 2-core machine is 0.4 s of simulated time (UPDATE_STALE)
 SKID = Response(
     speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, speed_gain=1.025, yaw_dead_time=0.06, yaw_accel_max=2.1
 )  # fmt: skip
