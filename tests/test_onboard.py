@@ -242,9 +242,9 @@ def test_the_script_sends_what_the_twin_sends_bit_for_bit(case, vehicle_files):
         plan = dataclasses.replace(plan, absolute=True)
     autopilot, twin = LuaAutopilot(generate_script(plan)), OnboardTwin(plan)
     rng = random.Random(case)
-    late = lambda delay: rng.choice([delay, delay, delay + 7, delay + 19, delay + 60, 250])  # noqa: E731
+    late = lambda delay: rng.choice([delay, delay, delay + 7, delay + 19, delay + 60, 400])  # noqa: E731
     lua_vehicle, twin_vehicle = closed_loop(autopilot, response, 24.0, twin, 0.3, -0.2, 0.4, late=late)
-    assert len(autopilot.commands) == len(twin.commands) > 250
+    assert len(autopilot.commands) == len(twin.commands) > 200
     assert autopilot.commands == twin.commands
     assert lua_vehicle.pose == twin_vehicle.pose
     assert autopilot.texts[1:] == twin.texts
@@ -463,12 +463,18 @@ def test_an_update_runs_well_within_ardupilots_instruction_budget_and_allocates_
         return delay
 
     autopilot.step = counted
-    gap = round(UPDATE_STALE * 1000)
+    gap = 1200  # beyond MAX_SUBSTEPS sub-steps: the work stays bounded (AGV_STALE raised to let it through)
     rng = random.Random(3)
-    unbounded = {"AGV_MAX_ERR": 1e9, "AGV_PIN_TIME": 1e9, "AGV_HDG_MAX": 1e9, "AGV_DUR": 0.0}
+    unbounded = {
+        "AGV_MAX_ERR": 1e9,
+        "AGV_PIN_TIME": 1e9,
+        "AGV_HDG_MAX": 1e9,
+        "AGV_DUR": 0.0,
+        "AGV_STALE": 2.0,
+    }
     closed_loop(autopilot, CAR, 12.0, params=unbounded, late=lambda d: rng.choice([d, d, d + 30, gap]))
     print(f"\nworst update: {worst} Lua instructions (ArduPilot's SCR_VM_I_COUNT default: 10000)")
-    assert worst < 7000  # after a gap of UPDATE_STALE, the longest an update can have
+    assert worst < 7000  # after any gap: at most MAX_SUBSTEPS sub-steps of the predictor
     lua.execute("debug.sethook()")
     loaded = lua54.LuaRuntime()
     loaded.execute(_bindings_with_limits())

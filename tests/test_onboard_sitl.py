@@ -1,7 +1,7 @@
 """agvfmu onboard on the real autopilot: ArduPilot Rover SITL runs the generated script in its 32-bit Lua.
 
 Each test boots a SITL of its own (tests/helpers/sitl.py) with the script (or a placeholder the
-MAVLink FTP upload replaces), runs at speed-up 4 (the script runs in simulated time), starts a
+MAVLink FTP upload replaces), runs at speed-up 5 (the script runs in simulated time), starts a
 run over MAVLink and reads the run's dataflash log. The errors are measured at each measured
 pose's own instant (the log's ``x_e_pose``, ``y_e_pose``). Skipped without AGVFMU_SITL.
 
@@ -35,7 +35,10 @@ from tests.helpers.sitl import Sitl, sitl_vehicle
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
-SPEEDUP = 4.0  # a 0.1 s stall of the loaded 2-core machine is 0.4 s of simulated time (UPDATE_STALE)
+SPEEDUP = 5.0
+STALE = 2.0
+"""AGV_STALE for these runs: the loaded 2-core machine stalls SITL's scripting thread for up to 1.3 s
+of simulated time (0.33 s of wall time at speed-up 4); the script's default is 0.5 s."""
 SKID = Response(
     speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, speed_gain=1.025, yaw_dead_time=0.06, yaw_accel_max=2.1
 )  # fmt: skip
@@ -113,6 +116,12 @@ def _report(name: str, run: OnboardRun, after: float, until: float = math.inf) -
     return errors
 
 
+def _start(session: OnboardSession) -> None:
+    """AGV_STALE set from the ground station (as a user tunes a parameter), then a run started."""
+    session.set_param("AGV_STALE", STALE)
+    session.start(arm=True)
+
+
 def _track(
     tmp_path: Path, spec: str, model: str, response: Response, duration: float, predict: bool | None = None
 ) -> OnboardRun:
@@ -120,7 +129,7 @@ def _track(
     script = _script(tmp_path, spec, vehicle, duration, predict)
     with sitl_vehicle(tmp_path / "sitl", model, SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
-            session.start(arm=True)
+            _start(session)
             assert _wait_for_stop(session, duration).endswith(f"stop: tracked {duration:g} s")
         return _last_run(sitl)
 
@@ -175,6 +184,8 @@ def test_upload_start_stop_and_log_over_mavlink(tmp_path):
         assert (sitl.workdir / "scripts" / script.name).read_text() == script.read_text()
         refused = runner.invoke(app, ["onboard", "start", "--connect", sitl.url])
         assert refused.exit_code == 1 and "starts only on a vehicle armed in GUIDED" in refused.output
+        with open_session(sitl.url, 15.0) as session:
+            session.set_param("AGV_STALE", STALE)
         started = runner.invoke(app, ["onboard", "start", "--connect", sitl.url, "--arm"])
         assert started.exit_code == 0 and "run 1 started" in started.output, started.output
         time.sleep(6.0 / SPEEDUP)
@@ -201,7 +212,7 @@ def test_the_run_goes_on_with_the_telemetry_link_cut(tmp_path):
     script = _script(tmp_path, "warehouse-route", vehicle, end)
     with sitl_vehicle(tmp_path / "sitl", "rover-skid", SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
-            session.start(arm=True)
+            _start(session)
         # no MAVLink connection at all while the run lasts (FS_GCS_ENABLE is 0, Rover's default)
         deadline = time.monotonic() + end / SPEEDUP * 4 + 30
         while time.monotonic() < deadline:
@@ -220,7 +231,7 @@ def test_leaving_guided_stops_the_run_and_the_vehicle(tmp_path):
     script = _script(tmp_path, "warehouse-route", vehicle)
     with sitl_vehicle(tmp_path / "sitl", "rover-skid", SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
-            session.start(arm=True)
+            _start(session)
             session.pump(8.0 / SPEEDUP)  # cruising by now
             flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             session.link.send(command_long(session.target, mavlink.MAV_CMD_DO_SET_MODE, flags, HOLD))
@@ -238,7 +249,7 @@ def test_a_gps_glitch_stops_the_run_safely(tmp_path):
     script = _script(tmp_path, "warehouse-route", vehicle)
     with sitl_vehicle(tmp_path / "sitl", "rover-skid", SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
-            session.start(arm=True)
+            _start(session)
             session.pump(6.0 / SPEEDUP)
             session.set_param("SIM_GPS1_GLTCH_X", 1e-4)  # degrees of latitude
             stop = _wait_for_stop(session, 20.0)

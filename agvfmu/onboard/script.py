@@ -39,8 +39,8 @@ from .lua import lua_kernel, lua_number, lua_program
 
 __all__ = [
     "OnboardPlan", "Parameter", "Cause", "Message", "CAUSES", "MESSAGES", "TABLE_KEY",
-    "PREFIX", "TRACKING", "ONBOARD_INTERNAL_STEP", "UPDATE_STALE", "make_onboard_plan", "generate_script",
-    "parameter_defaults", "cause",
+    "PREFIX", "TRACKING", "ONBOARD_INTERNAL_STEP", "MAX_SUBSTEPS", "UPDATE_STALE", "make_onboard_plan",
+    "generate_script", "parameter_defaults", "cause",
 ]  # fmt: skip
 
 TABLE_KEY = 73
@@ -52,13 +52,19 @@ ONBOARD_INTERNAL_STEP = 0.02
 """s: the shortest sub-step of the onboard predictor's model (the gateway's is the vehicle file's,
 1 ms from identify). ArduPilot lets one update of a script run 10,000 Lua instructions
 (SCR_VM_I_COUNT) and stops the script beyond; a sub-step of the model takes about 220 (the car's).
-With 1 ms a 50 Hz tick took 20 sub-steps (8,000 instructions in Lua 5.4) and SITL's late ticks
-more; with 20 ms a tick takes one or two, and :data:`UPDATE_STALE` bounds an update's gap."""
+With 1 ms a 50 Hz tick took 20 sub-steps (8,000 instructions in Lua 5.4); with 20 ms a tick
+takes one or two."""
 
-UPDATE_STALE = 0.4
-"""s: a run stops when two of the script's updates are further apart: the autopilot is not running
-it at its rate (SITL at speed-up 5 on a loaded 2-core machine: 99 % of updates within 60 ms, the
-longest gap seen 206 ms). The worst update, after such a gap, stays below 7,000 instructions."""
+MAX_SUBSTEPS = 20
+"""The most sub-steps the predictor's model takes in one update: after a gap longer than
+``MAX_SUBSTEPS * ONBOARD_INTERNAL_STEP`` (0.4 s) its sub-steps are longer than the Python
+model's (the one place the script's numbers may differ from the gateway's), so the worst update
+stays below 7,000 instructions however late it comes."""
+
+UPDATE_STALE = 0.5
+"""s: AGV_STALE's default: a run stops when two of the script's updates are further apart (the
+gateway's stale pose). SITL on this loaded 2-core machine stalled the scripting thread for up to
+1.3 s of simulated time (0.33 s of wall time at speed-up 4); a vehicle's own autopilot should not."""
 
 TRACKING = 1
 """The state code of a tracking row in the log (a stop's code is its :class:`Cause`'s)."""
@@ -172,6 +178,7 @@ def _parameters(
         Parameter("HDG_MAX", limits.heading_error_max, "fault: heading error after convergence, rad"),
         Parameter("PIN_TIME", limits.pinned_time, "fault: speed pinned at its limit for, s"),
         Parameter("JUMP", limits.jump_margin, "fault: a pose jump beyond the speed limit's, m"),
+        Parameter("STALE", UPDATE_STALE, "stop: updates further apart than this, s"),
         Parameter("LOG", 1.0, "1 logs every tick (logger:write AGVT, AGVC, AGVE, AGVM)"),
         Parameter("EXIT", 1.0 if exit_hold else 0.0, "1: HOLD after a run (if still GUIDED), 0: stay"),
     )
@@ -377,7 +384,7 @@ def _constants(plan: OnboardPlan) -> tuple[dict[str, float | int | bool | str], 
         "CONVERGED_ERROR": plan.fault_limits.converged_error,
         "CONVERGED_TIME": plan.fault_limits.converged_time,
         "GUIDED": GUIDED, "HOLD": HOLD, "TABLE_KEY": TABLE_KEY,
-        "UPDATE_STALE_MS": round(UPDATE_STALE * 1000.0),
+        "MAX_SUBSTEPS": MAX_SUBSTEPS,
         "READY_TEXT": f"ready: {plan.title}"[:44],
     }  # fmt: skip
     values.update({f"CAUSE_{c.key.upper()}": c.code for c in CAUSES})

@@ -127,6 +127,7 @@ local function model_substeps(dt)
     return
   end
   local n = max(1, math.ceil(dt / @@INTERNAL_STEP@@ - 1e-9))
+  if n > @@MAX_SUBSTEPS@@ then n = @@MAX_SUBSTEPS@@ end -- a late update: longer sub-steps, bounded work
   local sub = dt / n
   local v, w, vt, wt, seg = M.v, M.w, M.vt, M.wt, M.seg
   for i = 0, n - 1 do
@@ -308,7 +309,7 @@ local function track(ms)
   local cause = vehicle_cause()
   if P.ENABLE:get() < 0.5 then cause = @@CAUSE_STOPPED@@ end
   if cause ~= nil then return finish(cause) end
-  if ms - R.last > @@UPDATE_STALE_MS@@ then F.a = (ms - R.last) * 0.001; return finish(@@CAUSE_STALE@@) end
+  if (ms - R.last) * 0.001 > R.stale then F.a = (ms - R.last) * 0.001; return finish(@@CAUSE_STALE@@) end
   R.last = ms
   local x, y, theta = read_pose()
   if x == nil then return finish(@@CAUSE_NO_POSITION@@) end
@@ -404,7 +405,7 @@ local function start(now_ms)
   R.speed_max, R.yaw_rate_max = speed_max, yaw_rate_max
   R.duration, R.logging = P.DUR:get(), P.LOG:get() > 0.5
   R.max_error, R.heading_max = P.MAX_ERR:get(), P.HDG_MAX:get()
-  R.pinned_max, R.jump_margin = P.PIN_TIME:get(), P.JUMP:get()
+  R.pinned_max, R.jump_margin, R.stale = P.PIN_TIME:get(), P.JUMP:get(), P.STALE:get()
   local absolute = P.ABS:get() > 0.5
   if absolute then
     place_reference(@@REF_X0@@, @@REF_Y0@@, @@REF_THETA0@@)

@@ -11,9 +11,11 @@ milliseconds, the script must send the same commands and log the same numbers (t
 both, the script in a Lua interpreter, in double precision).
 
 Where the onboard loop differs from the gateway's, on purpose: every stop ends the run (the
-gateway resumes after a pose gap or a mode change); and a command counts as pinned only when
-its *speed* is held at a limit (the speed limit scaled it, or the wheel-speed limit
-saturated it): a car at its steering limit in a turn is not a fault.
+gateway resumes after a pose gap or a mode change); updates further apart than AGV_STALE stop it
+(the gateway's stale pose); and a command counts as pinned only when its *speed* is held at a
+limit (the speed limit scaled it, or the wheel-speed limit saturated it): a car at its steering
+limit in a turn is not a fault. Where the script may differ from the twin: after an update more
+than ``MAX_SUBSTEPS`` sub-steps late its predictor takes longer sub-steps (bounded work).
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from ..mavlink.gateway import DEFAULT_YAW_RATE_MAX
 from ..mavlink.plan import place_reference
 from ..mavlink.pose import StampedPose
 from ..mavlink.safety import FINAL_STOP_SETPOINTS, FaultLimits, FaultWatch
-from .script import UPDATE_STALE, OnboardPlan, cause, parameter_defaults
+from .script import OnboardPlan, cause, parameter_defaults
 
 __all__ = ["VehicleState", "TickRecord", "OnboardTwin"]
 
@@ -196,7 +198,7 @@ class OnboardTwin:
             found = ("stopped", ())
         if found is not None:
             return self._finish(*found)
-        if ms - self._last_ms > round(UPDATE_STALE * 1000.0):
+        if (ms - self._last_ms) * 0.001 > self.params["AGV_STALE"]:
             return self._finish("stale", ((ms - self._last_ms) * 0.001,))
         self._last_ms = ms
         if vehicle.ned is None:
