@@ -428,6 +428,8 @@ local function start(now_ms)
 end
 
 local function update()
+  -- ms since boot as a Lua integer (32 bits on ArduPilot): it wraps after 24.8 days, and the
+  -- difference of two, a run's time, is right across the wrap
   local now_ms = millis():toint()
   if R.state == RUNNING then
     track(now_ms - R.t0)
