@@ -231,20 +231,22 @@ _CASES = {
     "car route, car file, prediction": (CAR_ROUTE, "car", CAR, {}),
     "car arc, car file, no prediction": ("arc v=0.4 radius=1.5", "car", CAR, {"predict": False}),
     "route, absolute": (ROUTE, "skid", SKID, {"absolute": True}),
+    "line at 25 Hz, skid file": ("line v=0.5", "skid", SKID, {"rate": 25.0}),
 }
 
 
 @pytest.mark.parametrize("case", sorted(_CASES))
 def test_the_script_sends_what_the_twin_sends_bit_for_bit(case, vehicle_files):
     spec, file, response, options = _CASES[case]
-    plan = make_onboard_plan(spec, vehicle_files.get(file) if file else None, predict=options.get("predict"))
+    vehicle = vehicle_files.get(file) if file else None
+    plan = make_onboard_plan(spec, vehicle, predict=options.get("predict"), rate=options.get("rate", 50.0))
     if options.get("absolute"):
         plan = dataclasses.replace(plan, absolute=True)
     autopilot, twin = LuaAutopilot(generate_script(plan)), OnboardTwin(plan)
     rng = random.Random(case)
     late = lambda delay: rng.choice([delay, delay, delay + 7, delay + 19, delay + 60, 400])  # noqa: E731
     lua_vehicle, twin_vehicle = closed_loop(autopilot, response, 24.0, twin, 0.3, -0.2, 0.4, late=late)
-    assert len(autopilot.commands) == len(twin.commands) > 200
+    assert len(autopilot.commands) == len(twin.commands) > 150
     assert autopilot.commands == twin.commands
     assert lua_vehicle.pose == twin_vehicle.pose
     assert autopilot.texts[1:] == twin.texts
