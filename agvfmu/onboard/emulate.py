@@ -66,8 +66,8 @@ def _value(
         value = number(float.fromhex(str(node.args[0])))
     else:
         a = [_value(nodes, int(i), inputs, memo, number) for i in node.args]
-        f = np if number is not float else math
-        value = {
+        f: Any = np if number is not float else math
+        operations: dict[str, Callable[[], Any]] = {
             "add": lambda: a[0] + a[1], "sub": lambda: a[0] - a[1], "mul": lambda: a[0] * a[1],
             "div": lambda: a[0] / a[1], "neg": lambda: -a[0], "gt": lambda: bool(a[0] > a[1]),
             "lt": lambda: bool(a[0] < a[1]), "ge": lambda: bool(a[0] >= a[1]),
@@ -76,7 +76,8 @@ def _value(
             "select": lambda: a[1] if a[0] else a[2], "sin": lambda: f.sin(a[0]), "cos": lambda: f.cos(a[0]),
             "sqrt": lambda: f.sqrt(a[0]), "exp": lambda: f.exp(a[0]), "fabs": lambda: abs(a[0]),
             "copysign": lambda: _copysign(a[0], a[1], number), "wrap": lambda: _wrap(a[0], number),
-        }[op]()  # fmt: skip
+        }  # fmt: skip
+        value = operations[op]()
     memo[index] = value
     return value
 
