@@ -12,15 +12,19 @@ Route selection, by the String parameter ``route``:
 * ``"line 4; arc 1 90; line 2; ..."``: a route of straight and circular segments (an arc is
   ``arc RADIUS_M ANGLE_DEG``, left turns positive) from the start pose, driven at the cruise
   speed ``v_ref0`` with half-cosine start and stop ramps of ``ramp_time`` seconds.
+
+The same route in numbers, for hosts that cannot set a String: the table ``route_length_i``,
+``route_radius_i``, ``route_angle_i`` (i = 1 ... 16), row i a line (length m, 0, 0) or an arc
+(0, radius m, angle rad), unused rows 0. Set the string or the table, not both.
 """
 
 import math
 
 from agvfmu.core import make_reference
-from agvfmu.fmi.interface import REFERENCE
+from agvfmu.fmi.interface import REFERENCE, route_of_values
 from agvfmu.fmi.slave import AgvSlave
 
-PARAMETERS = REFERENCE.parameters
+ARGUMENTS = tuple(spec.name for spec in REFERENCE.variables if spec.causality == "parameter" and spec.encodes is None)
 
 
 class AGVReference(AgvSlave):
@@ -43,7 +47,11 @@ class AGVReference(AgvSlave):
 
     def _model(self):
         if self._reference is None:
-            self._reference = make_reference(*(self.value(k) for k in PARAMETERS))
+            arguments = {k: self.value(k) for k in ARGUMENTS}
+            table = route_of_values(self._values)
+            if table and arguments["route"].strip():
+                raise ValueError("route is set both as a string and as the route table: set one of them")
+            self._reference = make_reference(**{**arguments, "route": table or arguments["route"]})
         return self._reference
 
     def _current(self):

@@ -152,7 +152,16 @@ def test_bad_step_size_or_communication_point_is_an_fmi2_error(fmu_dir, name, t,
             fmu.fmu.doStep(t, h)
         assert caught.value.status == ERROR
         assert any(words in m for m in fmu.messages), fmu.messages
-        fmu.fmu.doStep(0.0, 0.01)  # a correct step afterwards works
+        # FMI 2.0's error state, as the native FMUs and the Reference FMUs have it: no step
+        # until a reset, which gives a fresh instance
+        with pytest.raises(FMICallException) as again:
+            fmu.fmu.doStep(0.0, 0.01)
+        assert again.value.status == ERROR and "error state" in fmu.messages[-1]
+        fmu.call("reset")
+        fmu.fmu.setupExperiment(startTime=0.0)
+        fmu.fmu.enterInitializationMode()
+        fmu.fmu.exitInitializationMode()
+        fmu.fmu.doStep(0.0, 0.01)  # after the reset a correct step works
 
 
 TRACKER_INPUTS = (

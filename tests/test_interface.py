@@ -28,6 +28,8 @@ from agvfmu.fmi.interface import (
     INTERFACES,
     PLANT,
     REFERENCE,
+    ROUTE_TABLE_COLUMNS,
+    ROUTE_TABLE_ROWS,
     TRACKER,
     FmuInterface,
     VariableSpec,
@@ -46,7 +48,7 @@ def test_the_built_model_description_is_the_declared_interface(fmu_dir, name):
     assert md.coSimulation.modelIdentifier == name
     assert [v.name for v in md.modelVariables] == [s.name for s in interface.variables]
     for position, (variable, spec) in enumerate(zip(md.modelVariables, interface.variables, strict=True)):
-        assert variable.valueReference == position  # registration order numbers them
+        assert variable.valueReference == interface.value_reference(spec.name) == position + 1  # from 1, in order
         assert (variable.type, variable.causality, variable.variability) == (
             _FMI_TYPE[spec.type],
             spec.causality,
@@ -103,12 +105,16 @@ def test_every_scenario_parameter_is_a_declared_parameter():
     for name in ("paper-circle", "warehouse-route"):
         scenario = load_scenario(name)
         for model, values in scenario.fmu_parameters().items():
-            assert set(values) == set(INTERFACES[model].parameters), (name, model)
+            assert set(values) == set(INTERFACES[model].parameter_starts()), (name, model)
+            # the rest are the route table, the numeric encoding of the route a scenario gives
+            encodings = set(INTERFACES[model].parameters) - set(values)
+            assert all(INTERFACES[model][n].encodes == "route" for n in encodings), (name, model)
 
 
 def test_the_contract_with_the_core():
     assert TRACKER.outputs == TrackerOutput._fields
-    assert REFERENCE.parameters == tuple(inspect.signature(make_reference).parameters)
+    table = tuple(f"{c}_{row}" for c in ROUTE_TABLE_COLUMNS for row in range(1, ROUTE_TABLE_ROWS + 1))
+    assert REFERENCE.parameters == tuple(inspect.signature(make_reference).parameters) + table
     # every input of an FMU is fed by exactly one connection from another FMU's output
     fed = {(end, name) for _, _, end, name in CONNECTIONS}
     for model, interface in INTERFACES.items():

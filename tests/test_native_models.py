@@ -65,13 +65,23 @@ def test_all_six_validate_and_have_their_twins_variables(fmu_dir, native_dir):
         md = read_model_description(str(path), validate=True, validate_model_structure=True)
         twin = read_model_description(str(fmu_dir / f"{native.removesuffix('Native')}.fmu"))
         ours = {v.name: v for v in md.modelVariables if v.name != "time"}
+        if version == "3.0":  # time first, value reference 0, as in the Reference FMUs
+            assert (md.modelVariables[0].name, md.modelVariables[0].valueReference) == ("time", 0)
+        arrays = set()
         for v in twin.modelVariables:
+            array = INTERFACES[twin.modelName][v.name].array
+            if version == "3.0" and array is not None:  # FMI 3.0: one array, its first element's value reference
+                o = ours[array]
+                assert [int(d.start) for d in o.dimensions] == [16] and o.causality == v.causality, (name, v.name)
+                assert o.valueReference == INTERFACES[twin.modelName].value_reference(f"{array}_1")
+                arrays.add(array)
+                continue
             o = ours.pop(v.name)
             assert (o.causality, o.variability, o.unit, o.valueReference, o.description) == (
                 v.causality, v.variability, v.unit, v.valueReference, v.description,
             ), (name, v.name)  # fmt: skip
             assert (o.min, o.max) == (v.min, v.max) and str(o.start) == str(v.start), (name, v.name)
-        assert not ours
+        assert set(ours) == arrays
         if version == "2.0":
             deps = {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
             assert deps == {u.variable.name: sorted(d.name for d in u.dependencies) for u in twin.outputs}
@@ -140,12 +150,11 @@ def test_illegal_call_sequences_are_errors_naming_the_call_and_the_state(native_
         vr = fmu.refs((output,))
         _refused(fmu, "doStep", 0.0, 0.01, words=(f"{prefix}DoStep", "instantiated"))
     with _instantiated(path) as fmu:
-        _refused(
-            fmu,
-            "getReal",
-            vr,
-            words=(f"{prefix}GetFloat64" if version == "3.0" else "fmi2GetReal", "instantiated"),
-        )
+        if version == "2.0":  # FMI 2.0 allows no value to be read before initialization mode
+            _refused(fmu, "getReal", vr, words=("fmi2GetReal", "instantiated"))
+        else:  # FMI 3.0 does, as the Reference FMUs have it
+            assert len(fmu.fmu.getReal(vr)) == 1
+            _refused(fmu, "doStep", 0.0, 0.01, words=("fmi3DoStep", "instantiated"))
         _refused(fmu, "doStep", 0.0, 0.01, words=("state error",))  # after an error: nothing but reset
         fmu.fmu.reset()
         _initialize(fmu)

@@ -30,6 +30,8 @@ from .trajectory import (
     format_route,
     make_reference,
     parse_route,
+    route_from_table,
+    route_table,
 )
 
 __all__ = [
@@ -67,4 +69,6 @@ __all__ = [
     "format_route",
     "make_reference",
     "parse_route",
+    "route_from_table",
+    "route_table",
 ]

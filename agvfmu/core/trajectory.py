@@ -33,6 +33,8 @@ __all__ = [
     "Route",
     "parse_route",
     "format_route",
+    "route_table",
+    "route_from_table",
     "make_reference",
     "Reference",
     "tightest_turn",
@@ -150,6 +152,51 @@ def format_route(segments: tuple[Segment, ...]) -> str:
         else:
             parts.append(f"arc {seg.radius:.17g} {math.degrees(seg.angle):.17g}")
     return "; ".join(parts)
+
+
+def route_table(
+    segments: tuple[Segment, ...], rows: int
+) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """The segments as a fixed-size numeric table: (lengths, radii, angles), ``rows`` each.
+
+    Row i is a line as (length m, 0, 0), an arc as (0, radius m, signed angle rad); rows after
+    the last segment are (0, 0, 0). The numbers are the segments' own, so
+    :func:`route_from_table` gives the same segments back, bit for bit.
+    """
+    if len(segments) > rows:
+        raise ValueError(f"route of {len(segments)} segments: the table has {rows} rows")
+    table = [(s.length, 0.0, 0.0) if isinstance(s, Line) else (0.0, s.radius, s.angle) for s in segments]
+    table += [(0.0, 0.0, 0.0)] * (rows - len(segments))
+    lengths, radii, angles = zip(*table, strict=True) if table else ((), (), ())
+    return tuple(lengths), tuple(radii), tuple(angles)
+
+
+def route_from_table(
+    lengths: tuple[float, ...], radii: tuple[float, ...], angles: tuple[float, ...]
+) -> tuple[Segment, ...]:
+    """The segments of a numeric route table (see :func:`route_table`); () for an empty one.
+
+    Raises ValueError naming the row (counted from 1) that is neither a line, an arc nor empty,
+    or an empty row followed by a segment.
+    """
+    segments: list[Segment] = []
+    ended = 0
+    for row, (length, radius, angle) in enumerate(zip(lengths, radii, angles, strict=True), start=1):
+        if length == 0.0 and radius == 0.0 and angle == 0.0:
+            ended = ended or row
+            continue
+        if ended:
+            raise ValueError(f"route table row {row} follows the empty row {ended}: rows must be consecutive")
+        if not (radius == 0.0 and angle == 0.0) and length != 0.0:
+            raise ValueError(
+                f"route table row {row} ({length!r}, {radius!r}, {angle!r}): a line is (length, 0, 0), "
+                "an arc (0, radius, angle)"
+            )
+        try:
+            segments.append(Line(length) if radius == 0.0 and angle == 0.0 else Arc(radius, angle))
+        except ValueError as error:
+            raise ValueError(f"route table row {row}: {error}") from None
+    return tuple(segments)
 
 
 @dataclass(frozen=True)
@@ -272,18 +319,20 @@ def make_reference(
     theta_ref0: float,
     v_ref0: float,
     omega_ref0: float,
-    route: str = "",
+    route: str | tuple[Segment, ...] = "",
     ramp_time: float = 1.0,
 ) -> Reference:
     """The reference the AGVReference FMU and the scenario files describe.
 
     An empty ``route`` gives :class:`ConstantCurvature` from the start pose at v_ref0,
-    omega_ref0. A route string (see module doc) gives a :class:`Route` from the start pose
-    with cruise speed v_ref0 and the given ramp time; omega_ref0 is then not used.
+    omega_ref0. A route string (see module doc), or its segments (as :func:`route_from_table`
+    gives them), gives a :class:`Route` from the start pose with cruise speed v_ref0 and the
+    given ramp time; omega_ref0 is then not used.
     """
-    if route.strip():
+    segments = route if isinstance(route, tuple) else parse_route(route) if route.strip() else ()
+    if segments:
         return Route(
-            parse_route(route),
+            segments,
             cruise_speed=v_ref0,
             ramp_time=ramp_time,
             x0=x_ref0,

@@ -37,12 +37,14 @@ from .._version import __version__
 from ..errors import BuildError
 from ..paths import fmu_source_dir
 from .archive import entries_of, write_archive
-from .docs import number_text, render_documentation, start_text
+from .docs import USER_GUIDE, number_text, render_documentation, start_text
 from .interface import DECLARED_TYPES, INTERFACES, UNITS, FmuInterface, VariableSpec
 from .toolchain import PLATFORMS, compile_for
 
 __all__ = [
     "FMU_SCRIPTS",
+    "LOG_CATEGORIES",
+    "icon_of",
     "build_fmus",
     "build_fmu",
     "rewrite_model_description",
@@ -60,6 +62,27 @@ FMU_SCRIPTS: dict[str, str] = {
     "AGVReference": "agv_reference.py",
 }
 """Model identifier -> slave script in ``fmu_src/``."""
+
+LOG_CATEGORIES: tuple[tuple[str, str], ...] = (
+    ("logStatusWarning", "Log messages with fmi2Warning / fmi3Warning status."),
+    ("logStatusDiscard", "Log messages with Discard status: a step refused for its inputs (named)."),
+    ("logStatusError", "Log messages with Error status: an invalid parameter, a refused call (named)."),
+    ("logStatusFatal", "Log messages with Fatal status: the instance can no longer be used."),
+    ("logAll", "Every log message, also those with OK status."),
+)
+"""The log categories of every agvfmu FMU, with what each holds (the FMUs log under these names)."""
+
+_ICONS = Path(__file__).resolve().parent / "icons"
+
+
+def icon_of(model_identifier: str) -> bytes:
+    """The FMU's icon (PNG, 128 x 128): FMI 2.0 ``model.png``, FMI 3.0 ``terminalsAndIcons/icon.png``.
+
+    The native twins share their pythonfmu model's icon; the files are in ``agvfmu/fmi/icons/``.
+    """
+    short = model_identifier.removeprefix("AGV").removesuffix("Native").lower()
+    return (_ICONS / f"{short}.png").read_bytes()
+
 
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 _GUARD_SOURCE = Path(__file__).resolve().parent / "guard.c"
@@ -116,8 +139,12 @@ def rewrite_model_description(xml_text: bytes, interface: FmuInterface) -> bytes
     root.set("description", interface.description)
     root.set("version", __version__)
     root.set("generationTool", f"agvfmu {__version__} (pythonfmu)")
+    root.set("author", "agvfmu developers")
+    root.set("license", "MIT")
     cosim = root.find("CoSimulation")
-    log_categories = root.find("LogCategories")
+    log_categories = ET.Element("LogCategories")
+    for name, text in LOG_CATEGORIES:
+        ET.SubElement(log_categories, "Category", name=name, description=text)
     variables = root.find("ModelVariables")
     if cosim is None or variables is None:
         raise BuildError("pythonfmu's model description lacks CoSimulation or ModelVariables")
@@ -347,7 +374,7 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
     script = source / FMU_SCRIPTS[model_identifier]
     if not script.is_file():
         raise BuildError(f"slave script {script} not found")
-    interface, overview = load_slave(script)
+    interface, _ = load_slave(script)
     if interface is not INTERFACES[model_identifier]:
         raise BuildError(f"{script} defines {interface.model_identifier}, expected {model_identifier}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -364,7 +391,7 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
                 shutil.copy2(item, copy)
         docs = work / "documentation"
         docs.mkdir()
-        page = render_documentation(interface, overview, libpython=libpython_name())
+        page = render_documentation(interface, USER_GUIDE[model_identifier], libpython=libpython_name())
         (docs / "index.html").write_text(page, encoding="utf-8")
         raw = FmuBuilder.build_FMU(
             script,
@@ -376,6 +403,7 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
         )
         entries = _carried_package(entries_of(Path(raw)))
         entries["modelDescription.xml"] = _final_description(entries["modelDescription.xml"], interface)
+        entries["model.png"] = icon_of(model_identifier)
         for platform, suffix in _GUARDED.items():
             binary = f"binaries/{platform}/{model_identifier}{suffix}"
             if binary in entries:  # pythonfmu's binary goes beside the guard, which takes its place

@@ -18,7 +18,57 @@ from .._version import __version__
 from ..core import angles, kinematics, law, plant, trajectory
 from .interface import FmuInterface, VariableSpec
 
-__all__ = ["EQUATIONS", "plain_text", "equations_text", "render_documentation", "start_text", "number_text"]
+__all__ = [
+    "EQUATIONS",
+    "USER_GUIDE",
+    "plain_text",
+    "equations_text",
+    "render_documentation",
+    "start_text",
+    "number_text",
+]
+
+USER_GUIDE: dict[str, str] = {
+    "AGVTracker": (
+        "This FMU computes the wheel-speed commands that make a differential-drive AGV follow a "
+        "reference trajectory, with the backstepping, Lyapunov-based time-varying feedback law "
+        "given under Equations.\n\n"
+        "Connect the reference (x_ref ... domega_ref, for instance from AGVReference) and the "
+        "measured pose (x, y, theta, for instance from AGVPlant) to its inputs, and its wheel "
+        "speeds omega_left, omega_right to the vehicle. Set the gains k1 ... k4 (all > 0), the "
+        "vehicle's wheel radius and track width, and optionally a wheel-speed limit (both wheels "
+        "are then scaled by one factor, so the commanded curvature is kept, and saturated is true).\n\n"
+        "Its outputs depend directly on its inputs: set the inputs of a communication point, then "
+        "read the command for that same point. A master that steps every FMU before passing "
+        "values on (a Jacobi master) applies each command one communication step late."
+    ),
+    "AGVPlant": (
+        "This FMU is a differential-drive AGV: wheel-speed commands in, measured pose and body "
+        "velocity out. Over each communication step the commanded wheel speeds are held "
+        "(zero-order hold) and the pose moves along the exact arc they give, so the result does "
+        "not depend on the step size when the wheel dynamics are off.\n\n"
+        "Optional, all off by default: a dead time between command and action, a first-order "
+        "wheel lag, wheel acceleration and speed limits (integrated in internal steps of at most "
+        "internal_step), and Gaussian noise on the measured pose (repeatable by noise_seed). "
+        "Set the start pose x0, y0, theta0 and the wheel radius and track width."
+    ),
+    "AGVReference": (
+        "This FMU generates the reference trajectory a tracker follows: pose, speed, yaw rate "
+        "and their time derivatives at every communication point (after a step from t to t + h "
+        "the outputs are the reference at t + h).\n\n"
+        "With route empty and the route table empty it is a constant-curvature motion from the "
+        "start pose at v_ref0 and omega_ref0 (a straight line when omega_ref0 = 0). A route such "
+        "as 'line 4; arc 1 90; line 2' (arc: radius in m, angle in degrees, left positive) is "
+        "driven at the cruise speed v_ref0 with half-cosine start and stop ramps of ramp_time "
+        "seconds. Hosts that cannot set a String give the same route as a table of numbers: row "
+        "i is a line as route_length_i = its length (route_radius_i = route_angle_i = 0) or an "
+        "arc as route_radius_i, route_angle_i in radians (route_length_i = 0); unused rows stay 0. "
+        "Set the string or the table, not both."
+    ),
+}
+"""Model identifier -> what the FMU is and how to use it, for the user of a tool."""
+
+_FMI3_TYPE_NAMES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 
 EQUATIONS: dict[str, tuple[Callable[..., Any], ...]] = {
     "AGVTracker": (
@@ -150,19 +200,40 @@ def render_documentation(
     host_notes: str | None = None,
     libpython: str = "",
     description: str | None = None,
+    fmi_version: str = "2.0",
+    rebuild: str | None = None,
 ) -> str:
-    """documentation/index.html: what the FMU is, its variables with units, its equations."""
+    """documentation/index.html: what the FMU is, its variables with units, its equations.
+
+    ``interface`` names the FMU (its model identifier is the page's title); ``overview`` is
+    what the FMU is for its user; the variable types are FMI ``fmi_version``'s (Float64 and
+    Int32 in FMI 3.0, whose arrays are one row); ``rebuild`` says how to rebuild it.
+    """
     rows = []
+    seen_arrays: set[str] = set()
     for spec in interface.variables:
+        type_name = _FMI3_TYPE_NAMES[spec.type] if fmi_version == "3.0" else spec.type
+        name = spec.name
+        if fmi_version == "3.0" and spec.array is not None:
+            if spec.array in seen_arrays:
+                continue
+            seen_arrays.add(spec.array)
+            count = sum(1 for s in interface.variables if s.array == spec.array)
+            name, type_name = spec.array, f"{type_name}[{count}]"
         cells = (
-            spec.name, spec.causality, spec.type, spec.unit or "",
+            name, spec.causality, type_name, spec.unit or "",
             "" if spec.causality == "output" else start_text(spec),
             "" if spec.min is None else number_text(spec.min), spec.description,
         )  # fmt: skip
         rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
     python = ".".join(str(v) for v in sys.version_info[:3])
     name = interface.model_identifier
+    equations_of = name.removesuffix("Native")
     notes = host_notes or _HOST_NOTES.format(python=python, libpython=html.escape(libpython or "none"))
+    how = rebuild or (
+        f"Install agvfmu {__version__} (pip install agvfmu=={__version__}) and run "
+        "<code>agvfmu build --out FOLDER</code>; the slave script is in <code>resources/</code>."
+    )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{name}</title>
 <style>body{{font-family:sans-serif;max-width:60em;margin:2em auto}}
@@ -170,7 +241,7 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px}}<
 <body>
 <h1>{name}</h1>
 <p>{html.escape(description or interface.description)}</p>
-<pre>{html.escape(plain_text(overview))}</pre>
+{"".join(f"<p>{html.escape(part)}</p>{chr(10)}" for part in plain_text(overview).split(chr(10) + chr(10)))}
 <h2>Variables</h2>
 <p>SI units, radians; headings counter-clockwise from +x in a right-handed world frame
 (x east, y north). Look value references up by name in modelDescription.xml.</p>
@@ -180,8 +251,10 @@ table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px}}<
 </table>
 <h2>Equations</h2>
 <p>The source of the agvfmu core functions this FMU evaluates, as built into it.</p>
-<pre>{html.escape(equations_text(EQUATIONS[name]))}</pre>
+<pre>{html.escape(equations_text(EQUATIONS[equations_of]))}</pre>
 {notes}
-<p>agvfmu {__version__}</p>
+<h2>Rebuilding</h2>
+<p>{how}</p>
+<p>agvfmu {__version__}, by the agvfmu developers, MIT licence.</p>
 </body></html>
 """

@@ -131,10 +131,6 @@ static int readable(const char *path) {
  * in place of the guard. The calls that do something else are written out below.
  */
 #define AGV_FORWARDED(X)                                                                        \
-    X(SetupExperiment,                                                                          \
-      (fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance, fmi2Real startTime,  \
-       fmi2Boolean stopTimeDefined, fmi2Real stopTime),                                         \
-      (slave, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime))               \
     X(EnterInitializationMode, (fmi2Component c), (slave))                                      \
     X(ExitInitializationMode, (fmi2Component c), (slave))                                       \
     X(Terminate, (fmi2Component c), (slave))                                                    \
@@ -185,11 +181,6 @@ static int readable(const char *path) {
       (fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[],  \
        fmi2Real value[]),                                                                       \
       (slave, vr, nvr, order, value))                                                           \
-    X(DoStep,                                                                                   \
-      (fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,    \
-       fmi2Boolean noSetFMUStatePriorToCurrentCommunicationPoint),                              \
-      (slave, currentCommunicationPoint, communicationStepSize,                                 \
-       noSetFMUStatePriorToCurrentCommunicationPoint))                                          \
     X(CancelStep, (fmi2Component c), (slave))                                                   \
     X(GetStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Status *value), (slave, s, value)) \
     X(GetRealStatus, (fmi2Component c, const fmi2StatusKind s, fmi2Real *value),                \
@@ -202,7 +193,7 @@ static int readable(const char *path) {
       (slave, s, value))
 
 /* the rest of pythonfmu's functions the guard calls (fmi2SetDebugLogging is not passed on) */
-#define AGV_WRITTEN_OUT(X) X(Instantiate) X(FreeInstance)
+#define AGV_WRITTEN_OUT(X) X(Instantiate) X(FreeInstance) X(SetupExperiment) X(DoStep)
 
 static struct {
 #define AGV_POINTER(name) fmi2##name##TYPE *name;
@@ -221,8 +212,18 @@ typedef struct {
     fmi2CallbackFunctions forwarded; /* what the slave gets: our logger, our environment */
     fmi2Boolean host_logging;
     int error_logged;
+    int error; /* the FMI error state: entered by any fmi2Error, left by fmi2Reset or a set FMU state */
     int fatal;
+    int stop_defined;
+    fmi2Real stop_time;
 } Guard;
+
+/* the calls FMI 2.0 allows in its error state (and the native FMUs, and the Reference FMUs) */
+static const char *const ALLOWED_IN_ERROR[] = {
+    "fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean", "fmi2GetString", "fmi2SetFMUstate",
+    "fmi2FreeFMUstate", "fmi2SerializedFMUstateSize", "fmi2SerializeFMUstate",
+    "fmi2DeSerializeFMUstate", "fmi2Reset", "fmi2GetStatus", "fmi2GetRealStatus",
+    "fmi2GetIntegerStatus", "fmi2GetBooleanStatus", "fmi2GetStringStatus"};
 
 #ifndef _WIN32
 /* unloading the guard unloads pythonfmu's binary too, as if the tool had loaded it alone (on
@@ -406,21 +407,42 @@ static void guard_says(Guard *g, fmi2Status status, fmi2String category, const c
 }
 
 /* whether a call may go to the slave: not on NULL, not after fmi2Fatal (said in the log) */
-static int admitted(Guard *g, const char *function) {
-    if (g == NULL) return 0;
+static int allowed_in_error(const char *function) {
+    for (size_t i = 0; i < sizeof ALLOWED_IN_ERROR / sizeof ALLOWED_IN_ERROR[0]; ++i)
+        if (strcmp(function, ALLOWED_IN_ERROR[i]) == 0) return 1;
+    return 0;
+}
+
+/* whether a call may go to the slave: not on NULL, not after fmi2Fatal, in the error state only
+ * what FMI allows there (each refusal said in the log); the status to return otherwise */
+static fmi2Status admitted(Guard *g, const char *function) {
+    if (g == NULL) return fmi2Error;
     if (g->fatal) {
         guard_says(g, fmi2Fatal, "logStatusFatal", function,
                    "refused: the instance returned fmi2Fatal, after which FMI 2.0 allows no "
                    "call but fmi2FreeInstance");
-        return 0;
+        return fmi2Fatal;
+    }
+    if (g->error && !allowed_in_error(function)) {
+        guard_says(g, fmi2Error, "logStatusError", function,
+                   "refused: the instance is in the error state (an earlier call returned "
+                   "fmi2Error); FMI 2.0 allows only getting values, fmi2SetFMUstate, fmi2Reset "
+                   "and fmi2FreeInstance there");
+        return fmi2Error;
     }
     g->error_logged = 0;
-    return 1;
+    return fmi2OK;
 }
 
-static fmi2Status verdict(Guard *g, fmi2Status status) {
+static fmi2Status verdict(Guard *g, const char *function, fmi2Status status) {
     if (status == fmi2Fatal) g->fatal = 1;
-    if (status < fmi2Error && g->error_logged) return fmi2Error;
+    if (status < fmi2Error && g->error_logged) status = fmi2Error;
+    if (status == fmi2Error)
+        g->error = 1;
+    else if (status == fmi2OK && strcmp(function, "fmi2SetFMUstate") == 0)
+        g->error = 0;
+    else if (status == fmi2OK && strcmp(function, "fmi2Reset") == 0)
+        g->error = g->stop_defined = 0; /* back to the instantiated state */
     return status;
 }
 
@@ -428,12 +450,46 @@ static fmi2Status verdict(Guard *g, fmi2Status status) {
     fmi2Status fmi2##name parameters {                                                          \
         Guard *g = (Guard *)c;                                                                  \
         fmi2Component slave;                                                                    \
-        if (!admitted(g, "fmi2" #name)) return g == NULL ? fmi2Error : fmi2Fatal;               \
+        fmi2Status admission = admitted(g, "fmi2" #name);                                       \
+        if (admission != fmi2OK) return admission;                                              \
         slave = g->slave;                                                                       \
-        return verdict(g, inner.name arguments);                                                \
+        return verdict(g, "fmi2" #name, inner.name arguments);                                  \
     }
 AGV_FORWARDED(AGV_FORWARD)
 #undef AGV_FORWARD
+
+/* pythonfmu passes the slave the start time only: the guard keeps the stop time */
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    Guard *g = (Guard *)c;
+    fmi2Status admission = admitted(g, "fmi2SetupExperiment");
+    if (admission != fmi2OK) return admission;
+    g->stop_defined = stopTimeDefined != fmi2False;
+    g->stop_time = stopTime;
+    return verdict(g, "fmi2SetupExperiment", inner.SetupExperiment(g->slave, toleranceDefined, tolerance,
+                                                                  startTime, stopTimeDefined, stopTime));
+}
+
+/* a step past a defined stop time is an error (FMI 2.0, fmi2SetupExperiment) */
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
+                      fmi2Boolean noSetFMUStatePriorToCurrentCommunicationPoint) {
+    Guard *g = (Guard *)c;
+    fmi2Real end = currentCommunicationPoint + communicationStepSize;
+    fmi2Real scale = g != NULL && (g->stop_time > 1.0 || g->stop_time < -1.0) ? g->stop_time : 1.0;
+    fmi2Status admission = admitted(g, "fmi2DoStep");
+    if (admission != fmi2OK) return admission;
+    if (g->stop_defined && end > g->stop_time + 1e-10 * (scale < 0.0 ? -scale : scale) &&
+        communicationStepSize > 0.0) {
+        char text[256];
+        snprintf(text, sizeof text, "refused: a step from t = %.17g s to %.17g s goes past the stop time "
+                 "%.17g s set in fmi2SetupExperiment", currentCommunicationPoint, end, g->stop_time);
+        guard_says(g, fmi2Error, "logStatusError", "fmi2DoStep", text);
+        g->error = 1;
+        return fmi2Error;
+    }
+    return verdict(g, "fmi2DoStep", inner.DoStep(g->slave, currentCommunicationPoint, communicationStepSize,
+                                                noSetFMUStatePriorToCurrentCommunicationPoint));
+}
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
@@ -488,7 +544,8 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     Guard *g = (Guard *)c;
     (void)nCategories;
     (void)categories;
-    if (!admitted(g, "fmi2SetDebugLogging")) return g == NULL ? fmi2Error : fmi2Fatal;
+    if (g == NULL) return fmi2Error;
+    if (g->fatal) return admitted(g, "fmi2SetDebugLogging");
     g->host_logging = loggingOn; /* the slave keeps logging; the guard filters */
     return fmi2OK;
 }

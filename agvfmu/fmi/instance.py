@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+ERROR = 3
 FATAL = 4
 """fmi2Fatal (and fmi3Fatal): after it, FMI allows no call to the instance."""
 # variable type (FMI 2.0 and 3.0) -> fmpy setter, conversion
@@ -124,6 +125,7 @@ class FMUInstance:
         self._initialized = False
         self._instantiated = False
         self._fatal = False
+        self._in_error = False  # an Error was logged: FMI's error state, where Terminate is not allowed
         self._callbacks = self._make_callbacks()
         kind = _FMI3Slave if self.model_description.fmiVersion.startswith("3") else FMU2Slave
         try:
@@ -142,6 +144,7 @@ class FMUInstance:
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
             text = f"{instance.decode(errors='replace')} [{label}] {message.decode(errors='replace')}"
             self.messages.append(text)
+            self._in_error = self._in_error or status == ERROR
             log.log(logging.WARNING if status >= 1 else logging.DEBUG, "%s", text)
 
         callbacks = fmi2CallbackFunctions()
@@ -166,9 +169,12 @@ class FMUInstance:
                 f"{function} not called: the FMU returned fmi2Fatal earlier, after which FMI allows no call"
             )
         try:
-            return getattr(self.fmu, function)(*args)
+            result = getattr(self.fmu, function)(*args)
         except FMICallException as error:
             raise self.failed(function, error) from None
+        if function == "reset":
+            self._in_error = False  # back to the instantiated state
+        return result
 
     def failed(self, what: str, error: FMICallException) -> CoSimulationError:
         """The error to raise for a failed FMI call; remembers an fmi2Fatal."""
@@ -230,7 +236,7 @@ class FMUInstance:
             if self._fatal:
                 log.warning("%s: not freed after fmi2Fatal, as FMI 2.0 requires", self.name)
                 return
-            if self._initialized:
+            if self._initialized and not self._in_error:  # FMI allows only free in the error state
                 try:
                     self.fmu.terminate()
                 except FMICallException:

@@ -22,7 +22,18 @@ import inspect
 from dataclasses import dataclass
 from typing import Any
 
-from ..core import DEFAULT_GAINS, PlantOptions, TrackerOutput, Vehicle, make_reference
+from ..core import (
+    DEFAULT_GAINS,
+    PlantOptions,
+    TrackerOutput,
+    Vehicle,
+    format_route,
+    make_reference,
+    parse_route,
+    route_from_table,
+    route_table,
+)
+from ..core.trajectory import Segment
 
 __all__ = [
     "UNITS",
@@ -39,7 +50,23 @@ __all__ = [
     "REFERENCE",
     "INTERFACES",
     "CONNECTIONS",
+    "FIRST_VALUE_REFERENCE",
+    "TIME_VALUE_REFERENCE",
+    "ROUTE_TABLE_ROWS",
+    "ROUTE_TABLE_COLUMNS",
+    "route_table_values",
+    "route_of_values",
+    "route_text",
 ]
+
+FIRST_VALUE_REFERENCE = 1
+"""The value reference of each FMU's first variable; the others follow in declaration order.
+
+Not 0: some hosts take value references for 1-based indices (OMSimulator refused an FMI 3.0
+dependency on value reference 0), and FMI 3.0 gives 0 to ``time``, as the Reference FMUs do.
+"""
+TIME_VALUE_REFERENCE = 0
+"""The value reference of the independent variable ``time`` of the FMI 3.0 FMUs."""
 
 UNITS: dict[str, dict[str, int]] = {
     "m": {"m": 1},
@@ -99,6 +126,12 @@ class VariableSpec:
     initial_depends_on : tuple of str
         For an output: the inputs and parameters its initial value depends on
         (ModelStructure/InitialUnknowns).
+    array : str or None
+        The FMI 3.0 array this scalar is an element of (its elements are declared one after
+        the other, from 1); None for a scalar. FMI 2.0 has no arrays: the elements are scalars.
+    encodes : str or None
+        The parameter this one is a numeric encoding of (the route table encodes ``route``):
+        a scenario sets the encoded parameter, a host that cannot set it sets these.
     """
 
     name: str
@@ -111,6 +144,8 @@ class VariableSpec:
     max: float | None = None
     depends_on: tuple[str, ...] = ()
     initial_depends_on: tuple[str, ...] = ()
+    array: str | None = None
+    encodes: str | None = None
 
     def __post_init__(self) -> None:
         if self.type not in _TYPES or self.causality not in _CAUSALITIES:
@@ -198,8 +233,21 @@ class FmuInterface:
         return self.names("output")
 
     def parameter_starts(self) -> dict[str, Any]:
-        """Parameter name -> start value."""
-        return {v.name: v.start for v in self.variables if v.causality == "parameter"}
+        """Parameter name -> start value, of the parameters a scenario sets.
+
+        The numeric encodings of another parameter (the route table) are left out: a scenario
+        sets ``route``, and :func:`route_table_values` writes the table where a host needs it.
+        """
+        return {
+            v.name: v.start for v in self.variables if v.causality == "parameter" and v.encodes is None
+        }
+
+    def value_reference(self, name: str) -> int:
+        """The value reference of a variable: its position from :data:`FIRST_VALUE_REFERENCE`."""
+        for position, spec in enumerate(self.variables):
+            if spec.name == name:
+                return position + FIRST_VALUE_REFERENCE
+        raise KeyError(f"{self.model_identifier} has no variable {name!r}")
 
 
 # -- the signals that join the three FMUs -------------------------------------------------
@@ -421,7 +469,68 @@ _ROUTE_DEFAULTS = {
     name: p.default for name, p in inspect.signature(make_reference).parameters.items()
     if p.default is not inspect.Parameter.empty
 }  # fmt: skip
-_REFERENCE_PARAMETERS = ("x_ref0", "y_ref0", "theta_ref0", "v_ref0", "omega_ref0", "route", "ramp_time")
+ROUTE_TABLE_ROWS = 16
+"""Rows of AGVReference's numeric route table: the longest route a host can set without a String."""
+ROUTE_TABLE_COLUMNS = ("route_length", "route_radius", "route_angle")
+"""The table's columns, each a parameter per row (``route_length_1`` ...), an FMI 3.0 array."""
+_COLUMN_DOC = {
+    "route_length": ("Length", "length of a line segment (0 for an arc or an unused row)"),
+    "route_radius": ("Length", "radius of an arc segment (0 for a line or an unused row)"),
+    "route_angle": ("Angle", "turn of an arc segment, left > 0 (0 for a line or an unused row)"),
+}
+_TABLE = tuple(f"{column}_{row}" for column in ROUTE_TABLE_COLUMNS for row in range(1, ROUTE_TABLE_ROWS + 1))
+_REFERENCE_PARAMETERS = (
+    ("x_ref0", "y_ref0", "theta_ref0", "v_ref0", "omega_ref0", "route", "ramp_time") + _TABLE
+)
+
+
+def route_table_values(route: str) -> dict[str, float]:
+    """A route string as AGVReference's table parameters: name -> value, the used rows only.
+
+    The unused rows keep their start value, 0. Raises ValueError for a bad route or one of more
+    than :data:`ROUTE_TABLE_ROWS` segments.
+    """
+    segments = parse_route(route) if route.strip() else ()
+    columns = route_table(segments, ROUTE_TABLE_ROWS)
+    return {
+        f"{column}_{row}": float(values[row - 1])
+        for column, values in zip(ROUTE_TABLE_COLUMNS, columns, strict=True)
+        for row in range(1, len(segments) + 1)
+    }
+
+
+def route_of_values(values: Any) -> tuple[Segment, ...]:
+    """The segments AGVReference's table parameters in ``values`` (a mapping by name) describe.
+
+    Absent rows are 0 (unused); () when the table is empty.
+    """
+    columns = [
+        tuple(float(values.get(f"{column}_{row}", 0.0)) for row in range(1, ROUTE_TABLE_ROWS + 1))
+        for column in ROUTE_TABLE_COLUMNS
+    ]
+    return route_from_table(columns[0], columns[1], columns[2])
+
+
+def route_text(values: Any) -> str:
+    """The route string of AGVReference's table parameters ("" for an empty table)."""
+    segments = route_of_values(values)
+    return format_route(segments) if segments else ""
+
+
+def _table_parameters() -> tuple[VariableSpec, ...]:
+    specs = []
+    for column in ROUTE_TABLE_COLUMNS:
+        declared_type, text = _COLUMN_DOC[column]
+        bounds = {} if column == "route_angle" else {"min": 0.0}
+        for row in range(1, ROUTE_TABLE_ROWS + 1):
+            specs.append(
+                dataclasses.replace(
+                    _parameter(f"{column}_{row}", declared_type, 0.0, f"Route table row {row}: {text}", **bounds),
+                    array=column,
+                    encodes="route",
+                )
+            )
+    return tuple(specs)
 
 
 def _reference_output(name: str, description: str) -> VariableSpec:
@@ -447,7 +556,7 @@ REFERENCE = FmuInterface(
             "route",
             None,
             _ROUTE_DEFAULTS["route"],
-            "Empty: constant curvature; else 'line L; arc R DEG; ...'",
+            "'line L; arc R DEG; ...', or empty: the route table, else constant curvature",
         ),
         _parameter(
             "ramp_time",
@@ -456,6 +565,7 @@ REFERENCE = FmuInterface(
             "Duration of a route's start and stop ramps (>= 0)",
             min=0.0,
         ),
+        *_table_parameters(),
         _reference_output("x_ref", "Reference position x in the world frame"),
         _reference_output("y_ref", "Reference position y in the world frame"),
         _reference_output("theta_ref", "Reference heading, counter-clockwise from +x (not wrapped)"),
@@ -486,8 +596,8 @@ def _check_contract() -> None:
         raise ValueError("the tracker's and the plant's inputs must be the joining signals")
     if REFERENCE.outputs != REFERENCE_SIGNALS or PLANT.outputs[:3] != POSE_SIGNALS:
         raise ValueError("the reference's and the plant's outputs must be the joining signals")
-    if REFERENCE.parameters != tuple(inspect.signature(make_reference).parameters):
-        raise ValueError("AGVReference's parameters must be make_reference's arguments")
+    if REFERENCE.parameters != tuple(inspect.signature(make_reference).parameters) + _TABLE:
+        raise ValueError("AGVReference's parameters must be make_reference's arguments, then the route table")
 
 
 _check_contract()

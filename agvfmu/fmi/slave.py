@@ -21,7 +21,7 @@ from pythonfmu import DefaultExperiment, Fmi2Slave
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
-from .interface import FmuInterface, VariableSpec
+from .interface import FIRST_VALUE_REFERENCE, FmuInterface, VariableSpec
 
 __all__ = ["AgvSlave"]
 
@@ -53,7 +53,7 @@ class AgvSlave(Fmi2Slave):
 
     interface: FmuInterface
     """The FMU's variables; also its model name, description and default experiment."""
-    author = "agvfmu"
+    author = "agvfmu developers"
     license = "MIT"
     discard_advances_time = False
     """Whether a step refused for bad inputs still moves the FMU's time on (stateless FMUs)."""
@@ -86,13 +86,14 @@ class AgvSlave(Fmi2Slave):
 
     def _register(self, spec: VariableSpec) -> None:
         name = spec.name
+        vr = len(self.vars) + FIRST_VALUE_REFERENCE  # the interface's numbering, not pythonfmu's
         if spec.causality == "output":
             getter = self.output_getter(name)
         else:
             self._values[name] = spec.start
             getter = lambda: self._values[name]  # noqa: E731
-            self._writable[len(self.vars)] = name
-        self._readers[len(self.vars)] = getter  # the value reference pythonfmu will give it
+            self._writable[vr] = name
+        self._readers[vr] = getter
         variable = _PYTHONFMU_TYPES[spec.type](
             name,
             causality=Fmi2Causality[spec.causality],
@@ -101,7 +102,10 @@ class AgvSlave(Fmi2Slave):
             description=spec.description,
             getter=self._guarded_getter(name, getter, _DEFAULTS[spec.type]),
         )
-        self.register_variable(variable, nested=False)
+        # what pythonfmu's register_variable does, but numbered from FIRST_VALUE_REFERENCE (it
+        # counts from 0); the getter is given, and every set goes through the bulk setters below
+        variable.value_reference = vr
+        self.vars[vr] = variable
 
     def output_getter(self, name: str) -> Callable[[], Any]:
         """A function returning the current value of output ``name``."""

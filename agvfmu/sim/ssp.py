@@ -1,20 +1,34 @@
-"""The closed loop as an SSP 1.0 package: SystemStructure.ssd plus a parameter set per scenario.
+"""The closed loop as an SSP 1.0 package that libcosim, OMSimulator and fmpy's master all run.
 
-``models/AGVClosedLoop/`` holds the package's text: ``SystemStructure.ssd`` (the three FMUs
-and their connections, units on every connector) and ``resources/<scenario>.ssv`` (one
-parameter set per scenario of ``models/*.toml``, generated from them: a test fails when they
-are stale). ``agvfmu build`` packs that text with the freshly built FMUs into
-``build/AGVClosedLoop.ssp``, which ``agvfmu simulate SCENARIO --ssp FILE`` and
-``fmpy.ssp.simulation.simulate_ssp`` both run.
+``models/AGVClosedLoop/`` holds the package's text, generated from the scenarios in
+``models/*.toml`` (a test fails when it is stale). ``agvfmu build`` packs it with the freshly
+built FMUs into ``build/AGVClosedLoop.ssp`` (and ``AGVClosedLoopNative.ssp``):
 
-Parameter names in a set are ``<component>.<variable>`` (``tracker.k1``), the SSP way.
-The SSD's own ParameterBinding names the default set (paper-circle).
+* ``SystemStructure.ssd``: the three FMUs (components ``reference``, ``tracker``, ``plant``),
+  their twelve connections with units, and the default scenario (paper-circle) bound to each
+  component (inline ``ssd:ParameterValues`` with the component's own variable names, which is
+  where libcosim and OMSimulator read them). Step size annotations of each host that needs one:
+  ``com.opensimulationplatform`` (``osp:FixedStepAlgorithm``, in DefaultExperiment; libcosim
+  does not run a package without it) and ``org.openmodelica`` (``oms:FixedStepMaster`` on the
+  system; OMSimulator does not import one without it).
+* ``<scenario>.ssd``: the same system with that scenario bound and its experiment, one per
+  scenario: the SSP standard lets a package carry several SSD files, and a host that loads one
+  by name (libcosim: ``CosimExecution.from_ssp_file("<unzipped>/warehouse-route.ssd")``) runs
+  that scenario unchanged.
+* ``resources/<scenario>.ssv``: the scenario as one parameter set named by component path
+  (``tracker.k1``), for hosts that take a set (fmpy's ``simulate_ssp(parameter_set=...)``,
+  ``agvfmu simulate --ssp``), with an annotation holding its experiment, title, the paper's
+  claim and the route as text.
 
-Differences from our master (:mod:`agvfmu.cosim`) when fmpy's SSP master runs the package: it
-is a plain Jacobi loop that starts every connection at 0 and passes outputs on only after all
-components stepped, so the tracker sees a reference and a pose one step old (and zeros on the
-first step), and it accumulates time (t += h). It cannot set String parameters, so it cannot
-select a route: with it, the reference is the constant-curvature one.
+Every value is a number: the route is AGVReference's numeric route table
+(:func:`agvfmu.fmi.interface.route_table_values`), not the String ``route``, which
+OMSimulator does not apply and fmpy's master cannot set.
+
+Differences from our master (:mod:`agvfmu.sim.cosim`): fmpy's SSP master and libcosim are
+Jacobi masters: outputs pass on only after every component stepped, so the tracker's command of
+t_k acts over [t_(k+1), t_(k+2)] (one step late); fmpy starts every connection at 0 (the first
+command is computed from zeros), libcosim passes the initial outputs on before the first step;
+fmpy accumulates time (t += h), libcosim counts it in integer nanoseconds.
 """
 
 from __future__ import annotations
@@ -29,7 +43,15 @@ from xml.etree import ElementTree as ET
 from ..errors import ScenarioError
 from ..fmi.archive import write_archive
 from ..fmi.interface import CONNECTIONS as INTERFACE_CONNECTIONS
-from ..fmi.interface import DEFAULT_EXPERIMENT, INTERFACES, UNITS
+from ..fmi.interface import (
+    DEFAULT_EXPERIMENT,
+    INTERFACES,
+    REFERENCE,
+    UNITS,
+    route_of_values,
+    route_table_values,
+    route_text,
+)
 from ..paths import models_dir
 from .scenarios import Scenario, list_scenarios, load_scenario
 
@@ -41,6 +63,8 @@ __all__ = [
     "write_ssp_sources",
     "pack_ssp",
     "read_ssp_scenario",
+    "host_parameters",
+    "DEFAULT_SET",
 ]
 
 SYSTEM_NAME = "AGVClosedLoop"
@@ -50,7 +74,11 @@ NS = {
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "agv": "urn:agvfmu:scenario:1",
+    "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
+_OSP = "com.opensimulationplatform"
+_OMS = "org.openmodelica"
 _EXPERIMENT_ANNOTATION = "agvfmu.scenario"
 """Type of the SSV annotation that carries a parameter set's experiment, title and claim."""
 
@@ -84,14 +112,28 @@ def _xml(root: ET.Element) -> str:
     return ET.tostring(root, encoding="unicode", xml_declaration=True) + "\n"
 
 
-def system_structure(stop_time: float = DEFAULT_EXPERIMENT.stop_time) -> str:
-    """SystemStructure.ssd of the closed loop."""
+def host_parameters(scenario: Scenario) -> dict[str, dict[str, Any]]:
+    """The scenario's FMU parameters as every host can set them: by model identifier, numbers only.
+
+    The route string becomes AGVReference's route table (``route`` keeps its default, "").
+    """
+    by_model = {model: dict(values) for model, values in scenario.fmu_parameters().items()}
+    reference = by_model["AGVReference"]
+    route = reference.pop("route", "")
+    try:
+        reference.update(route_table_values(route))
+    except ValueError as error:
+        raise ScenarioError(f"scenario {scenario.name!r}: {error}") from None
+    return by_model
+
+
+def system_structure(scenario: Scenario) -> str:
+    """An SSD of the closed loop with ``scenario`` bound to the components, for every host."""
     root = ET.Element(_q("ssd", "SystemStructureDescription"), version="1.0", name=SYSTEM_NAME)
     system = ET.SubElement(root, _q("ssd", "System"), name=SYSTEM_NAME,
                            description="AGV trajectory tracking: reference -> tracker -> plant")  # fmt: skip
-    bindings = ET.SubElement(system, _q("ssd", "ParameterBindings"))
-    ET.SubElement(bindings, _q("ssd", "ParameterBinding"), source=f"resources/{DEFAULT_SET}.ssv")
     elements = ET.SubElement(system, _q("ssd", "Elements"))
+    values = host_parameters(scenario)
     for name, model in COMPONENTS.items():
         component = ET.SubElement(
             elements, _q("ssd", "Component"), name=name,
@@ -101,19 +143,49 @@ def system_structure(stop_time: float = DEFAULT_EXPERIMENT.stop_time) -> str:
         for connector, kind, unit in _connectors(model):
             element = ET.SubElement(connectors, _q("ssd", "Connector"), name=connector, kind=kind)
             ET.SubElement(element, _q("ssc", "Real"), unit=unit)
+        # the component's own names: libcosim and OMSimulator read a component's bindings
+        bindings = ET.SubElement(component, _q("ssd", "ParameterBindings"))
+        binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
+        inline = ET.SubElement(binding, _q("ssd", "ParameterValues"))
+        inline.append(_parameter_set(scenario.name, values[model].items()))
     connections = ET.SubElement(system, _q("ssd", "Connections"))
     for start, start_connector, end, end_connector in CONNECTIONS:
         ET.SubElement(
             connections, _q("ssd", "Connection"), startElement=start,
             startConnector=start_connector, endElement=end, endConnector=end_connector,
         )  # fmt: skip
+    step = repr(scenario.step)
+    master = _annotation(system, _OMS, "oms", "Annotations")
+    information = ET.SubElement(master, _q("oms", "SimulationInformation"))
+    ET.SubElement(information, _q("oms", "FixedStepMaster"), description="oms-ma", stepSize=step)
     units = ET.SubElement(root, _q("ssd", "Units"))
     used = sorted({u for model in COMPONENTS.values() for _, _, u in _connectors(model)})
     for unit in used:
         element = ET.SubElement(units, _q("ssc", "Unit"), name=unit)
         ET.SubElement(element, _q("ssc", "BaseUnit"), {k: str(v) for k, v in UNITS[unit].items()})
-    ET.SubElement(root, _q("ssd", "DefaultExperiment"), startTime="0", stopTime=repr(stop_time))
+    experiment = ET.SubElement(
+        root, _q("ssd", "DefaultExperiment"), startTime="0.0", stopTime=repr(scenario.stop_time)
+    )
+    algorithm = _annotation(experiment, _OSP, "osp", "Algorithm")
+    ET.SubElement(algorithm, _q("osp", "FixedStepAlgorithm"), baseStepSize=step)
     return _xml(root)
+
+
+def _annotation(parent: ET.Element, kind: str, prefix: str, tag: str) -> ET.Element:
+    """``parent/ssd:Annotations/ssc:Annotation[type=kind]/prefix:tag``, the element returned."""
+    annotations = ET.SubElement(parent, _q("ssd", "Annotations"))
+    annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type=kind)
+    return ET.SubElement(annotation, _q(prefix, tag))
+
+
+def _parameter_set(name: str, values: Any) -> ET.Element:
+    root = ET.Element(_q("ssv", "ParameterSet"), version="1.0", name=name)
+    parameters = ET.SubElement(root, _q("ssv", "Parameters"))
+    for key, value in values:
+        element = ET.SubElement(parameters, _q("ssv", "Parameter"), name=key)
+        kind, text = _typed(value)
+        ET.SubElement(element, _q("ssv", kind), value=text)
+    return root
 
 
 def _typed(value: Any) -> tuple[str, str]:
@@ -130,20 +202,19 @@ def _typed(value: Any) -> tuple[str, str]:
 
 def parameter_set(scenario: Scenario) -> str:
     """resources/<scenario>.ssv: every FMU parameter of the scenario, by component path."""
-    root = ET.Element(_q("ssv", "ParameterSet"), version="1.0", name=scenario.name)
-    parameters = ET.SubElement(root, _q("ssv", "Parameters"))
-    by_model = scenario.fmu_parameters()
-    for component, model in COMPONENTS.items():
-        for name, value in by_model[model].items():
-            element = ET.SubElement(parameters, _q("ssv", "Parameter"), name=f"{component}.{name}")
-            kind, text = _typed(value)
-            ET.SubElement(element, _q("ssv", kind), value=text)
-    # what a parameter set alone does not say: its experiment, title and the paper's claim
+    values = host_parameters(scenario)
+    root = _parameter_set(
+        scenario.name,
+        ((f"{component}.{name}", value) for component, model in COMPONENTS.items()
+         for name, value in values[model].items()),
+    )  # fmt: skip
+    # what a parameter set alone does not say: its experiment, title, the paper's claim, the route
     annotations = ET.SubElement(root, _q("ssv", "Annotations"))
     annotation = ET.SubElement(annotations, _q("ssc", "Annotation"), type=_EXPERIMENT_ANNOTATION)
     ET.SubElement(
         annotation, _q("agv", "Scenario"), title=scenario.title, paperClaim=scenario.paper_claim,
         stopTime=repr(scenario.stop_time), stepSize=repr(scenario.step),
+        route=str(scenario.reference.get("route", "")),
     )  # fmt: skip
     return _xml(root)
 
@@ -160,6 +231,7 @@ def _scenario_annotation(parameter_set: ET.Element) -> dict[str, Any]:
                         "paper_claim": element.get("paperClaim", ""),
                         "stop_time": float(element.get("stopTime", "nan")),
                         "step": float(element.get("stepSize", "nan")),
+                        "route": element.get("route", ""),
                     }
                 except ValueError:
                     raise ScenarioError("the parameter set's scenario annotation has a bad number") from None
@@ -168,9 +240,11 @@ def _scenario_annotation(parameter_set: ET.Element) -> dict[str, Any]:
 
 def ssp_sources() -> dict[str, str]:
     """The text files of the package, generated from the scenarios in ``models/``."""
-    files = {"SystemStructure.ssd": system_structure()}
+    files = {"SystemStructure.ssd": system_structure(load_scenario(DEFAULT_SET))}
     for name in list_scenarios():
-        files[f"resources/{name}.ssv"] = parameter_set(load_scenario(name))
+        scenario = load_scenario(name)
+        files[f"{name}.ssd"] = system_structure(scenario)
+        files[f"resources/{name}.ssv"] = parameter_set(scenario)
     return files
 
 
@@ -211,13 +285,14 @@ def pack_ssp(
     entries = {
         path.relative_to(folder).as_posix(): path.read_bytes()
         for path in sorted(folder.rglob("*"))
-        if path.is_file() and path.name != "SystemStructure.ssd"
+        if path.is_file() and not (path.suffix == ".ssd" and path.parent == folder)
     }
-    ssd = ET.fromstring((folder / "SystemStructure.ssd").read_text(encoding="utf-8"))
-    for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
-        model = COMPONENTS[component.get("name", "")]
-        component.set("source", f"resources/{fmus[model].name}")
-    entries["SystemStructure.ssd"] = _xml(ssd).encode("utf-8")
+    for path in sorted(folder.glob("*.ssd")):  # SystemStructure.ssd and one per scenario
+        ssd = ET.fromstring(path.read_text(encoding="utf-8"))
+        for component in ssd.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
+            model = COMPONENTS[component.get("name", "")]
+            component.set("source", f"resources/{fmus[model].name}")
+        entries[path.name] = _xml(ssd).encode("utf-8")
     entries.update({f"resources/{path.name}": path.read_bytes() for path in fmus.values()})
     write_archive(out, entries)  # reproducible: sorted, 0644, fixed time stamps
     return out
@@ -232,6 +307,28 @@ def _value(element: ET.Element) -> Any:
     if typed is not None:
         return typed.get("value") == "true"
     raise ScenarioError(f"parameter {element.get('name')!r} has no value")
+
+
+def _reference_section(values: dict[str, Any], route: str, ssp: Path) -> dict[str, Any]:
+    """The scenario's reference parameters of a set: its route table back as the route string.
+
+    The set's annotated route text is taken when it is the table's route (so the scenario's own
+    text comes back); otherwise the table's route is written out.
+    """
+    table = {k: v for k, v in values.items() if REFERENCE[k].encodes == "route"} if values else {}
+    unknown = [k for k in values if k not in REFERENCE.parameters]
+    if unknown:
+        raise ScenarioError(f"{ssp}: AGVReference has no parameter {unknown[0]!r}")
+    section = {k: v for k, v in values.items() if k not in table}
+    try:
+        segments = route_of_values(table)
+        annotated = route_of_values(route_table_values(route)) if route.strip() else ()
+    except ValueError as error:
+        raise ScenarioError(f"{ssp}: the route table: {error}") from None
+    if segments and not str(section.get("route", "")).strip():
+        section["route"] = route if annotated == segments else route_text(table)
+    section.setdefault("route", "")
+    return section
 
 
 def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, dict[str, Path]]:
@@ -266,6 +363,7 @@ def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, d
             if component not in COMPONENTS:
                 raise ScenarioError(f"{ssp}: {resource}: unknown component in {parameter.get('name')!r}")
             sections[component][variable] = _value(parameter)
+        sections["reference"] = _reference_section(sections["reference"], annotated.pop("route", ""), ssp)
         fmus = {}
         for component, model in COMPONENTS.items():
             source = sources.get(component)

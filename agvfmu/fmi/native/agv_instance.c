@@ -8,7 +8,9 @@
  *
  * Which variable may be set when follows its causality and variability: parameters are fixed
  * (settable while instantiated and in initialization mode), inputs are continuous (settable
- * in step mode as well), outputs never.
+ * in step mode as well), outputs never. Values may be read from initialization mode on, and
+ * in FMI 3.0 while instantiated too (as the Reference FMUs allow). A step past the stop time
+ * given to fmi2SetupExperiment or fmi3EnterInitializationMode is an Error.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -70,6 +72,8 @@ static void set_defaults(AgvInstance *inst) {
     }
     inst->phase = AGV_INSTANTIATED;
     inst->time = 0.0;
+    inst->stop_defined = 0;
+    inst->stop_time = 0.0;
     inst->configured = inst->invalid = 0;
     inst->dirty = 1;
 }
@@ -118,8 +122,10 @@ void agv_instance_free(AgvInstance *inst) {
 
 /* ---------------------------------------------------------------- lifecycle */
 
-AgvStatus agv_set_start_time(AgvInstance *inst, double start_time) {
+AgvStatus agv_set_experiment(AgvInstance *inst, double start_time, int stop_defined, double stop_time) {
     inst->time = start_time;
+    inst->stop_defined = stop_defined;
+    inst->stop_time = stop_time;
     inst->dirty = 1;
     return AGV_OK;
 }
@@ -182,6 +188,11 @@ AgvStatus agv_do_step(AgvInstance *inst, const char *call, double t, double h) {
                 inst->time);
         return agv_result(inst, AGV_ERROR);
     }
+    if (inst->stop_defined && t + h > inst->stop_time + 1e-10 * fmax(1.0, fabs(inst->stop_time))) {
+        agv_log(inst, AGV_ERROR, "%s: a step from t = %.17g s to %.17g s goes past the stop time %.17g s", call, t,
+                t + h, inst->stop_time);
+        return agv_result(inst, AGV_ERROR);
+    }
     if (agv_model.outputs_depend_on_inputs && (status = refresh(inst, call)) != AGV_OK)
         return agv_result(inst, status);
     status = agv_model.step(inst->model, &inst->values, t, h, &why);
@@ -220,21 +231,30 @@ AgvStatus agv_reset(AgvInstance *inst, const char *call) {
 
 static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
 
-/* Error unless vr is a variable of this type (the FMI 3.0 time is a Real after the rest) */
+/* the variable of a value reference, or NULL (time, or none) */
+static const AgvVariable *variable_of(unsigned vr) {
+    return vr >= AGV_FIRST_VR && vr - AGV_FIRST_VR < agv_model.n_variables ? &agv_model.variables[vr - AGV_FIRST_VR]
+                                                                           : NULL;
+}
+
+static int is_time(const AgvInstance *inst, unsigned vr) { return inst->fmi3 && vr == AGV_TIME_VR; }
+
+/* Error unless vr is a variable of this type (the FMI 3.0 time is a Real) */
 static AgvStatus check_type(AgvInstance *inst, const char *call, unsigned vr, AgvType type) {
-    if (vr < agv_model.n_variables && agv_model.variables[vr].type == type) return AGV_OK;
-    if (type == AGV_REAL && vr == agv_model.n_variables) return AGV_OK;
+    const AgvVariable *v = variable_of(vr);
+    if (v != NULL && v->type == type) return AGV_OK;
+    if (type == AGV_REAL && is_time(inst, vr)) return AGV_OK;
     agv_log(inst, AGV_ERROR, "%s: no %s variable has value reference %u", call, TYPE_NAMES[type], vr);
     return AGV_ERROR;
 }
 
 static AgvStatus begin_get(AgvInstance *inst, const char *call, AgvType type, const unsigned vr[], size_t n) {
-    AgvStatus status = agv_allowed(inst, call, AGV_GETTABLE);
+    AgvStatus status = agv_allowed(inst, call, AGV_GETTABLE | (inst->fmi3 ? AGV_MASK(AGV_INSTANTIATED) : 0u));
     int outputs = 0;
     if (status != AGV_OK) return status;
     for (size_t i = 0; i < n; ++i) {
         if (check_type(inst, call, vr[i], type) != AGV_OK) return agv_result(inst, AGV_ERROR);
-        outputs |= vr[i] < agv_model.n_variables && agv_model.variables[vr[i]].causality == AGV_OUTPUT;
+        outputs |= !is_time(inst, vr[i]) && variable_of(vr[i])->causality == AGV_OUTPUT;
     }
     return outputs ? agv_result(inst, refresh(inst, call)) : AGV_OK;
 }
@@ -245,11 +265,11 @@ static AgvStatus begin_set(AgvInstance *inst, const char *call, AgvType type, co
     if (status != AGV_OK) return status;
     for (size_t i = 0; i < n; ++i) {
         const AgvVariable *v;
-        if (check_type(inst, call, vr[i], type) != AGV_OK || vr[i] == agv_model.n_variables) {
-            if (vr[i] == agv_model.n_variables) agv_log(inst, AGV_ERROR, "%s: time cannot be set", call);
+        if (check_type(inst, call, vr[i], type) != AGV_OK || is_time(inst, vr[i])) {
+            if (is_time(inst, vr[i])) agv_log(inst, AGV_ERROR, "%s: time cannot be set", call);
             return agv_result(inst, AGV_ERROR);
         }
-        v = &agv_model.variables[vr[i]];
+        v = variable_of(vr[i]);
         if (v->causality == AGV_OUTPUT) {
             agv_log(inst, AGV_ERROR, "%s: %s is an output and cannot be set", call, v->name);
             return agv_result(inst, AGV_ERROR);
@@ -265,7 +285,7 @@ static AgvStatus begin_set(AgvInstance *inst, const char *call, AgvType type, co
 
 static void after_set(AgvInstance *inst, const unsigned vr[], size_t n) {
     for (size_t i = 0; i < n; ++i) {
-        if (agv_model.variables[vr[i]].causality == AGV_PARAMETER)
+        if (variable_of(vr[i])->causality == AGV_PARAMETER)
             inst->configured = inst->invalid = 0, inst->dirty = 1;
         else if (agv_model.outputs_depend_on_inputs)
             inst->dirty = 1;
@@ -275,14 +295,14 @@ static void after_set(AgvInstance *inst, const unsigned vr[], size_t n) {
 AgvStatus agv_get_real(AgvInstance *inst, const char *call, const unsigned vr[], size_t n, double value[]) {
     AgvStatus status = begin_get(inst, call, AGV_REAL, vr, n);
     if (status != AGV_OK) return status;
-    for (size_t i = 0; i < n; ++i) value[i] = vr[i] == agv_model.n_variables ? inst->time : inst->values.real[vr[i]];
+    for (size_t i = 0; i < n; ++i) value[i] = is_time(inst, vr[i]) ? inst->time : inst->values.real[vr[i] - AGV_FIRST_VR];
     return AGV_OK;
 }
 
 AgvStatus agv_set_real(AgvInstance *inst, const char *call, const unsigned vr[], size_t n, const double value[]) {
     AgvStatus status = begin_set(inst, call, AGV_REAL, vr, n);
     if (status != AGV_OK) return status;
-    for (size_t i = 0; i < n; ++i) inst->values.real[vr[i]] = value[i];
+    for (size_t i = 0; i < n; ++i) inst->values.real[vr[i] - AGV_FIRST_VR] = value[i];
     after_set(inst, vr, n);
     return AGV_OK;
 }
@@ -291,7 +311,7 @@ AgvStatus agv_get_integer(AgvInstance *inst, const char *call, AgvType type, con
                           int value[]) {
     AgvStatus status = begin_get(inst, call, type, vr, n);
     if (status != AGV_OK) return status;
-    for (size_t i = 0; i < n; ++i) value[i] = inst->values.integer[vr[i]];
+    for (size_t i = 0; i < n; ++i) value[i] = inst->values.integer[vr[i] - AGV_FIRST_VR];
     return AGV_OK;
 }
 
@@ -299,7 +319,8 @@ AgvStatus agv_set_integer(AgvInstance *inst, const char *call, AgvType type, con
                           const int value[]) {
     AgvStatus status = begin_set(inst, call, type, vr, n);
     if (status != AGV_OK) return status;
-    for (size_t i = 0; i < n; ++i) inst->values.integer[vr[i]] = type == AGV_BOOLEAN ? value[i] != 0 : value[i];
+    for (size_t i = 0; i < n; ++i)
+        inst->values.integer[vr[i] - AGV_FIRST_VR] = type == AGV_BOOLEAN ? value[i] != 0 : value[i];
     after_set(inst, vr, n);
     return AGV_OK;
 }
@@ -307,7 +328,7 @@ AgvStatus agv_set_integer(AgvInstance *inst, const char *call, AgvType type, con
 AgvStatus agv_get_string(AgvInstance *inst, const char *call, const unsigned vr[], size_t n, const char *value[]) {
     AgvStatus status = begin_get(inst, call, AGV_STRING, vr, n);
     if (status != AGV_OK) return status;
-    for (size_t i = 0; i < n; ++i) value[i] = inst->values.string[vr[i]];
+    for (size_t i = 0; i < n; ++i) value[i] = inst->values.string[vr[i] - AGV_FIRST_VR];
     return AGV_OK;
 }
 
@@ -320,8 +341,8 @@ AgvStatus agv_set_string(AgvInstance *inst, const char *call, const unsigned vr[
         char *copy = (char *)malloc(strlen(text) + 1);
         if (copy == NULL) return agv_result(inst, AGV_FATAL);
         strcpy(copy, text);
-        free(inst->values.string[vr[i]]);
-        inst->values.string[vr[i]] = copy;
+        free(inst->values.string[vr[i] - AGV_FIRST_VR]);
+        inst->values.string[vr[i] - AGV_FIRST_VR] = copy;
     }
     after_set(inst, vr, n);
     return AGV_OK;

@@ -15,7 +15,12 @@ typedef enum { AGV_OK = 0, AGV_WARNING = 1, AGV_DISCARD = 2, AGV_ERROR = 3, AGV_
 typedef enum { AGV_REAL, AGV_INTEGER, AGV_BOOLEAN, AGV_STRING } AgvType;
 typedef enum { AGV_INPUT, AGV_PARAMETER, AGV_OUTPUT } AgvCausality;
 
-/* one declared variable (generated from agvfmu.fmi.interface); its index is its value reference */
+/* value references (agvfmu.fmi.interface): a variable's is its index + AGV_FIRST_VR; FMI 3.0's time
+ * is AGV_TIME_VR (FMI 2.0 declares no time), as in the Reference FMUs */
+#define AGV_FIRST_VR 1u
+#define AGV_TIME_VR 0u
+
+/* one declared variable (generated from agvfmu.fmi.interface), at index vr - AGV_FIRST_VR */
 typedef struct {
     const char *name;
     AgvType type;
@@ -87,6 +92,9 @@ struct AgvInstance {
     char name[256];
     int logging_on;
     const char *step_phase_name; /* "stepComplete" (FMI 2.0) or "stepMode" (FMI 3.0) */
+    int fmi3;                    /* time is a variable, values may be read when instantiated */
+    int stop_defined;            /* a stop time was given: no step goes past it */
+    double stop_time;
     AgvEmit emit;
     void *environment; /* the host's logger and its environment (set by fmi2.c / fmi3.c) */
     void *logger;
@@ -101,7 +109,7 @@ AgvStatus agv_allowed(AgvInstance *inst, const char *call, unsigned mask);
 AgvStatus agv_result(AgvInstance *inst, AgvStatus status);
 const char *agv_phase_name(const AgvInstance *inst);
 
-AgvStatus agv_set_start_time(AgvInstance *inst, double start_time);
+AgvStatus agv_set_experiment(AgvInstance *inst, double start_time, int stop_defined, double stop_time);
 AgvStatus agv_enter_initialization(AgvInstance *inst, const char *call);
 AgvStatus agv_exit_initialization(AgvInstance *inst, const char *call);
 AgvStatus agv_do_step(AgvInstance *inst, const char *call, double t, double h);

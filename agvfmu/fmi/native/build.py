@@ -30,7 +30,11 @@ are reproducible and stripped (no build path in them).
 from __future__ import annotations
 
 import dataclasses
+import re
+import subprocess
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
 from xml.etree import ElementTree as ET
@@ -38,10 +42,17 @@ from xml.etree import ElementTree as ET
 from ..._version import __version__
 from ...errors import BuildError
 from ..archive import write_archive
-from ..build import experiment_attributes, rewrite_model_description
-from ..docs import render_documentation
-from ..interface import DECLARED_TYPES, UNITS, FmuInterface, VariableSpec
-from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, build_all_platforms
+from ..build import LOG_CATEGORIES, experiment_attributes, icon_of, rewrite_model_description
+from ..docs import USER_GUIDE, render_documentation
+from ..interface import (
+    DECLARED_TYPES,
+    FIRST_VALUE_REFERENCE,
+    TIME_VALUE_REFERENCE,
+    UNITS,
+    FmuInterface,
+    VariableSpec,
+)
+from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, PLATFORMS, build_all_platforms, zig_command
 from . import codegen
 
 __all__ = [
@@ -55,7 +66,11 @@ __all__ = [
     "build_native_fmu",
     "Platforms",
     "LINK_LIBRARIES",
+    "Progress",
 ]
+
+Progress = Callable[[str], None]
+"""Called with one line of progress (a target compiled, a cache being warmed): what to show."""
 
 NATIVE_MODELS: dict[str, str] = {
     "AGVTracker": "AGVTrackerNative",
@@ -92,11 +107,12 @@ _HOST_NOTES = """
 <h2>Statuses and faults</h2>
 <ul>
 <li>An invalid parameter: ExitInitializationMode returns Error with a log message naming it.</li>
-<li>A step size &lt;= 0 or a communication point other than the FMU's time: Error.</li>
+<li>A step size &lt;= 0, a communication point other than the FMU's time, or a step past the stop
+time given to the FMU (SetupExperiment, EnterInitializationMode): Error.</li>
 <li>A call in a state that does not allow it (a step before initialization, a fixed parameter
-set after it, a value read before initialization mode, any call after Terminate or after an
-Error but reset, free, reading values and restoring an FMU state): Error, with a log line naming
-the call and the state.</li>
+set after it, a value read before initialization mode in FMI 2.0, any call after Terminate):
+Error, with a log line naming the call and the state. After an Error the FMU is in FMI's error
+state: only reading values, restoring an FMU state, Reset and FreeInstance are allowed.</li>
 <li>A NaN or infinite input, or an output that would not be finite: DoStep returns Discard with
 a log message naming it; {discard}</li>
 <li>FMU state get/set and serialization (the whole instance), reset, any number of instances.</li>
@@ -109,8 +125,9 @@ functions, linked libraries: libSystem alone); they have not been run.</p>
 <h2>Building from the sources</h2>
 <p>The C sources are in <code>sources/</code>: compile {files} with <code>sources/</code> and
 the FMI {version} headers on the include path, into a shared library named after the model
-identifier. {link} The equations are generated from agvfmu's Python core by
-agvfmu.fmi.native.codegen, never edited by hand.</p>
+identifier. {link} The <code>agv_*_equations.h</code> and <code>agv_*_law.h</code> headers
+are the equations above, written as C by agvfmu from its Python core (they perform the same
+floating-point operations in the same order, so the C gives the Python numbers).</p>
 """
 _LINK = {
     "2.0": (
@@ -152,6 +169,7 @@ def _sources(short: str, version: str, generated: dict[Path, str]) -> dict[str, 
     )
     if version == "3.0":
         wanted.add("agv_fmi3_unsupported.h")
+        files["agv_fmi3_arrays.h"] = _arrays_header(_interface(short))
     for path, text in generated.items():
         if path.name in wanted:
             files[path.name] = text.encode("utf-8")
@@ -170,6 +188,12 @@ def _start(spec: VariableSpec) -> str:
     return repr(float(spec.start))
 
 
+def _log_categories(parent: ET.Element) -> None:
+    categories = ET.SubElement(parent, "LogCategories")
+    for name, text in LOG_CATEGORIES:
+        ET.SubElement(categories, "Category", name=name, description=text)
+
+
 def _model_description_2(short: str, info: FmuInterface, guid: str) -> bytes:
     native = info.model_identifier
     skeleton = ET.Element("fmiModelDescription", fmiVersion="2.0", modelName=native, guid=guid)
@@ -179,12 +203,11 @@ def _model_description_2(short: str, info: FmuInterface, guid: str) -> bytes:
         canBeInstantiatedOnlyOncePerProcess="false", canGetAndSetFMUstate="true",
         canSerializeFMUstate="true", canNotUseMemoryManagementFunctions="true",
     )  # fmt: skip
-    categories = ET.SubElement(skeleton, "LogCategories")
-    for name in ("logStatusError", "logStatusDiscard", "logStatusFatal", "logAll"):
-        ET.SubElement(categories, "Category", name=name)
     variables = ET.SubElement(skeleton, "ModelVariables")
-    for vr, spec in enumerate(info.variables):
-        ET.SubElement(variables, "ScalarVariable", name=spec.name, valueReference=str(vr))
+    for spec in info.variables:
+        ET.SubElement(
+            variables, "ScalarVariable", name=spec.name, valueReference=str(info.value_reference(spec.name))
+        )
     root = ET.fromstring(rewrite_model_description(ET.tostring(skeleton), info))
     root.set("generationTool", f"agvfmu {__version__} (agvfmu.fmi.native)")
     cosim = root.find("CoSimulation")
@@ -199,11 +222,32 @@ def _model_description_2(short: str, info: FmuInterface, guid: str) -> bytes:
 _FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 
 
+def fmi3_variables(info: FmuInterface) -> list[tuple[VariableSpec, int, int]]:
+    """The FMI 3.0 variables: (the first element's declaration, value reference, elements).
+
+    An array (:attr:`VariableSpec.array`) is one variable with its first element's value
+    reference; every other declaration is a scalar (elements 0).
+    """
+    grouped: list[tuple[VariableSpec, int, int]] = []
+    for spec in info.variables:
+        vr = info.value_reference(spec.name)
+        if spec.array is not None and grouped and grouped[-1][0].array == spec.array:
+            first, first_vr, count = grouped[-1]
+            grouped[-1] = (first, first_vr, count + 1)
+        else:
+            grouped.append((spec, vr, 1 if spec.array is not None else 0))
+    return grouped
+
+
+def _fmi3_name(spec: VariableSpec) -> str:
+    return spec.array if spec.array is not None else spec.name
+
+
 def _model_description_3(info: FmuInterface, guid: str) -> bytes:
     native = info.model_identifier
     root = ET.Element(
         "fmiModelDescription", fmiVersion="3.0", modelName=native, instantiationToken=guid,
-        description=info.description, author="agvfmu", version=__version__, license="MIT",
+        description=info.description, author="agvfmu developers", version=__version__, license="MIT",
         generationTool=f"agvfmu {__version__} (agvfmu.fmi.native)", variableNamingConvention="flat",
     )  # fmt: skip
     ET.SubElement(
@@ -221,25 +265,20 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
     for type_name in used_types:
         quantity, unit = DECLARED_TYPES[type_name]
         ET.SubElement(types, "Float64Type", name=type_name, quantity=quantity, unit=unit)
-    categories = ET.SubElement(root, "LogCategories")
-    for name, text in (
-        ("logStatusError", "errors"),
-        ("logStatusDiscard", "discarded steps"),
-        ("logStatusFatal", "fatal errors"),
-        ("logAll", "all"),
-    ):
-        ET.SubElement(categories, "Category", name=name, description=text)
+    _log_categories(root)
     ET.SubElement(root, "DefaultExperiment", experiment_attributes(info))
     variables = ET.SubElement(root, "ModelVariables")
-    time_vr = len(info.variables)  # after every declared variable, as agv_<model>_model.h says
-    vr = {spec.name: i for i, spec in enumerate(info.variables)}
     ET.SubElement(
-        variables, "Float64", name="time", valueReference=str(time_vr), causality="independent",
+        variables, "Float64", name="time", valueReference=str(TIME_VALUE_REFERENCE), causality="independent",
         variability="continuous", description="Simulation time", declaredType="Time", unit="s",
     )  # fmt: skip
-    for spec in info.variables:
+    vr_of: dict[str, int] = {}  # every declared name -> the FMI 3.0 value reference it is read through
+    for spec, vr, count in fmi3_variables(info):
+        names = [spec.name] if count == 0 else [s.name for s in info.variables if s.array == spec.array]
+        vr_of.update(dict.fromkeys(names, vr))
+        description = spec.description if count == 0 else _ARRAY_DOC.get(spec.array or "", spec.description)
         attributes = {
-            "name": spec.name, "valueReference": str(vr[spec.name]), "description": spec.description,
+            "name": _fmi3_name(spec), "valueReference": str(vr), "description": description,
             "causality": spec.causality, "variability": spec.variability,
         }  # fmt: skip
         if spec.initial:
@@ -252,18 +291,52 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
         if spec.max is not None:
             attributes["max"] = str(int(spec.max)) if spec.type == "Integer" else repr(float(spec.max))
         if spec.causality != "output" and spec.type != "String":
-            attributes["start"] = _start(spec)
+            starts = [s for s in info.variables if s.array == spec.array] if count else [spec]
+            attributes["start"] = " ".join(_start(s) for s in starts)
         element = ET.SubElement(variables, _FMI3_TYPES[spec.type], attributes)
+        if count:
+            ET.SubElement(element, "Dimension", start=str(count))
         if spec.causality != "output" and spec.type == "String":
             ET.SubElement(element, "Start", value=str(spec.start))
     structure = ET.SubElement(root, "ModelStructure")
     outputs = [s for s in info.variables if s.causality == "output"]
     for tag, field in (("Output", "depends_on"), ("InitialUnknown", "initial_depends_on")):
         for spec in outputs:
-            deps = " ".join(str(d) for d in sorted(vr[n] for n in getattr(spec, field)))
-            ET.SubElement(structure, tag, valueReference=str(vr[spec.name]), dependencies=deps)
+            deps = " ".join(str(d) for d in sorted({vr_of[n] for n in getattr(spec, field)}))
+            ET.SubElement(structure, tag, valueReference=str(vr_of[spec.name]), dependencies=deps)
     ET.indent(root)
     return bytes(ET.tostring(root, encoding="UTF-8", xml_declaration=True))
+
+
+_ARRAY_DOC = {
+    "route_length": "Route table, one element per row: length of a line segment (0 for an arc or an unused row)",
+    "route_radius": "Route table, one element per row: radius of an arc segment (0 for a line or an unused row)",
+    "route_angle": "Route table, one element per row: turn of an arc, left > 0 (0 for a line or an unused row)",
+}
+
+
+def _arrays_header(info: FmuInterface) -> bytes:
+    """``agv_fmi3_arrays.h``: the FMI 3.0 arrays as (first value reference, elements), for fmi3.c."""
+    arrays = [(vr, count) for _, vr, count in fmi3_variables(info) if count]
+    rows = ", ".join(f"{{{vr}u, {count}u}}" for vr, count in arrays) or "{0u, 0u}"
+    text = f"""/* GENERATED by agvfmu.fmi.native.build from agvfmu.fmi.interface: the FMI 3.0 arrays of
+ * {info.model_identifier}, each as its first element's value reference and its number of elements. */
+#ifndef AGV_FMI3_ARRAYS_H
+#define AGV_FMI3_ARRAYS_H
+
+#include <stddef.h>
+
+typedef struct {{
+    unsigned first;
+    unsigned count;
+}} AgvArray;
+
+#define AGV_N_ARRAYS {len(arrays)}u
+static const AgvArray AGV_ARRAYS[] = {{{rows}}};
+
+#endif
+"""
+    return text.encode("utf-8")
 
 
 def _build_description(short: str, native: str) -> bytes:
@@ -291,6 +364,7 @@ def build_native_fmu(
     out_dir: Path,
     generated: dict[Path, str] | None = None,
     platforms: Platforms = "all",
+    progress: Progress | None = None,
 ) -> Path:
     """Build one native FMU into ``out_dir``.
 
@@ -306,6 +380,9 @@ def build_native_fmu(
         :func:`agvfmu.fmi.native.codegen.generated_sources` (computed when not given).
     platforms : {"all", "host"}
         Binaries for every FMI platform of ``version`` (default) or for this machine's only.
+    progress : callable, optional
+        Given one line per binary compiled (and before the first binary of a target whose C
+        library zig has not built yet: that one takes a minute or more, once).
 
     Returns
     -------
@@ -329,28 +406,93 @@ def build_native_fmu(
         folder.mkdir()
         for name, data in sources.items():
             (folder / name).write_bytes(data)
-        # what a tool does from the FMU's recipe: the listed files, sources/ on the include path, libm
-        binaries = build_all_platforms(
-            [folder / name for name in _c_files(short, version)], Path(tmp) / "binaries", model_identifier,
-            [f"-I{folder}"], version, platforms=names, libraries=LINK_LIBRARIES,
+        binaries = {}
+        for name in names:
+            # what a tool does from the FMU's recipe: the listed files, sources/ on the include path, libm
+            cold = _cold_target(PLATFORMS[name].zig_target)
+            if cold and progress is not None:
+                progress(
+                    f"  {name}: first build for {PLATFORMS[name].zig_target} here: zig builds its C "
+                    "library into its cache first (a minute or more, once; later builds take seconds)"
+                )
+            started = time.monotonic()
+            binaries.update(
+                build_all_platforms(
+                    [folder / c for c in _c_files(short, version)], Path(tmp) / "binaries", model_identifier,
+                    [f"-I{folder}"], version, platforms=(name,), libraries=LINK_LIBRARIES,
+                )  # fmt: skip
+            )
+            if cold:
+                _mark_warm(PLATFORMS[name].zig_target)
+            if progress is not None:
+                progress(f"  {model_identifier} (FMI {version}) {name}: {time.monotonic() - started:.1f} s")
+        documentation = render_documentation(
+            info, _overview(short), _host_notes(short, version, names), fmi_version=version,
+            rebuild=_rebuild_text(short, version),
         )  # fmt: skip
-        notes = _HOST_NOTES.format(
-            discard=_DISCARD[short], files=_sources_text(short, version), version=version,
-            link=_LINK[version], platforms=", ".join(f"<code>{name}</code>" for name in names),
-        )  # fmt: skip
-        interface = codegen.MODELS[short][1]
-        overview = codegen.__doc__ if short == "tracker" else _overview(short)
-        documentation = render_documentation(interface, overview or "", notes, description=info.description)
         description = (
             _model_description_2(short, info, guid) if version == "2.0" else _model_description_3(info, guid)
         )
         entries = {"modelDescription.xml": description, "documentation/index.html": documentation.encode()}
+        if version == "2.0":
+            entries["model.png"] = icon_of(model_identifier)
+        else:
+            entries["terminalsAndIcons/icon.png"] = icon_of(model_identifier)
         for name, binary in binaries.items():
             entries[f"binaries/{name}/{binary.name}"] = binary.read_bytes()
         if version == "3.0":
             entries["sources/buildDescription.xml"] = _build_description(short, model_identifier)
         entries.update({f"sources/{name}": data for name, data in sources.items()})
         return write_archive(out_dir / fmu_file(model_identifier, version), entries)
+
+
+def _host_notes(short: str, version: str, names: tuple[str, ...]) -> str:
+    return _HOST_NOTES.format(
+        discard=_DISCARD[short], files=_sources_text(short, version), version=version,
+        link=_LINK[version], platforms=", ".join(f"<code>{name}</code>" for name in names),
+    )  # fmt: skip
+
+
+def _rebuild_text(short: str, version: str) -> str:
+    return (
+        f"Compile {', '.join(_c_files(short, version))} from sources/ with sources/ and the FMI {version} "
+        "headers on the include path, into a shared library named after the model identifier; link libm."
+    )
+
+
+# -- zig's cache: whether a target's C library is built yet (said, since it takes minutes) --------
+
+_WARM_MARK = "agvfmu-warm-{target}"
+
+
+def _zig_cache() -> Path | None:
+    """zig's global cache folder (where it keeps each target's C library), or None if unknown."""
+    try:
+        done = subprocess.run([*zig_command()[:-1], "env"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError, BuildError):
+        return None
+    # JSON up to zig 0.13, ZON (.global_cache_dir = "...") since
+    found = re.search(r'"?\.?global_cache_dir"?\s*[:=]\s*"([^"]+)"', done.stdout)
+    return Path(found.group(1)) if found else None
+
+
+def _cold_target(target: str) -> bool:
+    """Whether agvfmu has not yet built for ``target`` with zig's current cache (so zig will warm it).
+
+    A mark file in zig's own cache folder records a finished build: clearing the cache clears it.
+    """
+    cache = _zig_cache()
+    return cache is not None and not (cache / _WARM_MARK.format(target=target)).is_file()
+
+
+def _mark_warm(target: str) -> None:
+    cache = _zig_cache()
+    if cache is not None:
+        try:
+            cache.mkdir(parents=True, exist_ok=True)
+            (cache / _WARM_MARK.format(target=target)).write_text("built by agvfmu\n", encoding="utf-8")
+        except OSError:
+            pass  # only the message about a slow first build depends on it
 
 
 def _guid(short: str, generated: dict[Path, str]) -> str:
@@ -363,13 +505,13 @@ def _sources_text(short: str, version: str) -> str:
 
 
 def _overview(short: str) -> str:
-    """The model file's opening comment, as the documentation's overview."""
-    text = (_HERE / f"{short}_model.c").read_text(encoding="utf-8")
-    comment = text.split("/*", 1)[1].split("*/", 1)[0]
-    return "\n".join(line.strip().lstrip("*").strip() for line in comment.splitlines()).strip()
+    """What the FMU is, for the user of a tool (the pythonfmu twin's own text)."""
+    return USER_GUIDE[codegen.MODELS[short][1].model_identifier]
 
 
-def build_native(out_dir: Path, platforms: Platforms = "all") -> dict[tuple[str, str], Path]:
+def build_native(
+    out_dir: Path, platforms: Platforms = "all", progress: Progress | None = None
+) -> dict[tuple[str, str], Path]:
     """Build all six native FMUs into ``out_dir``.
 
     Parameters
@@ -379,6 +521,9 @@ def build_native(out_dir: Path, platforms: Platforms = "all") -> dict[tuple[str,
     platforms : {"all", "host"}
         Binaries for every FMI platform (default: what ``agvfmu build --native`` ships) or for
         this machine's only (linux64, x86_64-linux).
+    progress : callable, optional
+        Given a line per binary compiled, and a line before a target's first build that says
+        zig is building that target's C library into its cache (minutes the first time).
 
     Returns
     -------
@@ -390,7 +535,7 @@ def build_native(out_dir: Path, platforms: Platforms = "all") -> dict[tuple[str,
         _platform_names(version, platforms)  # a wrong value refused before any work
     generated = codegen.generated_sources()
     return {
-        (native, version): build_native_fmu(native, version, out_dir, generated, platforms)
+        (native, version): build_native_fmu(native, version, out_dir, generated, platforms, progress)
         for native in NATIVE_MODELS.values()
         for version in VERSIONS
     }

@@ -75,10 +75,10 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n,
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     AgvStatus status;
-    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
+    (void)toleranceDefined, (void)tolerance;
     CHECK(c);
     status = agv_allowed(INST, "fmi2SetupExperiment", AGV_MASK(AGV_INSTANTIATED));
-    return (fmi2Status)(status == AGV_OK ? agv_set_start_time(INST, startTime) : status);
+    return (fmi2Status)(status == AGV_OK ? agv_set_experiment(INST, startTime, stopTimeDefined, stopTime) : status);
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {

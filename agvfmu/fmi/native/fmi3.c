@@ -3,12 +3,17 @@
  * machine in agv_instance.c and names itself. Event mode, model exchange, scheduled execution,
  * clocks and the other types are not offered: agv_fmi3_unsupported.h (generated from the
  * standard's header) refuses each with fmi3Error and a log line.
+ *
+ * FMI 3.0 arrays (agv_fmi3_arrays.h, written by agvfmu.fmi.native.build from the interface) are
+ * their elements' consecutive scalar slots of the shared layer: an array's value reference is
+ * its first element's, and stands for all of them in fmi3GetFloat64 and fmi3SetFloat64.
  */
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi3Functions.h"
 #include "agv_layer.h"
+#include "agv_fmi3_arrays.h"
 
 #define INST ((AgvInstance *)instance)
 #define CHECK() \
@@ -33,6 +38,45 @@ static fmi3Status count_mismatch(fmi3Instance instance, const char *call, size_t
     return (fmi3Status)agv_result(INST, AGV_ERROR);
 }
 
+/* how many scalars vr stands for: an array's elements, 1 for a scalar, 0 for an element that is
+ * not an array's first (it has no value reference of its own in FMI 3.0) */
+static size_t elements_of(fmi3ValueReference vr) {
+    for (size_t a = 0; a < AGV_N_ARRAYS; ++a) {
+        if (vr == AGV_ARRAYS[a].first) return AGV_ARRAYS[a].count;
+        if (vr > AGV_ARRAYS[a].first && vr < AGV_ARRAYS[a].first + AGV_ARRAYS[a].count) return 0;
+    }
+    return 1;
+}
+
+/* the scalar value references of vrs, arrays expanded (into room, else allocated); NULL on Error */
+static fmi3ValueReference *scalars(fmi3Instance instance, const char *call, const fmi3ValueReference vrs[],
+                                   size_t nvr, size_t nValues, fmi3ValueReference room[], size_t size) {
+    size_t total = 0, k = 0;
+    fmi3ValueReference *out;
+    for (size_t i = 0; i < nvr; ++i) {
+        const size_t n = elements_of(vrs[i]);
+        if (n == 0) {
+            agv_log(INST, AGV_ERROR, "%s: no Float64 variable has value reference %u", call, (unsigned)vrs[i]);
+            agv_result(INST, AGV_ERROR);
+            return NULL;
+        }
+        total += n;
+    }
+    if (total != nValues) {
+        agv_log(INST, AGV_ERROR, "%s: %zu values for value references that hold %zu", call, nValues, total);
+        agv_result(INST, AGV_ERROR);
+        return NULL;
+    }
+    out = total <= size ? room : (fmi3ValueReference *)malloc(total * sizeof *out);
+    if (out == NULL) {
+        agv_result(INST, AGV_FATAL);
+        return NULL;
+    }
+    for (size_t i = 0; i < nvr; ++i)
+        for (size_t e = 0; e < elements_of(vrs[i]); ++e) out[k++] = vrs[i] + (fmi3ValueReference)e;
+    return out;
+}
+
 const char *fmi3GetVersion(void) { return fmi3Version; }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -54,6 +98,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
     }
     inst = agv_instance_new(instanceName, loggingOn, "stepMode", emit);
     if (inst == NULL) return NULL;
+    inst->fmi3 = 1;
     inst->environment = instanceEnvironment;
     inst->logger = (void *)logMessage;
     return inst;
@@ -73,10 +118,10 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
                                        fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
     AgvStatus status;
-    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
+    (void)toleranceDefined, (void)tolerance;
     CHECK();
     status = agv_enter_initialization(INST, "fmi3EnterInitializationMode");
-    if (status == AGV_OK) agv_set_start_time(INST, startTime);
+    if (status == AGV_OK) agv_set_experiment(INST, startTime, stopTimeDefined, stopTime);
     return (fmi3Status)status;
 }
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
@@ -99,15 +144,25 @@ fmi3Status fmi3Reset(fmi3Instance instance) {
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           fmi3Float64 values[], size_t nValues) {
+    fmi3ValueReference room[64], *vrs;
+    fmi3Status status;
     CHECK();
-    CHECK_COUNT("fmi3GetFloat64");
-    return (fmi3Status)agv_get_real(INST, "fmi3GetFloat64", valueReferences, nValueReferences, values);
+    vrs = scalars(instance, "fmi3GetFloat64", valueReferences, nValueReferences, nValues, room, 64);
+    if (vrs == NULL) return INST->phase == AGV_FATAL_STATE ? fmi3Fatal : fmi3Error;
+    status = (fmi3Status)agv_get_real(INST, "fmi3GetFloat64", vrs, nValues, values);
+    if (vrs != room) free(vrs);
+    return status;
 }
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                           const fmi3Float64 values[], size_t nValues) {
+    fmi3ValueReference room[64], *vrs;
+    fmi3Status status;
     CHECK();
-    CHECK_COUNT("fmi3SetFloat64");
-    return (fmi3Status)agv_set_real(INST, "fmi3SetFloat64", valueReferences, nValueReferences, values);
+    vrs = scalars(instance, "fmi3SetFloat64", valueReferences, nValueReferences, nValues, room, 64);
+    if (vrs == NULL) return INST->phase == AGV_FATAL_STATE ? fmi3Fatal : fmi3Error;
+    status = (fmi3Status)agv_set_real(INST, "fmi3SetFloat64", vrs, nValues, values);
+    if (vrs != room) free(vrs);
+    return status;
 }
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference valueReferences[], size_t nValueReferences,
                         fmi3Int32 values[], size_t nValues) {

@@ -1,7 +1,7 @@
 /*
  * AGVReferenceNative's model: agvfmu.core.make_reference in C, a constant-curvature motion
  * or a route of lines and arcs with start and stop ramps, chosen by the String parameter
- * `route`. The equations (ConstantCurvature.sample, Route.progress and Route.sample, the
+ * `route`, or by its numeric table (route_length_i, route_radius_i, route_angle_i). The equations (ConstantCurvature.sample, Route.progress and Route.sample, the
  * segments' lengths and curvatures, the loop of Route.__post_init__ that joins them, the
  * duration) are in agv_reference_equations.h, generated from the core by
  * agvfmu.fmi.native.codegen. By hand: the route grammar (the C twin of
@@ -184,26 +184,79 @@ static int parse_route(AgvModelState *m, const char *spec, AgvWhy *why) {
     return 0;
 }
 
+/* agvfmu.core.route_from_table on the table parameters: 0 on success (m->n = 0 for an empty table) */
+#define ROWS ((size_t)(AGV_VR_route_radius_1 - AGV_VR_route_length_1))
+static int table_route(AgvModelState *m, const AgvValues *v, AgvWhy *why) {
+    const double *length = v->real + AGV_VR_route_length_1, *radius = v->real + AGV_VR_route_radius_1;
+    const double *angle = v->real + AGV_VR_route_angle_1;
+    double lengths[ROWS], kappas[ROWS], *all;
+    size_t n = 0, ended = 0;
+    for (size_t row = 0; row < ROWS; ++row) {
+        char where[64];
+        if (length[row] == 0.0 && radius[row] == 0.0 && angle[row] == 0.0) {
+            if (!ended) ended = row + 1;
+            continue;
+        }
+        if (ended) {
+            snprintf(why->text, sizeof why->text,
+                     "route table row %zu follows the empty row %zu: rows must be consecutive", row + 1, ended);
+            return -1;
+        }
+        snprintf(where, sizeof where, "route table row %zu", row + 1);
+        if (radius[row] == 0.0 && angle[row] == 0.0) {
+            if (!isfinite(length[row])) return fail(why, "%s: Line.length must be finite, got %g", where, length[row]);
+            if (!(length[row] > 0.0)) return fail(why, "%s: Line.length must be > 0, got %g", where, length[row]);
+            agv_line_segment(length[row], &lengths[n], &kappas[n]);
+        } else if (length[row] != 0.0) {
+            snprintf(why->text, sizeof why->text,
+                     "route table row %zu (%.17g, %.17g, %.17g): a line is (length, 0, 0), an arc (0, radius, angle)",
+                     row + 1, length[row], radius[row], angle[row]);
+            return -1;
+        } else {
+            if (!isfinite(radius[row])) return fail(why, "%s: Arc.radius must be finite, got %g", where, radius[row]);
+            if (!(radius[row] > 0.0)) return fail(why, "%s: Arc.radius must be > 0, got %g", where, radius[row]);
+            if (!isfinite(angle[row])) return fail(why, "%s: Arc.angle must be finite, got %g", where, angle[row]);
+            if (angle[row] == 0.0) return fail(why, "%s: Arc.angle must not be 0 (use a Line)%.0g", where, 0.0);
+            agv_arc_segment(radius[row], angle[row], &lengths[n], &kappas[n]);
+        }
+        n += 1;
+    }
+    if (n == 0) return 0;
+    all = (double *)malloc(6 * n * sizeof(double));
+    if (all == NULL) return fail(why, "%sno memory for the route", "", 0.0);
+    memcpy(all, lengths, n * sizeof(double));
+    memcpy(all + n, kappas, n * sizeof(double));
+    m->length = all, m->kappa = all + n, m->x = all + 2 * n, m->y = all + 3 * n, m->theta = all + 4 * n;
+    m->s = all + 5 * n, m->n = n;
+    return 0;
+}
+
 static int check_finite(AgvWhy *why, const AgvValues *v, int vr) {
     if (isfinite(v->real[vr])) return 0;
     return fail(why, "%s must be finite, got %g", AGV_VARIABLES[vr].name, v->real[vr]);
 }
 
-/* agvfmu.core.make_reference(x_ref0, y_ref0, theta_ref0, v_ref0, omega_ref0, route, ramp_time) */
+/* agvfmu.core.make_reference(x_ref0, y_ref0, theta_ref0, v_ref0, omega_ref0, route, ramp_time), the
+ * route given as the string or as the table (agv_reference.py's AGVReference._model) */
 static AgvStatus configure(AgvModelState *m, const AgvValues *v, double time, AgvWhy *why) {
     const char *spec = v->string[AGV_VR_route];
     const double *r = v->real;
     const char *c = spec;
     (void)time;
     clear(m);
+    if (table_route(m, v, why) != 0) return clear(m), AGV_ERROR;
     while (*c != '\0' && is_space(*c)) ++c;
-    if (*c == '\0') { /* ConstantCurvature: every field finite */
+    if (m->n > 0 && *c != '\0') {
+        snprintf(why->text, sizeof why->text, "route is set both as a string and as the route table: set one of them");
+        return clear(m), AGV_ERROR;
+    }
+    if (*c == '\0' && m->n == 0) { /* ConstantCurvature: every field finite */
         for (int vr = AGV_VR_x_ref0; vr <= AGV_VR_omega_ref0; ++vr)
             if (check_finite(why, v, vr)) return AGV_ERROR;
         m->configured = 1;
         return AGV_OK;
     }
-    if (parse_route(m, spec, why) != 0) {
+    if (m->n == 0 && parse_route(m, spec, why) != 0) {
         clear(m);
         return AGV_ERROR;
     }
