@@ -54,7 +54,7 @@ class _FMI3Slave(FMU3Slave):  # type: ignore[misc]
     """An FMI 3.0 co-simulation FMU behind the FMI 2.0 names the master uses.
 
     getReal/setReal are Float64, the logger is the FMI 2.0 one (adapted), doStep returns
-    nothing, and setupExperiment's start time goes to fmi3EnterInitializationMode.
+    nothing, and setupExperiment's start and stop time go to fmi3EnterInitializationMode.
     """
 
     def instantiate(self, visible: bool = False, callbacks: Any = None, loggingOn: bool = False) -> None:
@@ -71,9 +71,12 @@ class _FMI3Slave(FMU3Slave):  # type: ignore[misc]
         self, tolerance: float | None = None, startTime: float = 0.0, stopTime: Any = None
     ) -> None:
         self._start_time = startTime
+        self._stop_time = stopTime
 
     def enterInitializationMode(self) -> None:  # noqa: N802 - fmpy's names
-        super().enterInitializationMode(startTime=getattr(self, "_start_time", 0.0))
+        super().enterInitializationMode(
+            startTime=getattr(self, "_start_time", 0.0), stopTime=getattr(self, "_stop_time", None)
+        )
 
     def getReal(self, vr: list[int]) -> list[float]:  # noqa: N802
         return list(self.getFloat64(vr))
