@@ -118,9 +118,10 @@ def _jacobi(fmus: dict[str, Path], scenario, steps: int) -> dict[tuple[str, str]
         transfer()
         transfer()
         rows = []
+        step_ns = int(round(scenario.step * NANO))  # libcosim's time: integer nanoseconds
         for k in range(steps):
             for component in COMPONENTS:
-                instances[component].fmu.doStep(k * scenario.step, scenario.step)
+                instances[component].fmu.doStep(k * step_ns * 1e-9, step_ns * 1e-9)
             rows.append(sample())
             transfer()
     finally:
@@ -139,8 +140,8 @@ def test_libcosim_runs_each_scenarios_ssd_as_a_jacobi_master_over_the_same_fmus(
     np.testing.assert_allclose(ours["time"], np.arange(1, steps + 1) * scenario.step, rtol=0, atol=1e-12)
     fmus = {model: package / "resources" / Path(source).name for model, source in _sources(package, name).items()}
     jacobi = _jacobi(fmus, scenario, steps)
-    for key, values in jacobi.items():
-        np.testing.assert_allclose(ours[key], values, rtol=0, atol=1e-12, err_msg=str(key))
+    for key, values in jacobi.items():  # to rounding (measured: 0 on three scenarios, 2.5e-13 relative on the route)
+        np.testing.assert_allclose(ours[key], values, rtol=1e-12, atol=1e-12, err_msg=str(key))
     # the scenario's own parameters reached the FMUs: its reference, its start (one step on)
     expected = simulate(scenario)
     np.testing.assert_allclose(ours["reference", "x_ref"], expected["x_ref"][1:], rtol=0, atol=1e-12)

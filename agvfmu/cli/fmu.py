@@ -57,7 +57,7 @@ def _build_all(folder: Path, native: bool = False, advance: Callable[[float], No
     if native:
         from ..fmi.native.build import build_native
 
-        for (model, version), path in build_native(folder).items():
+        for (model, version), path in build_native(folder, progress=console.print).items():
             console.print(f"built {model} (FMI {version}): {path}")
         if advance is not None:
             advance((parts - 1) / parts)

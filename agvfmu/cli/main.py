@@ -9,7 +9,7 @@ from __future__ import annotations
 import typer
 
 from .._version import __version__
-from . import fmu, identify, mavlink, perf, plot, simrover
+from . import crosscheck, fmu, identify, mavlink, perf, plot, simrover
 
 __all__ = ["app", "main"]
 
@@ -48,6 +48,7 @@ app.command("gateway")(mavlink.gateway)
 app.command("simrover")(simrover.simrover)
 app.command("identify")(identify.identify)
 app.command("plot")(plot.plot)
+app.command("cross-check")(crosscheck.cross_check)
 
 
 def main() -> None:
