@@ -24,7 +24,9 @@ from agvfmu.core import make_reference
 from agvfmu.fmi.interface import REFERENCE, route_of_values
 from agvfmu.fmi.slave import AgvSlave
 
-ARGUMENTS = tuple(spec.name for spec in REFERENCE.variables if spec.causality == "parameter" and spec.encodes is None)
+ARGUMENTS = tuple(
+    spec.name for spec in REFERENCE.variables if spec.causality == "parameter" and spec.encodes is None
+)
 
 
 class AGVReference(AgvSlave):

@@ -48,7 +48,9 @@ def test_the_built_model_description_is_the_declared_interface(fmu_dir, name):
     assert md.coSimulation.modelIdentifier == name
     assert [v.name for v in md.modelVariables] == [s.name for s in interface.variables]
     for position, (variable, spec) in enumerate(zip(md.modelVariables, interface.variables, strict=True)):
-        assert variable.valueReference == interface.value_reference(spec.name) == position + 1  # from 1, in order
+        assert (
+            variable.valueReference == interface.value_reference(spec.name) == position + 1
+        )  # from 1, in order
         assert (variable.type, variable.causality, variable.variability) == (
             _FMI_TYPE[spec.type],
             spec.causality,

@@ -41,7 +41,11 @@ from agvfmu.sim.ssp import COMPONENTS, CONNECTIONS, host_parameters, pack_ssp  #
 pytestmark = pytest.mark.build
 
 SCENARIOS = ["paper-linear", "paper-circle", "straight-line", "warehouse-route"]
-RECORDED = {"plant": ("x", "y", "theta"), "tracker": ("x_e", "y_e", "theta_e", "omega_left"), "reference": ("x_ref",)}
+RECORDED = {
+    "plant": ("x", "y", "theta"),
+    "tracker": ("x_e", "y_e", "theta_e", "omega_left"),
+    "reference": ("x_ref",),
+}
 NANO = 1_000_000_000
 
 log_output_level(CosimLogLevel.ERROR)
@@ -110,7 +114,9 @@ def _jacobi(fmus: dict[str, Path], scenario, steps: int) -> dict[tuple[str, str]
 
         def sample():
             return {
-                (c, n): instances[c].fmu.getReal(instances[c].refs((n,)))[0] for c, names in RECORDED.items() for n in names
+                (c, n): instances[c].fmu.getReal(instances[c].refs((n,)))[0]
+                for c, names in RECORDED.items()
+                for n in names
             }
 
         # libcosim's initialization passes values on until they settle: twice reaches the
@@ -138,9 +144,14 @@ def test_libcosim_runs_each_scenarios_ssd_as_a_jacobi_master_over_the_same_fmus(
     ours = _record(_from_ssd(package, name), scenario.stop_time, scenario.step)
     steps = int(round(scenario.stop_time / scenario.step))
     np.testing.assert_allclose(ours["time"], np.arange(1, steps + 1) * scenario.step, rtol=0, atol=1e-12)
-    fmus = {model: package / "resources" / Path(source).name for model, source in _sources(package, name).items()}
+    fmus = {
+        model: package / "resources" / Path(source).name for model, source in _sources(package, name).items()
+    }
     jacobi = _jacobi(fmus, scenario, steps)
-    for key, values in jacobi.items():  # to rounding (measured: 0 on three scenarios, 2.5e-13 relative on the route)
+    for (
+        key,
+        values,
+    ) in jacobi.items():  # to rounding (measured: 0 on three scenarios, 2.5e-13 relative on the route)
         np.testing.assert_allclose(ours[key], values, rtol=1e-12, atol=1e-12, err_msg=str(key))
     # the scenario's own parameters reached the FMUs: its reference, its start (one step on)
     expected = simulate(scenario)
@@ -158,7 +169,8 @@ def _sources(package: Path, name: str) -> dict[str, str]:
 
     root = ET.parse(package / f"{name}.ssd").getroot()
     return {
-        COMPONENTS[c.get("name")]: c.get("source") for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)
+        COMPONENTS[c.get("name")]: c.get("source")
+        for c in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS)
     }
 
 

@@ -70,9 +70,14 @@ def test_all_six_validate_and_have_their_twins_variables(fmu_dir, native_dir):
         arrays = set()
         for v in twin.modelVariables:
             array = INTERFACES[twin.modelName][v.name].array
-            if version == "3.0" and array is not None:  # FMI 3.0: one array, its first element's value reference
+            if (
+                version == "3.0" and array is not None
+            ):  # FMI 3.0: one array, its first element's value reference
                 o = ours[array]
-                assert [int(d.start) for d in o.dimensions] == [16] and o.causality == v.causality, (name, v.name)
+                assert [int(d.start) for d in o.dimensions] == [16] and o.causality == v.causality, (
+                    name,
+                    v.name,
+                )
                 assert o.valueReference == INTERFACES[twin.modelName].value_reference(f"{array}_1")
                 arrays.add(array)
                 continue

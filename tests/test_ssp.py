@@ -31,6 +31,7 @@ from agvfmu.sim.ssp import (
 
 SCENARIOS = ["paper-linear", "paper-circle", "straight-line", "warehouse-route"]
 
+
 @pytest.fixture(scope="module")
 def package(fmu_dir, tmp_path_factory):
     return pack_ssp(fmu_dir, tmp_path_factory.mktemp("ssp") / "AGVClosedLoop.ssp")
@@ -87,7 +88,9 @@ def test_each_ssd_binds_its_scenario_to_each_component_by_its_own_names(package,
     wanted = host_parameters(scenario)
     for component in root.iterfind("ssd:System/ssd:Elements/ssd:Component", NS):
         model = COMPONENTS[component.get("name")]
-        sets = component.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet", NS)
+        sets = component.findall(
+            "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet", NS
+        )
         assert len(sets) == 1 and sets[0].get("name") == name
         bound = {}
         for parameter in sets[0].iterfind("ssv:Parameters/ssv:Parameter", NS):
@@ -169,7 +172,9 @@ def test_fmpys_jacobi_master_runs_every_parameter_set_unchanged(package, name):
     """Every set, the warehouse route's too (its route is numbers), as the package holds it."""
     parameters = read_ssv(str(package), resource=f"resources/{name}.ssv")
     scenario = load_scenario(name)
-    result = simulate_ssp(str(package), stop_time=scenario.stop_time, step_size=scenario.step, parameter_set=parameters)
+    result = simulate_ssp(
+        str(package), stop_time=scenario.stop_time, step_size=scenario.step, parameter_set=parameters
+    )
     ours = simulate(scenario)
     # the documented difference: one step of delay, zeros first, so not our trajectory ...
     assert result["tracker.omega_left"][0] != pytest.approx(ours["omega_left"][0])

@@ -14,7 +14,9 @@ __all__ = ["cross_check"]
 
 
 def cross_check(
-    out: Path = typer.Argument(..., help="The repository folder: fmus/<FMI version>/cs/<platform>/... go under it."),
+    out: Path = typer.Argument(
+        ..., help="The repository folder: fmus/<FMI version>/cs/<platform>/... under it."
+    ),
     fmu_dir: Path = typer.Option(
         None, "--fmu-dir", help="Take the six native FMUs from here [default: build them for every platform]."
     ),
@@ -38,4 +40,6 @@ def cross_check(
         raise fail(str(error)) from None
     for model in written:
         console.print(f"wrote {model.folder}")
-    console.print(f"{len(written)} test FMUs (FMI 2.0 and 3.0, every platform they carry) under {folder / 'fmus'}")
+    console.print(
+        f"{len(written)} test FMUs (FMI 2.0 and 3.0, each platform they carry) in {folder / 'fmus'}"
+    )

@@ -238,9 +238,7 @@ class FmuInterface:
         The numeric encodings of another parameter (the route table) are left out: a scenario
         sets ``route``, and :func:`route_table_values` writes the table where a host needs it.
         """
-        return {
-            v.name: v.start for v in self.variables if v.causality == "parameter" and v.encodes is None
-        }
+        return {v.name: v.start for v in self.variables if v.causality == "parameter" and v.encodes is None}
 
     def value_reference(self, name: str) -> int:
         """The value reference of a variable: its position from :data:`FIRST_VALUE_REFERENCE`."""
@@ -480,8 +478,14 @@ _COLUMN_DOC = {
 }
 _TABLE = tuple(f"{column}_{row}" for column in ROUTE_TABLE_COLUMNS for row in range(1, ROUTE_TABLE_ROWS + 1))
 _REFERENCE_PARAMETERS = (
-    ("x_ref0", "y_ref0", "theta_ref0", "v_ref0", "omega_ref0", "route", "ramp_time") + _TABLE
-)
+    "x_ref0",
+    "y_ref0",
+    "theta_ref0",
+    "v_ref0",
+    "omega_ref0",
+    "route",
+    "ramp_time",
+) + _TABLE
 
 
 def route_table_values(route: str) -> dict[str, float]:
@@ -523,9 +527,12 @@ def _table_parameters() -> tuple[VariableSpec, ...]:
         declared_type, text = _COLUMN_DOC[column]
         bounds = {} if column == "route_angle" else {"min": 0.0}
         for row in range(1, ROUTE_TABLE_ROWS + 1):
+            element = _parameter(
+                f"{column}_{row}", declared_type, 0.0, f"Route table row {row}: {text}", **bounds
+            )
             specs.append(
                 dataclasses.replace(
-                    _parameter(f"{column}_{row}", declared_type, 0.0, f"Route table row {row}: {text}", **bounds),
+                    element,
                     array=column,
                     encodes="route",
                 )

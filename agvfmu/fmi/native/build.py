@@ -46,7 +46,6 @@ from ..build import LOG_CATEGORIES, experiment_attributes, icon_of, rewrite_mode
 from ..docs import USER_GUIDE, render_documentation
 from ..interface import (
     DECLARED_TYPES,
-    FIRST_VALUE_REFERENCE,
     TIME_VALUE_REFERENCE,
     UNITS,
     FmuInterface,
@@ -309,9 +308,9 @@ def _model_description_3(info: FmuInterface, guid: str) -> bytes:
 
 
 _ARRAY_DOC = {
-    "route_length": "Route table, one element per row: length of a line segment (0 for an arc or an unused row)",
-    "route_radius": "Route table, one element per row: radius of an arc segment (0 for a line or an unused row)",
-    "route_angle": "Route table, one element per row: turn of an arc, left > 0 (0 for a line or an unused row)",
+    "route_length": "Route table, an element per row: length of a line segment (0 for an arc or unused row)",
+    "route_radius": "Route table, an element per row: radius of an arc segment (0 for a line or unused row)",
+    "route_angle": "Route table, an element per row: turn of an arc, left > 0 (0 for a line or unused row)",
 }
 
 
@@ -418,8 +417,13 @@ def build_native_fmu(
             started = time.monotonic()
             binaries.update(
                 build_all_platforms(
-                    [folder / c for c in _c_files(short, version)], Path(tmp) / "binaries", model_identifier,
-                    [f"-I{folder}"], version, platforms=(name,), libraries=LINK_LIBRARIES,
+                    [folder / c for c in _c_files(short, version)],
+                    Path(tmp) / "binaries",
+                    model_identifier,
+                    [f"-I{folder}"],
+                    version,
+                    platforms=(name,),
+                    libraries=LINK_LIBRARIES,
                 )  # fmt: skip
             )
             if cold:
