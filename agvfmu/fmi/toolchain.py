@@ -26,6 +26,8 @@ are mapped to ``.`` in whatever the compiler records).
 from __future__ import annotations
 
 import importlib.util
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -46,6 +48,8 @@ __all__ = [
     "zig_command",
     "compile_for",
     "build_all_platforms",
+    "zig_cache_dir",
+    "is_cold",
 ]
 
 ZIG_PACKAGE = "ziglang"
@@ -135,6 +139,55 @@ def zig_command() -> list[str]:
             f"(pip install {ZIG_PACKAGE}) into the Python that runs agvfmu ({sys.executable})"
         )
     return [sys.executable, "-m", ZIG_PACKAGE, "cc"]
+
+
+_WARM_MARK = "agvfmu-warm-{target}"
+
+
+_CACHE_DIRS: dict[tuple[str | None, ...], Path | None] = {}
+
+
+def zig_cache_dir() -> Path | None:
+    """zig's global cache folder (where it keeps each target's C library), or None if unknown."""
+    key = tuple(os.environ.get(name) for name in ("ZIG_GLOBAL_CACHE_DIR", "XDG_CACHE_HOME", "HOME"))
+    if key not in _CACHE_DIRS:
+        _CACHE_DIRS[key] = _ask_zig_cache_dir()
+    return _CACHE_DIRS[key]
+
+
+def _ask_zig_cache_dir() -> Path | None:
+    try:
+        done = subprocess.run([*zig_command()[:-1], "env"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError, BuildError):
+        return None
+    # JSON up to zig 0.13, ZON (.global_cache_dir = "...") since
+    found = re.search(r'"?\.?global_cache_dir"?\s*[:=]\s*"([^"]+)"', done.stdout)
+    return Path(found.group(1)) if found else None
+
+
+def is_cold(platform: Platform) -> bool:
+    """Whether nothing has been compiled for ``platform``'s zig target with zig's current cache.
+
+    The first compilation for a target builds its C library (glibc stubs, MinGW, ...) into
+    zig's cache, which takes a minute or more; later ones take a second. Every successful
+    :func:`compile_for` leaves a mark file in zig's own cache folder, so clearing that cache
+    makes the target cold again.
+    """
+    cache = zig_cache_dir()
+    return cache is not None and not (cache / _WARM_MARK.format(target=platform.zig_target)).is_file()
+
+
+def _mark_warm(platform: Platform) -> None:
+    cache = zig_cache_dir()
+    if cache is None:
+        return
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        mark = cache / _WARM_MARK.format(target=platform.zig_target)
+        if not mark.is_file():
+            mark.write_text("built by agvfmu\n", encoding="utf-8")
+    except OSError:
+        pass  # only the message about a slow first build depends on it
 
 
 def _platform_flags(platform: Platform, shared: bool, target: Path) -> list[str]:
@@ -230,6 +283,7 @@ def compile_for(
             )
         shutil.copyfile(linked, target)
     target.chmod(0o755)
+    _mark_warm(chosen)
     return target
 
 

@@ -30,8 +30,6 @@ are reproducible and stripped (no build path in them).
 from __future__ import annotations
 
 import dataclasses
-import re
-import subprocess
 import tempfile
 import time
 from collections.abc import Callable
@@ -51,7 +49,7 @@ from ..interface import (
     FmuInterface,
     VariableSpec,
 )
-from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, PLATFORMS, build_all_platforms, zig_command
+from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, PLATFORMS, build_all_platforms, is_cold
 from . import codegen
 
 __all__ = [
@@ -408,7 +406,7 @@ def build_native_fmu(
         binaries = {}
         for name in names:
             # what a tool does from the FMU's recipe: the listed files, sources/ on the include path, libm
-            cold = _cold_target(PLATFORMS[name].zig_target)
+            cold = is_cold(PLATFORMS[name])
             if cold and progress is not None:
                 progress(
                     f"  {name}: first build for {PLATFORMS[name].zig_target} here: zig builds its C "
@@ -426,8 +424,6 @@ def build_native_fmu(
                     libraries=LINK_LIBRARIES,
                 )  # fmt: skip
             )
-            if cold:
-                _mark_warm(PLATFORMS[name].zig_target)
             if progress is not None:
                 progress(f"  {model_identifier} (FMI {version}) {name}: {time.monotonic() - started:.1f} s")
         documentation = render_documentation(
@@ -462,41 +458,6 @@ def _rebuild_text(short: str, version: str) -> str:
         f"Compile {', '.join(_c_files(short, version))} from sources/ with sources/ and the FMI {version} "
         "headers on the include path, into a shared library named after the model identifier; link libm."
     )
-
-
-# -- zig's cache: whether a target's C library is built yet (said, since it takes minutes) --------
-
-_WARM_MARK = "agvfmu-warm-{target}"
-
-
-def _zig_cache() -> Path | None:
-    """zig's global cache folder (where it keeps each target's C library), or None if unknown."""
-    try:
-        done = subprocess.run([*zig_command()[:-1], "env"], capture_output=True, text=True, timeout=60)
-    except (OSError, subprocess.SubprocessError, BuildError):
-        return None
-    # JSON up to zig 0.13, ZON (.global_cache_dir = "...") since
-    found = re.search(r'"?\.?global_cache_dir"?\s*[:=]\s*"([^"]+)"', done.stdout)
-    return Path(found.group(1)) if found else None
-
-
-def _cold_target(target: str) -> bool:
-    """Whether agvfmu has not yet built for ``target`` with zig's current cache (so zig will warm it).
-
-    A mark file in zig's own cache folder records a finished build: clearing the cache clears it.
-    """
-    cache = _zig_cache()
-    return cache is not None and not (cache / _WARM_MARK.format(target=target)).is_file()
-
-
-def _mark_warm(target: str) -> None:
-    cache = _zig_cache()
-    if cache is not None:
-        try:
-            cache.mkdir(parents=True, exist_ok=True)
-            (cache / _WARM_MARK.format(target=target)).write_text("built by agvfmu\n", encoding="utf-8")
-        except OSError:
-            pass  # only the message about a slow first build depends on it
 
 
 def _guid(short: str, generated: dict[Path, str]) -> str:
