@@ -396,3 +396,30 @@ def test_the_gateways_fmu_mode_takes_the_native_tracker(native_dir, version):
             assert got == expected
     finally:
         native.close()
+
+
+@pytest.mark.build
+def test_a_native_build_reports_each_binary_and_a_cold_cache(tmp_path, monkeypatch):
+    """agvfmu build --native prints these lines: one per binary, and a warning before a target's
+    first build (zig then builds that target's C library into its cache: minutes, once)."""
+    from agvfmu.fmi import toolchain
+    from agvfmu.fmi.native import build as native_build
+
+    lines: list[str] = []
+    native_build.build_native_fmu(
+        "AGVTrackerNative", "2.0", tmp_path, platforms="host", progress=lines.append
+    )
+    assert len(lines) == 1 and lines[0].startswith("  AGVTrackerNative (FMI 2.0) linux64: ")
+    monkeypatch.setattr(native_build, "is_cold", lambda platform: True)  # as with an empty zig cache
+    lines.clear()
+    native_build.build_native_fmu(
+        "AGVTrackerNative", "3.0", tmp_path, platforms="host", progress=lines.append
+    )
+    assert "first build for x86_64-linux-gnu.2.17" in lines[0] and "zig builds its C library" in lines[0]
+    assert lines[1].startswith("  AGVTrackerNative (FMI 3.0) x86_64-linux: ")
+    # the cache's own state: a fresh zig cache is cold until something was compiled with it
+    monkeypatch.setenv("ZIG_GLOBAL_CACHE_DIR", str(tmp_path / "zig-cache"))
+    platform = toolchain.PLATFORMS["linux64"]
+    assert toolchain.zig_cache_dir() == tmp_path / "zig-cache" and toolchain.is_cold(platform)
+    toolchain._mark_warm(platform)
+    assert not toolchain.is_cold(platform) and toolchain.is_cold(toolchain.PLATFORMS["win64"])
