@@ -135,14 +135,19 @@ _HOST_NOTES = """
 <h2>Statuses and faults</h2>
 <ul>
 <li>An invalid parameter (a gain &lt;= 0, a wheel radius or track width &lt;= 0, a negative
-limit, a bad route) makes <code>fmi2ExitInitializationMode</code> return fmi2Error, with a
-log message naming the parameter; no step is taken with it.</li>
+limit, a bad route or route table, a route given both ways) makes
+<code>fmi2ExitInitializationMode</code> return fmi2Error, with a log message naming the
+parameter; no step is taken with it.</li>
 <li>A step size &lt;= 0, or a communication point other than the FMU's time: fmi2Error and a
 log message.</li>
 <li>A NaN or infinite input: fmi2Discard from <code>fmi2DoStep</code> and a log message naming
 the input. AGVTracker then outputs zero wheel speeds for that step and recovers on the next;
 AGVPlant does not move (the step can be retried).</li>
 <li>Fixed parameters cannot be changed after initialization (fmi2Error).</li>
+<li>A step past the stop time given to <code>fmi2SetupExperiment</code>: fmi2Error.</li>
+<li>After any fmi2Error the FMU is in FMI 2.0's error state: only getting values,
+<code>fmi2SetFMUstate</code>, <code>fmi2Reset</code> and <code>fmi2FreeInstance</code> are
+allowed; everything else returns fmi2Error with a log line.</li>
 <li><code>canGetAndSetFMUstate</code> and <code>canSerializeFMUstate</code>: the state is
 complete (wheel speeds, dead-time queue, noise generator, time).</li>
 </ul>

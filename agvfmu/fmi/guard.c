@@ -13,6 +13,12 @@
  *   - passes log messages on to the tool's logger with every '%' doubled, so a tool that
  *     formats them (as FMI 2.0 says) prints them literally and one that does not (fmpy)
  *     still gets the text; with logging off, only messages whose status is not fmi2OK;
+ *   - keeps FMI 2.0's error state: after a call returned fmi2Error, only getting values,
+ *     fmi2SetFMUstate, fmi2Reset and fmi2FreeInstance (and the FMU-state functions) reach the
+ *     slave; any other call returns fmi2Error with a log line, until fmi2Reset or a restored
+ *     FMU state (as the native FMUs and the Reference FMUs do);
+ *   - keeps the stop time of fmi2SetupExperiment (pythonfmu passes the slave the start time
+ *     only) and refuses a step past it with fmi2Error, as FMI 2.0 asks;
  *   - after an fmi2Fatal makes no further call into the slave (FMI 2.0 allows none): every
  *     later call returns fmi2Fatal with a log line, and fmi2FreeInstance frees only the
  *     guard's own memory;
