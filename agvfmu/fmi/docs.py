@@ -225,10 +225,13 @@ def render_documentation(
             seen_arrays.add(spec.array)
             count = sum(1 for s in interface.variables if s.array == spec.array)
             name, type_name = spec.array, f"{type_name}[{count}]"
+        description = spec.description
+        if name == spec.array:  # the array's row: what each element is, not the first one
+            description = description.replace(" row 1: ", ", an element per row: ")
         cells = (
             name, spec.causality, type_name, spec.unit or "",
             "" if spec.causality == "output" else start_text(spec),
-            "" if spec.min is None else number_text(spec.min), spec.description,
+            "" if spec.min is None else number_text(spec.min), description,
         )  # fmt: skip
         rows.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells) + "</tr>")
     python = ".".join(str(v) for v in sys.version_info[:3])
