@@ -415,7 +415,10 @@ def test_a_native_build_reports_each_binary_and_a_cold_cache(tmp_path, monkeypat
     native_build.build_native_fmu(
         "AGVTrackerNative", "3.0", tmp_path, platforms="host", progress=lines.append
     )
-    assert "first build for x86_64-linux-gnu.2.17" in lines[0] and "zig builds its C library" in lines[0]
+    assert (
+        "first build for x86_64-linux-gnu.2.17" in lines[0]
+        and "zig builds the target's C library" in lines[0]
+    )
     assert lines[1].startswith("  AGVTrackerNative (FMI 3.0) x86_64-linux: ")
     # the cache's own state: a fresh zig cache is cold until something was compiled with it
     monkeypatch.setenv("ZIG_GLOBAL_CACHE_DIR", str(tmp_path / "zig-cache"))

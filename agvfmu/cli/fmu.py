@@ -50,7 +50,7 @@ def _build_all(folder: Path, native: bool = False, advance: Callable[[float], No
 
     parts = len(FMU_SCRIPTS) + 1 + (2 if native else 0)
     for done, name in enumerate(FMU_SCRIPTS, start=1):
-        console.print(f"built {name}: {build_fmu(name, folder)}")
+        console.print(f"built {name}: {build_fmu(name, folder, progress=console.print)}")
         if advance is not None:
             advance(done / parts)
     console.print(f"built {SYSTEM_NAME}: {pack_ssp(folder, folder / f'{SYSTEM_NAME}.ssp')}")

@@ -29,7 +29,9 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
+import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -39,7 +41,7 @@ from ..paths import fmu_source_dir
 from .archive import entries_of, write_archive
 from .docs import USER_GUIDE, number_text, render_documentation, start_text
 from .interface import DECLARED_TYPES, INTERFACES, UNITS, FmuInterface, VariableSpec
-from .toolchain import PLATFORMS, compile_for
+from .toolchain import PLATFORMS, cold_note, compile_for, is_cold
 
 __all__ = [
     "FMU_SCRIPTS",
@@ -366,8 +368,18 @@ def _carried_package(entries: dict[str, bytes]) -> dict[str, bytes]:
     return kept
 
 
-def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = None) -> Path:
-    """Build one FMU into ``out_dir`` and return its path."""
+def build_fmu(
+    model_identifier: str,
+    out_dir: Path,
+    source_dir: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> Path:
+    """Build one FMU into ``out_dir`` and return its path.
+
+    ``progress`` is given a line per guard binary compiled, and a line before a platform's
+    first compilation with zig's current cache (zig then builds that target's C library: up to
+    minutes, once).
+    """
     from pythonfmu.builder import FmuBuilder
 
     source = source_dir or fmu_source_dir()
@@ -408,7 +420,12 @@ def build_fmu(model_identifier: str, out_dir: Path, source_dir: Path | None = No
             binary = f"binaries/{platform}/{model_identifier}{suffix}"
             if binary in entries:  # pythonfmu's binary goes beside the guard, which takes its place
                 entries[f"binaries/{platform}/{model_identifier}_pythonfmu{suffix}"] = entries[binary]
+                if progress is not None and is_cold(PLATFORMS[platform]):
+                    progress(cold_note(PLATFORMS[platform]))
+                started = time.monotonic()
                 entries[binary] = compile_guard(model_identifier, work / platform, platform).read_bytes()
+                if progress is not None:
+                    progress(f"  {model_identifier} guard {platform}: {time.monotonic() - started:.1f} s")
         target = write_archive(out_dir / f"{model_identifier}.fmu", entries)
     return target
 

@@ -50,6 +50,7 @@ __all__ = [
     "build_all_platforms",
     "zig_cache_dir",
     "is_cold",
+    "cold_note",
 ]
 
 ZIG_PACKAGE = "ziglang"
@@ -175,6 +176,14 @@ def is_cold(platform: Platform) -> bool:
     """
     cache = zig_cache_dir()
     return cache is not None and not (cache / _WARM_MARK.format(target=platform.zig_target)).is_file()
+
+
+def cold_note(platform: Platform) -> str:
+    """The line that says why the next compilation for ``platform`` is slow (see :func:`is_cold`)."""
+    return (
+        f"  {platform.name}: first build for {platform.zig_target} with this zig cache: zig builds the "
+        "target's C library into its cache first (seconds to minutes, once; MinGW takes longest)"
+    )
 
 
 def _mark_warm(platform: Platform) -> None:

@@ -49,7 +49,7 @@ from ..interface import (
     FmuInterface,
     VariableSpec,
 )
-from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, PLATFORMS, build_all_platforms, is_cold
+from ..toolchain import FMI_PLATFORMS, HOST_PLATFORM, PLATFORMS, build_all_platforms, cold_note, is_cold
 from . import codegen
 
 __all__ = [
@@ -408,10 +408,7 @@ def build_native_fmu(
             # what a tool does from the FMU's recipe: the listed files, sources/ on the include path, libm
             cold = is_cold(PLATFORMS[name])
             if cold and progress is not None:
-                progress(
-                    f"  {name}: first build for {PLATFORMS[name].zig_target} here: zig builds its C "
-                    "library into its cache first (a minute or more, once; later builds take seconds)"
-                )
+                progress(cold_note(PLATFORMS[name]))
             started = time.monotonic()
             binaries.update(
                 build_all_platforms(
