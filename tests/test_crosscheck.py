@@ -77,3 +77,18 @@ def test_a_folder_without_the_six_fmus_is_refused(tmp_path):
         write_cross_check(tmp_path / "out", tmp_path)
     result = CliRunner().invoke(app, ["cross-check", str(tmp_path / "out"), "--fmu-dir", str(tmp_path)])
     assert result.exit_code == 1 and "lacks" in result.output
+
+
+@pytest.mark.slow
+def test_every_platform_of_agvfmu_build_native_gets_its_folders(native_all_dir, tmp_path):
+    """With the FMUs agvfmu build --native writes: 3 models x (3 FMI 2.0 + 5 FMI 3.0 platforms)."""
+    written = write_cross_check(tmp_path, native_all_dir)
+    platforms = {(m.fmi_version, m.platform) for m in written}
+    assert platforms == {
+        ("2.0", "linux64"), ("2.0", "win64"), ("2.0", "darwin64"), ("3.0", "x86_64-linux"),
+        ("3.0", "aarch64-linux"), ("3.0", "x86_64-windows"), ("3.0", "x86_64-darwin"), ("3.0", "aarch64-darwin"),
+    }  # fmt: skip
+    assert len(written) == 24
+    for model in written:
+        assert validate_test_fmu(str(model.folder)) == [], model.folder
+    assert validate_repo(str(tmp_path))[2] == []

@@ -18,25 +18,25 @@ What must agree, and what differs (measured figures in the README, "SSP"):
 
 import zipfile
 from pathlib import Path
+from xml.etree import ElementTree as ET
 
 import numpy as np
 import pytest
+from fmpy.ssp.simulation import simulate_ssp
+from fmpy.ssp.ssd import read_ssv
 
-libcosim = pytest.importorskip("libcosimpy", reason="libcosimpy is in agvfmu's test extra")
+# libcosimpy is in agvfmu's test extra: a missing one fails here rather than skipping
+from libcosimpy.CosimEnums import CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+from libcosimpy.CosimSlave import CosimLocalSlave
 
-from fmpy.ssp.simulation import simulate_ssp  # noqa: E402
-from fmpy.ssp.ssd import read_ssv  # noqa: E402
-from libcosimpy.CosimEnums import CosimVariableType  # noqa: E402
-from libcosimpy.CosimExecution import CosimExecution  # noqa: E402
-from libcosimpy.CosimLogging import CosimLogLevel, log_output_level  # noqa: E402
-from libcosimpy.CosimObserver import CosimObserver  # noqa: E402
-from libcosimpy.CosimSlave import CosimLocalSlave  # noqa: E402
-
-from agvfmu.fmi.instance import FMUInstance  # noqa: E402
-from agvfmu.fmi.native.build import NATIVE_MODELS, fmu_file  # noqa: E402
-from agvfmu.sim.scenarios import load_scenario  # noqa: E402
-from agvfmu.sim.simulation import simulate  # noqa: E402
-from agvfmu.sim.ssp import COMPONENTS, CONNECTIONS, host_parameters, pack_ssp  # noqa: E402
+from agvfmu.fmi.instance import FMUInstance
+from agvfmu.fmi.native.build import NATIVE_MODELS, fmu_file
+from agvfmu.sim.scenarios import load_scenario
+from agvfmu.sim.simulation import simulate
+from agvfmu.sim.ssp import COMPONENTS, CONNECTIONS, NS, host_parameters, pack_ssp
 
 pytestmark = pytest.mark.build
 
@@ -163,10 +163,6 @@ def test_libcosim_runs_each_scenarios_ssd_as_a_jacobi_master_over_the_same_fmus(
 
 
 def _sources(package: Path, name: str) -> dict[str, str]:
-    from xml.etree import ElementTree as ET
-
-    from agvfmu.sim.ssp import NS
-
     root = ET.parse(package / f"{name}.ssd").getroot()
     return {
         COMPONENTS[c.get("name")]: c.get("source")
