@@ -136,7 +136,6 @@ def _jacobi(fmus: dict[str, Path], scenario, steps: int) -> dict[tuple[str, str]
     return {key: np.array([row[key] for row in rows]) for key in rows[0]}
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_libcosim_runs_each_scenarios_ssd_as_a_jacobi_master_over_the_same_fmus(unzipped, name):
     _, package = unzipped
@@ -212,7 +211,6 @@ def test_the_single_fmus_connected_through_libcosimpy_are_the_packages_run(unzip
         np.testing.assert_array_equal(by_hand[key], from_package[key], err_msg=str(key))
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_libcosim_and_fmpys_ssp_master_meet_once_the_loop_has_converged(unzipped, name):
     ssp, package = unzipped

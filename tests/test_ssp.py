@@ -166,7 +166,6 @@ def test_unknown_parameter_set_names_the_known_ones(package, tmp_path):
 
 
 @pytest.mark.build
-@pytest.mark.slow
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_fmpys_jacobi_master_runs_every_parameter_set_unchanged(package, name):
     """Every set, the warehouse route's too (its route is numbers), as the package holds it."""
