@@ -36,6 +36,7 @@ log = logging.getLogger(__name__)
 log.addHandler(logging.NullHandler())
 
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+ERROR = 3
 FATAL = 4
 """fmi2Fatal (and fmi3Fatal): after it, FMI allows no call to the instance."""
 # variable type (FMI 2.0 and 3.0) -> fmpy setter, conversion
@@ -53,7 +54,7 @@ class _FMI3Slave(FMU3Slave):  # type: ignore[misc]
     """An FMI 3.0 co-simulation FMU behind the FMI 2.0 names the master uses.
 
     getReal/setReal are Float64, the logger is the FMI 2.0 one (adapted), doStep returns
-    nothing, and setupExperiment's start time goes to fmi3EnterInitializationMode.
+    nothing, and setupExperiment's start and stop time go to fmi3EnterInitializationMode.
     """
 
     def instantiate(self, visible: bool = False, callbacks: Any = None, loggingOn: bool = False) -> None:
@@ -70,9 +71,12 @@ class _FMI3Slave(FMU3Slave):  # type: ignore[misc]
         self, tolerance: float | None = None, startTime: float = 0.0, stopTime: Any = None
     ) -> None:
         self._start_time = startTime
+        self._stop_time = stopTime
 
     def enterInitializationMode(self) -> None:  # noqa: N802 - fmpy's names
-        super().enterInitializationMode(startTime=getattr(self, "_start_time", 0.0))
+        super().enterInitializationMode(
+            startTime=getattr(self, "_start_time", 0.0), stopTime=getattr(self, "_stop_time", None)
+        )
 
     def getReal(self, vr: list[int]) -> list[float]:  # noqa: N802
         return list(self.getFloat64(vr))
@@ -124,6 +128,7 @@ class FMUInstance:
         self._initialized = False
         self._instantiated = False
         self._fatal = False
+        self._in_error = False  # an Error was logged: FMI's error state, where Terminate is not allowed
         self._callbacks = self._make_callbacks()
         kind = _FMI3Slave if self.model_description.fmiVersion.startswith("3") else FMU2Slave
         try:
@@ -142,6 +147,7 @@ class FMUInstance:
             label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
             text = f"{instance.decode(errors='replace')} [{label}] {message.decode(errors='replace')}"
             self.messages.append(text)
+            self._in_error = self._in_error or status == ERROR
             log.log(logging.WARNING if status >= 1 else logging.DEBUG, "%s", text)
 
         callbacks = fmi2CallbackFunctions()
@@ -166,9 +172,12 @@ class FMUInstance:
                 f"{function} not called: the FMU returned fmi2Fatal earlier, after which FMI allows no call"
             )
         try:
-            return getattr(self.fmu, function)(*args)
+            result = getattr(self.fmu, function)(*args)
         except FMICallException as error:
             raise self.failed(function, error) from None
+        if function == "reset":
+            self._in_error = False  # back to the instantiated state
+        return result
 
     def failed(self, what: str, error: FMICallException) -> CoSimulationError:
         """The error to raise for a failed FMI call; remembers an fmi2Fatal."""
@@ -230,7 +239,7 @@ class FMUInstance:
             if self._fatal:
                 log.warning("%s: not freed after fmi2Fatal, as FMI 2.0 requires", self.name)
                 return
-            if self._initialized:
+            if self._initialized and not self._in_error:  # FMI allows only free in the error state
                 try:
                     self.fmu.terminate()
                 except FMICallException:
