@@ -49,6 +49,7 @@ app.command("simrover")(simrover.simrover)
 app.command("identify")(identify.identify)
 app.command("plot")(plot.plot)
 app.command("cross-check")(crosscheck.cross_check)
+app.add_typer(__import__(f"{__package__}.onboard", fromlist=["app"]).app, name="onboard")  # lazy inside
 
 
 def main() -> None:
