@@ -151,7 +151,7 @@ def test_cosim_sends_the_aligned_wheel_speeds_as_the_in_process_loop(fmu_dir, re
         reference={"v_ref0": 0.3}  # not the circle's 0.2 rad/s: the master must pass the speed
     )
     fmus = {name: fmu_dir / f"{name}.fmu" for name in ("AGVReference", "AGVTracker", "AGVPlant")}
-    co = cosimulate(scenario, fmus=fmus)
+    co = cosimulate(scenario, fmus=fmus, nearest_wheel_model=True)
     nearest = _NearestWheelPlant(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(scenario)})
     alone = simulate(nearest)
     assert alone.diverged_at is None

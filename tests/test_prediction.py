@@ -142,7 +142,7 @@ def test_cosim_with_a_response_runs_the_nearest_wheel_model_and_says_so(fmu_dir)
     # kills: AGVPlant given the scenario's own wheel options instead of the response's nearest
     scenario = _scenario("paper-circle", SKID, False, stop=3.0)
     fmus = {name: fmu_dir / f"{name}.fmu" for name in ("AGVReference", "AGVTracker", "AGVPlant")}
-    co = cosimulate(scenario, fmus=fmus)
+    co = cosimulate(scenario, fmus=fmus, nearest_wheel_model=True)
     assert len(co.notes) == 1 and "nearest wheel model" in co.notes[0]
     options = SKID.plant_options(0.1)
     wheel = dataclasses.replace(

@@ -85,7 +85,7 @@ def test_csv_round_trip_keeps_every_digit(tmp_path):
 
 def test_a_diverging_run_stops_at_its_first_bad_row_in_process_and_through_the_fmus(fmu_dir):
     from agvfmu.sim.cosim import cosimulate
-    from agvfmu.sim.simulation import DIVERGENCE_BOUND
+    from agvfmu.sim.simulation import divergence_bounds
 
     scenario = load_scenario("paper-circle")
     alone = simulate(scenario, step=0.5)  # far too coarse a step for these gains: it blows up
@@ -94,13 +94,12 @@ def test_a_diverging_run_stops_at_its_first_bad_row_in_process_and_through_the_f
     np.testing.assert_array_equal(alone.data, through.data)
     last = alone.data[-1]
     assert last[0] == alone.diverged_at
-    bad = ~np.isfinite(last).all() or np.hypot(alone["x_e"][-1], alone["y_e"][-1]) > DIVERGENCE_BOUND
+    bounds = divergence_bounds(alone.data)
+    bad = ~np.isfinite(last).all() or np.hypot(alone["x_e"][-1], alone["y_e"][-1]) > bounds[-1]
     assert bad
     before = alone.data[:-1]  # every row before it was still within the bound
     assert np.isfinite(before).all()
-    assert (
-        np.max(np.hypot(before[:, COLUMNS.index("x_e")], before[:, COLUMNS.index("y_e")])) <= DIVERGENCE_BOUND
-    )
+    assert np.all(np.hypot(before[:, COLUMNS.index("x_e")], before[:, COLUMNS.index("y_e")]) <= bounds[:-1])
     assert simulate(scenario).diverged_at is None
 
 

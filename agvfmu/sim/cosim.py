@@ -15,11 +15,19 @@ the tracker's own applied wheel speeds, AGVPlant is given the wheel speeds the p
 for them (mapped through the response's delivery with the reference's speed, then channel-
 aligned: :meth:`~agvfmu.sim.rover.TrackerPrediction.applied`), and AGVReference runs ``lead``
 seconds ahead (it is set up at t0 + lead and stepped on t_k + lead), so the tracker sees the
-reference at the predicted instant, as in the in-process loop. A scenario with a vehicle
-response runs AGVPlant with the nearest wheel options (the vehicle file's ``[plant]``, or
-:meth:`~agvfmu.core.response.Response.plant_options`), which the run says once, in the log and
-in the result's ``notes``; the tracker's prediction and mapping are still the response's (the
-tracker's knowledge of the vehicle), not that nearest model's.
+reference at the predicted instant, as in the in-process loop.
+
+A scenario with a vehicle response (a vehicle file, ``[response]``) runs through the FMUs only
+when AGVPlant runs that response exactly: one dead time and one lag on both channels, no
+acceleration limit, full delivery, turning in place, no pose delay. AGVPlant is then given the
+response's own wheel options (:meth:`~agvfmu.core.response.Response.plant_options`) and the
+loop is the in-process loop's (tested to 1e-12), which the result's ``notes`` say once. Any
+other response is refused before an FMU is loaded, with what AGVPlant cannot hold
+(:func:`wheel_model_gaps`): the in-process loop runs it. A loop over AGVPlant's nearest wheel
+model of such a response (while the tracker predicts and maps for the response itself) is a
+different loop from the in-process one, and can diverge where the in-process one settles; it
+runs only when asked for by name (``nearest_wheel_model=True``, for testing the master's
+command path), and says so in its ``notes``.
 
 Parameters are applied by name from the model descriptions (an unknown name is an error);
 every FMI call that fails raises :class:`~agvfmu.errors.CoSimulationError` carrying the FMU's
@@ -30,14 +38,14 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import logging
 import pickle
 from collections.abc import Callable, Mapping
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
-from ..core import ReferenceSample
+from ..core import ReferenceSample, Response
+from ..errors import ScenarioError
 from ..fmi.instance import FMICallException, FMUInstance
 from ..fmi.interface import INTERFACES, POSE_SIGNALS, REFERENCE_SIGNALS, TRACKER, WHEEL_SIGNALS
 from ..paths import default_build_dir
@@ -45,7 +53,7 @@ from .rover import TrackerPrediction
 from .scenarios import Scenario
 from .simulation import Recorder, SimulationResult, step_count
 
-__all__ = ["ClosedLoop", "cosimulate", "FMU_NAMES"]
+__all__ = ["ClosedLoop", "cosimulate", "FMU_NAMES", "plant_parameters", "wheel_model_gaps"]
 
 FMU_NAMES = tuple(INTERFACES)
 """The loop's FMUs by model identifier, in the order they are stepped."""
@@ -53,24 +61,81 @@ _ERRORS = ("x_e", "y_e", "theta_e")
 _COMMANDS = ("v_cmd", "omega_cmd")
 _TRACKER_OUT = _ERRORS + _COMMANDS + WHEEL_SIGNALS  # the order of a result row
 _PLANT_VELOCITY = ("v", "omega")  # the plant's actual body velocity, read after the pose
-_WHEEL_OPTIONS = ("dead_time", "wheel_lag", "wheel_accel_max")
-_log = logging.getLogger(__name__)
 
 
-def plant_parameters(scenario: Scenario) -> tuple[dict[str, Any], str]:
-    """AGVPlant's parameters for a scenario, and the note to give when they are a nearest model ("")."""
+def wheel_model_gaps(response: Response) -> list[str]:
+    """What of a vehicle response AGVPlant's wheel model cannot hold, in words (empty: it holds it all).
+
+    AGVPlant has one dead time and one first-order lag for both wheels (and so for speed and
+    yaw rate alike), a per-wheel acceleration limit (not a forward or a yaw one) and no
+    delivery gains, car-like steering or pose delay.
+    """
+    r = response
+    gaps = []
+    if r.speed_dead_time != r.yaw_dead_time:
+        gaps.append(f"two dead times (speed {r.speed_dead_time:g} s, yaw {r.yaw_dead_time:g} s)")
+    if r.speed_lag != r.yaw_lag:
+        gaps.append(f"two lags (speed {r.speed_lag:g} s, yaw {r.yaw_lag:g} s)")
+    if r.accel_max > 0.0 or r.yaw_accel_max > 0.0:
+        shown = [f"{v:g} {u}" for v, u in ((r.accel_max, "m/s²"), (r.yaw_accel_max, "rad/s²")) if v > 0.0]
+        gaps.append(f"an acceleration limit ({', '.join(shown)}; AGVPlant's limits each wheel)")
+    if r.speed_gain != 1.0 or r.yaw_gain != 1.0:
+        gaps.append(f"partial delivery (speed gain {r.speed_gain:g}, yaw gain {r.yaw_gain:g})")
+    if r.car_like:
+        gaps.append("car-like steering (it cannot turn in place)")
+    if r.pose_delay > 0.0:
+        gaps.append(f"a pose delay ({r.pose_delay:g} s)")
+    return gaps
+
+
+def plant_parameters(scenario: Scenario, nearest_wheel_model: bool = False) -> tuple[dict[str, Any], str]:
+    """AGVPlant's parameters for a scenario, and the note to give when they stand for a response ("").
+
+    Parameters
+    ----------
+    scenario : Scenario
+    nearest_wheel_model : bool
+        For a response AGVPlant cannot hold: run its nearest wheel options (the vehicle
+        file's ``[plant]``, else :meth:`~agvfmu.core.response.Response.plant_options`) instead of
+        refusing; the note says what is left out.
+
+    Raises
+    ------
+    ScenarioError
+        The scenario's vehicle response is one AGVPlant cannot run exactly (what it lacks is
+        named, and the in-process loop, which runs the response itself, is pointed to).
+    """
     plant = dict(scenario.plant)
     response = scenario.response
     if response is None:
         return plant, ""
-    if not scenario.vehicle_file:  # a [response] section: its nearest wheel options
-        options = response.plant_options(float(plant["wheel_radius"]))
-        plant.update({k: getattr(options, k) for k in _WHEEL_OPTIONS})
-    shown = ", ".join(f"{k} = {plant[k]:g}" for k in _WHEEL_OPTIONS)
+    gaps = wheel_model_gaps(response)
+    source = f" ({scenario.vehicle_file})" if scenario.vehicle_file else ""
+    radius = float(plant["wheel_radius"])
+    if gaps and nearest_wheel_model:
+        if not scenario.vehicle_file:  # a [response] section: its nearest wheel options
+            options = response.plant_options(radius)
+            plant.update({k: getattr(options, k) for k in ("dead_time", "wheel_lag", "wheel_accel_max")})
+        shown = ", ".join(f"{k} = {plant[k]:g}" for k in ("dead_time", "wheel_lag", "wheel_accel_max"))
+        return plant, (
+            f"AGVPlant runs the nearest wheel model of {scenario.name}'s vehicle response{source} "
+            f"({shown}), without {'; '.join(gaps)}: not the loop the in-process simulation runs"
+        )
+    if gaps:
+        raise ScenarioError(
+            f"the FMU loop cannot run {scenario.name}'s vehicle response{source}: it has "
+            f"{'; '.join(gaps)}, which AGVPlant (one dead time and one lag for both wheels) cannot "
+            "hold; run it in-process (simulate --in-process), which runs the response itself"
+        )
+    options = response.plant_options(radius)
+    plant.update(
+        dead_time=options.dead_time, wheel_lag=options.wheel_lag, wheel_accel_max=0.0,
+        internal_step=response.internal_step,
+    )  # fmt: skip
     note = (
-        f"AGVPlant runs the nearest wheel model of {scenario.name}'s vehicle response ({shown}); "
-        "what it cannot hold (a second dead time, gains, car-like steering, the pose delay) is "
-        "left out: run in-process for the response itself"
+        f"AGVPlant runs {scenario.name}'s vehicle response{source} as its wheel options "
+        f"(dead_time = {options.dead_time:g} s, wheel_lag = {options.wheel_lag:g} s), which is "
+        "that response exactly"
     )
     return plant, note
 
@@ -99,8 +164,10 @@ class ClosedLoop:
         fmus: Mapping[str, Path] | None = None,
         t0: float = 0.0,
         predict: bool | None = None,
+        nearest_wheel_model: bool = False,
     ) -> None:
         self.scenario = scenario
+        self.nearest_wheel_model = nearest_wheel_model
         self.h = scenario.step if step is None else step
         self.t0 = t0
         self.k = 0
@@ -114,10 +181,8 @@ class ClosedLoop:
     def __enter__(self) -> ClosedLoop:
         try:
             parameters = self.scenario.fmu_parameters()
-            parameters["AGVPlant"], note = plant_parameters(self.scenario)
-            if note:
-                _log.warning(note)
-                self.notes = (note,)
+            parameters["AGVPlant"], note = plant_parameters(self.scenario, self.nearest_wheel_model)
+            self.notes = (note,) if note else ()
             self.instances = tuple(
                 self._stack.enter_context(FMUInstance(self._paths[name])) for name in FMU_NAMES
             )
@@ -187,6 +252,7 @@ def cosimulate(
     fmus: Mapping[str, Path] | None = None,
     recorder: Callable[[int], Recorder] | None = None,
     predict: bool | None = None,
+    nearest_wheel_model: bool = False,
 ) -> SimulationResult:
     """Co-simulate a scenario through the three FMUs.
 
@@ -205,12 +271,23 @@ def cosimulate(
         default every row is kept in memory. A diverging run stops at its first bad row.
     predict : bool, optional
         The tracker's delay prediction on or off (default: the scenario's ``predict``).
+    nearest_wheel_model : bool
+        Run a vehicle response AGVPlant cannot hold on its nearest wheel model instead of
+        refusing it (see :func:`plant_parameters`; not the in-process loop).
+
+    Raises
+    ------
+    ScenarioError
+        Before any FMU is loaded or any row recorded, for a vehicle response AGVPlant cannot
+        run exactly (:func:`wheel_model_gaps`).
     """
     h = scenario.step if step is None else step
     n = step_count(scenario.stop_time if stop_time is None else stop_time, h)
+    plant_parameters(scenario, nearest_wheel_model)  # refused before anything is started
     record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
     try:
-        with ClosedLoop(scenario, fmu_dir, h, fmus, predict=predict) as loop:
+        with ClosedLoop(scenario, fmu_dir, h, fmus, predict=predict,
+                        nearest_wheel_model=nearest_wheel_model) as loop:  # fmt: skip
             loop.record(n, record)
     except BaseException:
         record.abort()

@@ -8,8 +8,9 @@ and the command of t_k, so both simulations produce the same CSV.
 Both loops hand their rows to a :class:`Recorder` as they come: it streams them to the CSV,
 keeps the metrics exactly (settling times, peaks, final errors) while keeping at most a bounded
 number of rows in memory, reports progress, and stops the run at the first row that is not
-finite or whose position error exceeds the divergence bound: a diverging run is a result
-(``diverged_at``), not a silent number.
+finite or whose position error exceeds the divergence bound (judged against the size of the
+trajectory, :func:`divergence_bound`): a diverging run is a result (``diverged_at``), not a
+silent number.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ __all__ = [
     "COLUMNS",
     "SETTLING_TOLERANCE",
     "DIVERGENCE_BOUND",
+    "DIVERGENCE_FACTOR",
+    "divergence_bound",
+    "divergence_bounds",
     "SimulationResult",
     "Metrics",
     "Recorder",
@@ -58,8 +62,48 @@ SETTLING_TOLERANCE = {"x_e": 0.02, "y_e": 0.02, "theta_e": 0.02}
 """Band (m, m, rad) the errors must stay in for a run to count as settled."""
 
 DIVERGENCE_BOUND = 100.0
-"""A position error hypot(x_e, y_e) beyond this many metres ends a run as diverged (as does any
-non-finite value); the batch simulator flags its runs by the same bound."""
+"""A position error hypot(x_e, y_e) beyond this many metres ends a run as diverged whatever the
+trajectory (as does any non-finite value); the batch simulator flags its runs by this bound."""
+
+DIVERGENCE_FACTOR = 10.0
+"""The per-run loops also end a run as diverged when its position error exceeds this many times
+the size of the trajectory so far (:func:`divergence_bound`): 57 m off a 1 m circle is a
+diverged run, even though it is within :data:`DIVERGENCE_BOUND`."""
+
+DIVERGENCE_FLOOR = 1.0
+"""m: the relative bound is never below this (a trajectory that has hardly started)."""
+
+
+def divergence_bound(
+    extent: float, factor: float = DIVERGENCE_FACTOR, ceiling: float = DIVERGENCE_BOUND
+) -> float:
+    """The position error (m) beyond which a run counts as diverged, for a trajectory of ``extent``.
+
+    ``extent`` is the diagonal (m) of the box holding the reference's positions so far and
+    the AGV's start: the bound is ``factor`` (:data:`DIVERGENCE_FACTOR`) times it, at least
+    :data:`DIVERGENCE_FLOOR` and at most ``ceiling`` (:data:`DIVERGENCE_BOUND`).
+    """
+    return min(ceiling, max(DIVERGENCE_FLOOR, factor * extent))
+
+
+def divergence_bounds(data: np.ndarray) -> np.ndarray:
+    """:func:`divergence_bound` at each row of a run's table (columns :data:`COLUMNS`), m.
+
+    What the :class:`Recorder` applied row by row, for a run read back from its rows (a CSV).
+    """
+    if len(data) == 0:
+        return np.empty(0)
+    x_ref, y_ref = data[:, COLUMNS.index("x_ref")], data[:, COLUMNS.index("y_ref")]
+    start = data[0, COLUMNS.index("x")], data[0, COLUMNS.index("y")]
+    x = np.concatenate([[start[0]], x_ref])
+    y = np.concatenate([[start[1]], y_ref])
+    known = np.isfinite(x) & np.isfinite(y)
+    xs, ys = np.where(known, x, np.nan), np.where(known, y, np.nan)
+    with np.errstate(invalid="ignore"):
+        width = np.fmax.accumulate(xs) - np.fmin.accumulate(xs)
+        height = np.fmax.accumulate(ys) - np.fmin.accumulate(ys)
+    extent = np.nan_to_num(np.hypot(width, height)[1:], nan=0.0)
+    return np.minimum(DIVERGENCE_BOUND, np.maximum(DIVERGENCE_FLOOR, DIVERGENCE_FACTOR * extent))
 
 
 def step_count(stop_time: float, step: float) -> int:
@@ -76,7 +120,12 @@ def step_count(stop_time: float, step: float) -> int:
 
 @dataclass(frozen=True)
 class Metrics:
-    """What the paper's table compares, measured on one run."""
+    """What the paper's table compares, measured on one run.
+
+    ``peak_v`` and ``peak_omega`` are the law's requests (``v_cmd``, ``omega_cmd``), as the
+    batch simulator measures them; what the plant drove is :meth:`SimulationResult.driven`.
+    ``peak_wheel`` is the wheel commands after the limit (what the plant was sent).
+    """
 
     settling_x: float
     settling_y: float
@@ -106,7 +155,24 @@ class SimulationResult:
     exact_metrics: Metrics | None = None
     """Metrics over every row, when ``data`` holds only a bounded subset of them."""
     notes: tuple[str, ...] = ()
-    """What the run says of itself (e.g. that AGVPlant ran the nearest wheel model of a response)."""
+    """What the run says of itself (e.g. that AGVPlant ran a vehicle response as its wheel options)."""
+    exact_driven: tuple[float, float] | None = None
+    """:meth:`driven` over every row, when ``data`` holds only a bounded subset of them."""
+
+    def driven(self) -> tuple[float, float]:
+        """Peak |v| (m/s) and |omega| (rad/s) the plant drove: its actual ``v``, ``omega`` columns.
+
+        Under a wheel limit these are what the vehicle did, not what the law asked for
+        (``Metrics.peak_v``); nan where the run has no plant velocity (a gateway log).
+        """
+        if self.exact_driven is not None:
+            return self.exact_driven
+        peaks = []
+        for column in ("v", "omega"):
+            values = np.abs(self[column]) if len(self.data) else np.empty(0)
+            values = values[np.isfinite(values)]
+            peaks.append(float(values.max()) if values.size else math.nan)
+        return peaks[0], peaks[1]
 
     def __getitem__(self, column: str) -> np.ndarray:
         return self.data[:, COLUMNS.index(column)]
@@ -115,7 +181,7 @@ class SimulationResult:
         """The run's metrics: the Recorder's, over every row (replayed when they were not kept)."""
         if self.exact_metrics is not None:
             return self.exact_metrics
-        replay = Recorder(self.scenario, len(self.data), keep=2, bound=math.inf)
+        replay = Recorder(self.scenario, len(self.data), keep=2, bound=math.inf, relative=math.inf)
         for row, flag in zip(self.data.tolist(), self.saturated.tolist(), strict=True):
             replay.add(tuple(row), flag)
         return replay.metrics()
@@ -151,7 +217,10 @@ class Recorder:
     keep : int, optional
         Largest number of rows kept in memory (evenly spaced, first and last kept); all when None.
     bound : float
-        Divergence bound on |x_e| and |y_e|, m.
+        Divergence bound on the position error hypot(x_e, y_e), m, whatever the trajectory.
+    relative : float
+        The run also diverges where the position error exceeds ``relative`` times the
+        trajectory's size so far (see :func:`divergence_bound`; inf: no relative bound).
     progress : callable, optional
         Called with the fraction done, at most about 200 times a run.
     """
@@ -160,6 +229,9 @@ class Recorder:
     _V, _W = COLUMNS.index("v_cmd"), COLUMNS.index("omega_cmd")
     _L, _R = COLUMNS.index("omega_left"), COLUMNS.index("omega_right")
     _FINITE = COLUMNS.index("saturated")  # the columns before it must be finite
+    _X, _Y = COLUMNS.index("x"), COLUMNS.index("y")
+    _XR, _YR = COLUMNS.index("x_ref"), COLUMNS.index("y_ref")
+    _DV, _DW = COLUMNS.index("v"), COLUMNS.index("omega")
 
     def __init__(
         self,
@@ -169,10 +241,14 @@ class Recorder:
         keep: int | None = None,
         bound: float = DIVERGENCE_BOUND,
         progress: Callable[[float], None] | None = None,
+        relative: float = DIVERGENCE_FACTOR,
     ) -> None:
         self.scenario = scenario
         self.total = total
         self.bound = bound
+        self.relative = relative
+        self._box = [math.inf, -math.inf, math.inf, -math.inf]  # x min, x max, y min, y max
+        self._driven = [math.nan, math.nan]
         self.diverged_at: float | None = None
         self._stride = 1 if keep is None or keep >= total else math.ceil((total - 1) / max(1, keep - 1))
         self._rows: list[tuple[float, ...]] = []
@@ -217,13 +293,28 @@ class Recorder:
         self._peaks[0] = max(self._peaks[0], abs(row[self._V]))
         self._peaks[1] = max(self._peaks[1], abs(row[self._W]))
         self._peaks[2] = max(self._peaks[2], abs(row[self._L]), abs(row[self._R]))
+        for i, column in enumerate((self._DV, self._DW)):
+            value = abs(row[column])  # nan where not known (a log): never a peak
+            if math.isfinite(value) and not value <= self._driven[i]:
+                self._driven[i] = value
         if self._progress is not None and (k % self._report_every == 0 or k + 1 == self.total):
             self._progress(min(1.0, (k + 1) / self.total))
         finite = math.isfinite(sum(row[: self._FINITE]))  # v, omega after it may be nan (a log)
-        if not (finite and math.hypot(row[self._X_E], row[self._Y_E]) <= self.bound):
+        if not (finite and math.hypot(row[self._X_E], row[self._Y_E]) <= self._bound_now(row, k)):
             self.diverged_at = row[0]
             return False
         return True
+
+    def _bound_now(self, row: tuple[float, ...], k: int) -> float:
+        """The divergence bound at this row (the reference so far and the AGV's start make the box)."""
+        if math.isinf(self.relative):
+            return self.bound
+        box = self._box
+        for x, y in ((row[self._XR], row[self._YR]),) + (((row[self._X], row[self._Y]),) if k == 0 else ()):
+            if math.isfinite(x) and math.isfinite(y):
+                box[:] = min(box[0], x), max(box[1], x), min(box[2], y), max(box[3], y)
+        extent = math.hypot(box[1] - box[0], box[3] - box[2]) if box[0] <= box[1] else 0.0
+        return divergence_bound(extent, self.relative, self.bound)
 
     def metrics(self) -> Metrics:
         """Settling times (the last return into the band; a non-finite error is outside it),
@@ -253,7 +344,7 @@ class Recorder:
             self._part.replace(self._path)
         return SimulationResult(
             self.scenario, np.asarray(self._rows, dtype=float), np.asarray(self._saturated, dtype=bool),
-            self.diverged_at, self.metrics(),
+            self.diverged_at, self.metrics(), exact_driven=(self._driven[0], self._driven[1]),
         )  # fmt: skip
 
     def abort(self) -> None:
