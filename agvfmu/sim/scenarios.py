@@ -20,8 +20,15 @@ module converts it, the one place scenario units are converted. Unknown keys are
 
 A vehicle file (:mod:`agvfmu.sim.vehiclefile`) is included with a top-level
 ``vehicle = "FILE.toml"`` (or ``file = "FILE.toml"`` in the ``[vehicle]`` table, beside the
-geometry), relative to the scenario: its ``[response]`` and its ``[plant]`` options fill in
-what the scenario does not give (the scenario's keys win).
+geometry), relative to the scenario, or by the name of a shipped one (``skid-steer-s8``): its
+``[response]`` and its ``[plant]`` options fill in what the scenario does not give (the
+scenario's keys win).
+
+Scenarios and vehicles are named as the commands take them: ``paper-circle`` is
+``models/paper-circle.toml``, ``laggy-circle`` is ``models/tuning/laggy-circle.toml``,
+``skid-steer-s8`` is ``models/vehicles/skid-steer-s8.toml`` (:func:`shipped_scenarios`,
+:func:`shipped_vehicles`), from a checkout and from an installed wheel alike; a path to a
+``.toml`` file works everywhere. Gains are given all four or none (the defaults).
 
 With a response, the in-process and batch plants are the channel model
 (:class:`~agvfmu.sim.rover.RoverPlant` and its batch twin); the co-simulation's AGVPlant gets
@@ -60,7 +67,10 @@ __all__ = [
     "FamilyMember",
     "load_scenario",
     "list_scenarios",
+    "shipped_scenarios",
+    "shipped_vehicles",
     "scenario_path",
+    "vehicle_path",
     "scenario_from_dict",
     "file_stem",
 ]
@@ -311,6 +321,8 @@ def _included_vehicle(
     path = Path(given)
     if not path.is_absolute() and base is not None:
         path = base / path
+    if not path.exists() and given in shipped_vehicles():
+        path = shipped_vehicles()[given]
     return given, load_vehicle(path)
 
 
@@ -361,34 +373,118 @@ def scenario_from_dict(
         vehicle_file=vehicle_path,
     )
     scenario.validate()
+    given = [k for k in _GAIN_KEYS if k in sections["tracker"]]
+    if given and len(given) < len(_GAIN_KEYS):
+        missing = [k for k in _GAIN_KEYS if k not in given]
+        defaults = ", ".join(f"{k} = {defaults['tracker'][k]:g}" for k in _GAIN_KEYS)
+        raise ScenarioError(
+            f"{source}: [tracker] gives {', '.join(given)} but not {', '.join(missing)}: give all four "
+            f"gains, or none for the defaults ({defaults})"
+        )
     return scenario
 
 
-def scenario_path(name_or_path: str | Path) -> Path:
-    """The file of a scenario given by name (``paper-circle``) or by path."""
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.is_file():
-        if not candidate.is_file():
-            raise ScenarioError(f"scenario file {candidate} does not exist")
-        return candidate
-    path = models_dir() / f"{name_or_path}.toml"
+_GROUPS = {"": "scenarios", "tuning": "tuning examples"}
+"""Folders of ``models/`` whose ``*.toml`` are scenarios, and what they hold."""
+
+
+def shipped_scenarios() -> dict[str, Path]:
+    """Every scenario shipped in ``models/`` (and ``models/tuning/``) by the name commands take."""
+    found: dict[str, Path] = {}
+    for folder in _GROUPS:
+        where = models_dir() / folder
+        for path in sorted(where.glob("*.toml")) if where.is_dir() else ():
+            found.setdefault(path.stem, path)  # models/ wins over models/tuning/
+    return found
+
+
+def shipped_vehicles() -> dict[str, Path]:
+    """Every vehicle file shipped in ``models/vehicles/``, by the name ``--vehicle`` takes."""
+    where = models_dir() / "vehicles"
+    return {p.stem: p for p in sorted(where.glob("*.toml"))} if where.is_dir() else {}
+
+
+def _binary(path: Path) -> bool:
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(4096)
+    except OSError:
+        return False
+    if head.startswith(b"PK\x03\x04"):
+        return True
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as error:
+        return error.start < len(head) - 4  # not a multi-byte character cut at the end
+    return b"\x00" in head
+
+
+def _existing_file(path: Path, what: str) -> Path:
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a folder, not a {what} file (TOML)")
     if not path.is_file():
-        known = ", ".join(list_scenarios()) or "none"
+        raise ScenarioError(f"{what} file {path} does not exist")
+    if _binary(path):
+        kind = "an FMU or SSP package (a zip archive)" if path.read_bytes()[:4] == b"PK\x03\x04" else "binary"
+        raise ScenarioError(f"{path}: not a {what} file (TOML text): it is {kind}")
+    return path
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a scenario given by name (``paper-circle``, ``laggy-circle``) or by path."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.exists():
+        return _existing_file(candidate, "scenario")
+    path = shipped_scenarios().get(str(name_or_path))
+    if path is None:
+        known = ", ".join(shipped_scenarios()) or "none"
         raise ScenarioError(f"no scenario {str(name_or_path)!r} in {models_dir()} (known: {known})")
     return path
 
 
+def vehicle_path(name_or_path: str | Path) -> Path:
+    """The vehicle file given by name (``skid-steer-s8``, shipped in ``models/vehicles``) or by path."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.exists():
+        return _existing_file(candidate, "vehicle")
+    path = shipped_vehicles().get(str(name_or_path))
+    if path is None:
+        known = ", ".join(shipped_vehicles()) or "none"
+        raise ScenarioError(
+            f"no vehicle file {str(name_or_path)!r} (not a file, nor a vehicle in "
+            f"{models_dir() / 'vehicles'}: {known})"
+        )
+    return path
+
+
+def _duplicate_vehicle(text: str) -> bool:
+    """``vehicle = "FILE"`` and a ``[vehicle]`` table in one file (TOML refuses it, obscurely)."""
+    top = re.search(r"(?m)^\s*vehicle\s*=", text.split("\n[", 1)[0] if not text.startswith("[") else "")
+    return bool(top) and bool(re.search(r"(?m)^\s*\[\s*vehicle\s*\]", text))
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Read and validate a scenario by name (from ``models/``) or from a TOML file."""
+    """Read and validate a scenario by name (see :func:`shipped_scenarios`) or from a TOML file."""
     path = scenario_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a scenario file (not UTF-8 text)") from None
+    except OSError as error:
+        raise ScenarioError(f"{path}: cannot read it ({error.strerror or error})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
+        if _duplicate_vehicle(text):
+            raise ScenarioError(
+                f"{path}: gives vehicle twice, as a file (vehicle = ...) and as a [vehicle] table: "
+                'put the file in the table (file = "...", beside wheel_radius and track_width)'
+            ) from None
         raise ScenarioError(f"{path}: not valid TOML: {error}") from None
     return scenario_from_dict(data, str(path), path.parent)
 
 
 def list_scenarios() -> list[str]:
-    """Names of the scenarios in ``models/``."""
+    """Names of the scenarios in ``models/`` itself (the paper's and the extras; not the tuning examples)."""
     folder = models_dir()
     return sorted(p.stem for p in folder.glob("*.toml")) if folder.is_dir() else []
