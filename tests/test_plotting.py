@@ -165,7 +165,7 @@ def test_the_figure_of_a_run_the_wheel_limit_acts_on(tmp_path):
         assert 0.5 < when < 6.0
         marker = _line(errors_ax, f"{name} settles at {when:.2f} s")
         assert marker.get_xdata()[0] == when
-        assert f"{when:.2f} s " in [text.get_text() for text in errors_ax.texts]
+        assert f" {name} {when:.2f} s " in [text.get_text() for text in errors_ax.texts]
     assert np.array_equal(_line(errors_ax, "x_e [m]").get_xdata(), t)
     (band,) = [p for p in errors_ax.patches if p.get_label() == "settling band ±0.02 (m, rad)"]
     assert (band.get_y(), band.get_height()) == (-0.02, 0.04)

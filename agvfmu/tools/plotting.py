@@ -7,6 +7,12 @@ law commanded, what was applied after the wheel-speed limit, the plant's actual;
 and the intervals where it acted shaded) and the wheel speeds with their limit. The title
 carries the scenario's name and title, its gains and the limit.
 
+Every curve can be seen where it lies on another: what the law commanded is a wide pale band,
+what was applied a line over it and the plant's actual a thin dotted line on top, so where the
+limit does not act (applied = commanded) both still show. The settling times' labels are
+stacked where they would overlap, and each legend lists only what is drawn inside its panel
+(:func:`visible_legend`).
+
 :func:`read_run_csv` reads back any CSV the tools write (a ``simulate`` CSV or a gateway
 ``--log`` CSV, told apart by the header) and :func:`plot_csv` draws its figure; that is the
 ``agvfmu plot`` command.
@@ -31,7 +37,7 @@ import numpy as np
 
 from ..core import Vehicle, body_velocity
 from ..errors import AgvfmuError
-from ..sim.simulation import COLUMNS, DIVERGENCE_BOUND, SETTLING_TOLERANCE, SimulationResult, read_csv
+from ..sim.simulation import COLUMNS, SETTLING_TOLERANCE, SimulationResult, divergence_bounds, read_csv
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -49,6 +55,8 @@ __all__ = [
     "save_png",
     "result_figure",
     "path_limits",
+    "visible_legend",
+    "settling_label_rows",
     "plot_result",
     "csv_kind",
     "read_run_csv",
@@ -67,6 +75,10 @@ DPI = 110
 _ERRORS = (("x_e", "x_e", "tab:blue"), ("y_e", "y_e", "tab:orange"), ("theta_e", "θ_e", "tab:green"))
 _SATURATED_COLOR = "tab:red"
 _LIMIT_STYLE: dict[str, Any] = {"color": "tab:red", "linestyle": (0, (6, 3)), "linewidth": 1.0}
+# what the law commanded under what was applied under the plant's actual: wide, medium, thin on top
+_COMMANDED_STYLE: dict[str, Any] = {"color": "tab:blue", "linewidth": 4.5, "alpha": 0.35, "zorder": 2.0}
+_APPLIED_STYLE: dict[str, Any] = {"color": "tab:orange", "linewidth": 1.6, "zorder": 2.2}
+_ACTUAL_STYLE: dict[str, Any] = {"color": "tab:green", "linewidth": 1.0, "linestyle": ":", "zorder": 2.4}
 
 
 @dataclass(frozen=True)
@@ -144,9 +156,17 @@ def new_figure(width: float, height: float, **options: Any) -> Figure:
 
 
 def save_png(figure: Figure, path: Path, dpi: int) -> Path:
-    """Write the figure as a PNG file (making its folder) and return the path."""
+    """Write the figure as a PNG file (making its folder) and return the path.
+
+    Written to ``NAME.part`` and renamed, so an interrupted or failed write leaves no half file.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=dpi)
+    part = path.with_name(path.name + ".part")
+    try:
+        figure.savefig(part, dpi=dpi, format="png")
+        part.replace(path)
+    finally:
+        part.unlink(missing_ok=True)
     return path
 
 
@@ -227,8 +247,12 @@ def result_figure(
             ax.set_xlim(float(np.nanmin(t)), float(np.nanmax(t)))
     for ax in axes.flat:
         ax.grid(True, alpha=0.3)
-        _legend_below(ax)
     fig.suptitle(_title(result, title, scenario, limit))
+    fig.draw_without_rendering()  # the panels' view limits, which the legends are judged in
+    for ax in axes.flat:
+        _legend_below(ax)
+    fig.draw_without_rendering()  # the layout with the legends, which the labels are placed in
+    _place_settling_labels(errors_ax)
     return fig
 
 
@@ -252,9 +276,68 @@ def _title(result: SimulationResult, title: str, scenario: Scenario | None, limi
     return f"{title or result.scenario}\n" + "   ·   ".join(parts)
 
 
+def visible_legend(ax: Axes) -> tuple[list[Any], list[str]]:
+    """The axes' legend handles and labels, of what can be seen in the panel only.
+
+    Judged in the axes' view limits as they are now (draw the figure first, for autoscaling to
+    have set them). A line none of whose points is inside the axes' view (or that is not drawn)
+    is left out, as is a line another line of at least its width covers entirely (drawn later,
+    the same points); a shaded span or a legend-only entry (no data, e.g. "never settles") is
+    kept.
+    """
+    from matplotlib.lines import Line2D
+
+    (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
+    lines = [line for line in ax.get_lines() if line.get_visible()]
+    handles, labels = ax.get_legend_handles_labels()
+    kept_handles, kept_labels = [], []
+    for handle, label in zip(handles, labels, strict=True):
+        if isinstance(handle, Line2D) and len(handle.get_xdata()) > 0:
+            if not _in_view(handle, x0, x1, y0, y1) or _covered(handle, lines):
+                continue
+        kept_handles.append(handle)
+        kept_labels.append(label)
+    return kept_handles, kept_labels
+
+
+def _points(line: Any) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(line.get_xdata(), dtype=float)
+    y = np.asarray(line.get_ydata(), dtype=float)
+    if line.get_transform() != line.axes.transData:  # axhline and friends: x (or y) in axes units
+        return np.broadcast_to(x, y.shape), y
+    return np.broadcast_arrays(x, y)
+
+
+def _in_view(line: Any, x0: float, x1: float, y0: float, y1: float) -> bool:
+    x, y = _points(line)
+    if line.get_transform() != line.axes.transData:
+        return bool(np.any((y >= y0) & (y <= y1)))
+    inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+    return bool(np.any(inside))
+
+
+def _covered(line: Any, lines: list[Any]) -> bool:
+    """Whether a line drawn over this one, at least as wide and solid, has the same points."""
+    x, y = _points(line)
+    order = {id(other): i for i, other in enumerate(lines)}
+    for other in lines:
+        if other is line or other.get_linestyle() not in ("-", "solid"):
+            continue
+        above = (other.get_zorder(), order[id(other)]) > (line.get_zorder(), order.get(id(line), -1))
+        if not above or other.get_linewidth() < line.get_linewidth() or (other.get_alpha() or 1.0) < 1.0:
+            continue
+        ox, oy = _points(other)
+        if ox.shape == x.shape and np.array_equal(ox, x, equal_nan=True) and np.allclose(
+            oy, y, rtol=0.0, atol=1e-12 * max(1.0, float(np.nanmax(np.abs(y))) if y.size else 1.0),
+            equal_nan=True,
+        ):  # fmt: skip
+            return True
+    return False
+
+
 def _legend_below(ax: Axes) -> None:
     """The axes' legend under its x label, outside the data (constrained layout makes room)."""
-    handles, labels = ax.get_legend_handles_labels()
+    handles, labels = visible_legend(ax)
     if handles:
         ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), borderaxespad=4.3,
                   ncols=3, fontsize="small", frameon=False)  # fmt: skip
@@ -305,6 +388,10 @@ def _settling_label(name: str, when: float) -> str:
     return f"{name} never settles" if math.isinf(when) else f"{name} settles at {when:.2f} s"
 
 
+_SETTLING_GID = "settling time"
+"""The gid of a settling time's label (:func:`settling_label_rows` finds them by it)."""
+
+
 def _settling_lines(ax: Axes, settling: Sequence[float], labelled: bool) -> None:
     """A vertical line at each error's settling time, in the error's colour, its time written by it."""
     from matplotlib.transforms import blended_transform_factory
@@ -317,8 +404,40 @@ def _settling_lines(ax: Axes, settling: Sequence[float], labelled: bool) -> None
                 ax.plot([], [], color=color, linestyle=":", label=label)
             continue
         ax.axvline(when, color=color, linestyle=":", linewidth=1.2, label=label)
-        ax.text(when, 0.98, f"{when:.2f} s ", transform=top, rotation=90, ha="right", va="top",
-                color=color, fontsize="x-small")  # fmt: skip
+        if labelled:  # the times are written once, in the linear panel, where they are stacked
+            ax.text(when, 0.98, f" {name} {when:.2f} s ", transform=top, rotation=90, ha="right", va="top",
+                    color=color, fontsize="x-small", gid=_SETTLING_GID,
+                    bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.7, "pad": 0.5})  # fmt: skip
+
+
+def settling_label_rows(ax: Axes) -> list[Any]:
+    """The settling times' labels of a pose-error panel (text artists)."""
+    return [text for text in ax.texts if text.get_gid() == _SETTLING_GID]
+
+
+def _place_settling_labels(ax: Axes) -> None:
+    """Stack the settling times' labels down the panel where side by side they would overlap.
+
+    A label is written along its line, just left of it; where two lines are closer than the
+    labels are wide (2.16 s and 2.33 s on a 35 s axis), the later one moves down below the
+    earlier one's label.
+    """
+    texts = sorted(settling_label_rows(ax), key=lambda text: text.get_position()[0])
+    if len(texts) < 2:
+        return
+    renderer = ax.figure.canvas.get_renderer()
+    placed: list[Any] = []  # display boxes of the labels placed so far
+    for text in texts:
+        x = text.get_position()[0]
+        for _ in range(len(texts)):
+            box = text.get_window_extent(renderer)
+            clash = [other for other in placed if box.overlaps(other)]
+            if not clash:
+                break
+            lowest = min(other.y0 for other in clash)
+            height_axes = ax.transAxes.inverted().transform((0.0, lowest))[1] - 0.01
+            text.set_position((x, height_axes))
+        placed.append(text.get_window_extent(renderer))
 
 
 def _errors_panel(ax: Axes, result: SimulationResult, settling: Sequence[float]) -> None:
@@ -390,16 +509,17 @@ def _velocity_panel(
     t = result["time"]
     symbol, unit = ("v", "m/s") if which == "v" else ("ω", "rad/s")
     _shade_saturated(ax, result)
-    ax.plot(t, result[f"{which}_ref"], ":", color="tab:gray", label=f"reference {symbol}_r")
-    ax.plot(t, result[f"{which}_cmd"], "--", color="tab:blue", label="commanded (law)")
+    ax.plot(t, result[f"{which}_ref"], "--", color="tab:gray", linewidth=1.0, zorder=2.1,
+            label=f"reference {symbol}_r")  # fmt: skip
+    ax.plot(t, result[f"{which}_cmd"], **_COMMANDED_STYLE, label="commanded (law)")
     if applied is not None:
-        ax.plot(t, applied, color="tab:orange", label="applied (no limit)" if limited == 0.0 else
+        ax.plot(t, applied, **_APPLIED_STYLE, label="applied (no limit)" if limited == 0.0 else
                 "applied (after the limit)")  # fmt: skip
     if sent is not None and np.isfinite(sent).any():
-        ax.plot(t, sent, color="tab:purple", linewidth=1.0, label="sent (setpoint)")
+        ax.plot(t, sent, color="tab:purple", linewidth=1.0, zorder=2.3, label="sent (setpoint)")
     actual = result[which]
     if np.isfinite(actual).any():
-        ax.plot(t, actual, color="tab:green", linewidth=1.0, label="plant's actual")
+        ax.plot(t, actual, **_ACTUAL_STYLE, label="plant's actual")
     if math.isfinite(bound):
         formula = "r·ω_max" if which == "v" else "2r·ω_max/b"
         ax.axhline(bound, **_LIMIT_STYLE, label=f"limit {formula} = {bound:.3g} {unit}")
@@ -556,8 +676,18 @@ def read_run_csv(path: Path) -> CsvRun:
             raise AgvfmuError(f"{path}: not rows of {len(COLUMNS)} numbers ({reason})") from None
         if data.shape[0] == 0 or data.shape[1] != len(COLUMNS):
             raise AgvfmuError(f"{path}: a simulate CSV header but no rows of {len(COLUMNS)} numbers")
+        _has_finite_rows(path, data)
         return CsvRun(path, kind, _result(path.stem, data, diverged_at=_divergence(data)))
-    return _read_gateway_log(path)
+    run = _read_gateway_log(path)
+    _has_finite_rows(path, run.result.data)
+    return run
+
+
+def _has_finite_rows(path: Path, data: np.ndarray) -> None:
+    """Refuse a table with nothing to draw: no row with a finite time and position."""
+    columns = [COLUMNS.index(c) for c in ("time", "x", "y")]
+    if not np.isfinite(data[:, columns]).all(axis=1).any():
+        raise AgvfmuError(f"{path}: no row has a finite time and position (x, y): nothing to draw")
 
 
 def _result(name: str, data: np.ndarray, diverged_at: float | None = None) -> SimulationResult:
@@ -569,7 +699,7 @@ def _divergence(data: np.ndarray) -> float | None:
     last = data[-1]
     finite = np.isfinite(last[: COLUMNS.index("saturated")]).all()
     error = math.hypot(last[COLUMNS.index("x_e")], last[COLUMNS.index("y_e")])
-    return None if finite and error <= DIVERGENCE_BOUND else float(last[0])
+    return None if finite and error <= divergence_bounds(data)[-1] else float(last[0])
 
 
 def _read_gateway_log(path: Path) -> CsvRun:

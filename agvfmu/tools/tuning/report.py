@@ -214,7 +214,7 @@ def _legs_text(result: TuningResult) -> str:
 def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
     """The tuning report (Markdown): the comparison, the figure, what was tuned for, cost, search.
 
-    ``files`` names the ``"plot"`` (relative to the report) and the tuned ``"toml"``.
+    ``files`` names the ``"plot"`` (relative to the report; absent: no figure) and the tuned ``"toml"``.
     """
     o = result.options
     tuned, base = result.tuned, result.baseline
@@ -228,6 +228,11 @@ def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
     r = result.scenario.reference
     p = result.scenario.plant
     own_limit = result.scenario.tracker["wheel_speed_max"]
+    figure = (
+        f"![{name} tuning]({files['plot']})"
+        if "plot" in files
+        else "(No figure: matplotlib, agvfmu's [plot] extra, is not installed.)"
+    )
     return f"""# Gain tuning: {name}
 
 {headline(result)}
@@ -244,7 +249,7 @@ terms; the penalty is what those terms add to it in the family cost (n/a where a
 "Diverged runs with the scenario's own tracker limit" count the family's runs that diverge
 with `wheel_speed_max = {own_limit}` (0 = none) in place of {result.wheel_limit} rad/s.
 
-![{name} tuning]({files["plot"]})
+{figure}
 
 Tuned scenario: `{files["toml"]}` (run it with `agvfmu simulate {files["toml"]}`; its `[tracker]`
 table is what the FMUs and the gateway take).
