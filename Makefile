@@ -8,13 +8,18 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: paper test build wheel clean
 
+# everything: the extras (native: zig; tune: Dask; plot: matplotlib) and the test tools. pip
+# prints what it collects and installs (a few minutes on a fresh clone), so the step is not silent.
 $(STAMP): pyproject.toml
+	@echo "make: setting up $(VENV) (a virtual environment with agvfmu and all its extras) ..."
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --upgrade --progress-bar off pip
+	$(BIN)/python -m pip install --progress-bar off -e '.[all,test]'
 	touch $(STAMP)
+	@echo "make: $(VENV) is ready"
 
 paper: $(STAMP)
+	@echo "make: building the FMUs and co-simulating the paper's experiments into results/ ..."
 	$(BIN)/agvfmu paper --out results
 
 test: $(STAMP)

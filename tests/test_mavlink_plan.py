@@ -83,7 +83,7 @@ def test_gains_file_is_a_scenario_file(tmp_path):
         (["gateway", "--connect", "nosuchscheme:1:2:3", "--trajectory", "line"], "cannot open"),
         (
             ["simrover", "--connect", "udpin:127.0.0.1:9", "--speed-dead-time", "-1"],
-            "speed_dead_time must be >= 0",
+            "--speed-dead-time must be >= 0",
         ),
         (
             [

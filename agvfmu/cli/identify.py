@@ -5,16 +5,23 @@ from __future__ import annotations
 import signal
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import typer
-from rich.table import Table
 
 from ..errors import AgvfmuError
-from ..mavlink.identify import IdentifyConfig
-from .common import console, fail, output_file
+from .common import Interrupted, check_connection, console, fail, flag_names, output_file
 from .mavlink import _setup_logging
 
-_IDENTIFY = IdentifyConfig()  # the options' defaults are the configuration's own
+# The options' defaults are IdentifyConfig()'s own, written out so that the command line starts
+# without loading the MAVLink layer and scipy; tests/test_cli_startup.py checks they agree.
+_IDENTIFY = SimpleNamespace(
+    speed=0.5, yaw_rate=1.0, space=4.0, connect_timeout=10.0, arm_timeout=90.0, system_id=1, component_id=191
+)
+_IDENTIFY_FLAGS = {
+    name: "--" + name.replace("_", "-")
+    for name in ("speed", "yaw_rate", "space", "connect_timeout", "arm_timeout", "system_id", "component_id")
+}
 
 
 def identify(
@@ -52,32 +59,46 @@ def identify(
     while driving at two speeds), within --speed, --yaw-rate and a --space square around the
     start; the vehicle is stopped (and put back in HOLD if this command switched it) on any exit.
     """
-    from ..mavlink.identify import Identifier, check_space
+    from rich.table import Table
+
+    from ..mavlink.identify import Identifier, IdentifyConfig, check_space
     from ..mavlink.link import Link
     from ..sim.identification import identify_response
     from ..sim.vehiclefile import write_vehicle
 
     _setup_logging(verbose)
     try:
+        check_connection(connect, baud)
         output_file(out, "--out")
-        config = IdentifyConfig(
-            speed=speed, yaw_rate=yaw_rate, space=space, arm=arm, connect_timeout=connect_timeout,
-            arm_timeout=arm_timeout, system_id=system_id, component_id=component_id,
-        )  # fmt: skip
+        try:
+            config = IdentifyConfig(
+                speed=speed, yaw_rate=yaw_rate, space=space, arm=arm, connect_timeout=connect_timeout,
+                arm_timeout=arm_timeout, system_id=system_id, component_id=component_id,
+            )  # fmt: skip
+        except ValueError as error:
+            raise ValueError(flag_names(str(error), _IDENTIFY_FLAGS)) from None
         check_space(config, config.speed)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
+    interrupted: list[int] = []
+
+    def stop_on(number: int, _frame: object) -> None:
+        interrupted.append(number)
+        runner.request_stop(signal.Signals(number).name)
+
     try:
         with Link(connect, system_id, component_id, baud=baud) as link:
             runner = Identifier(link, config)
             previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
             for s in previous:
-                signal.signal(s, lambda number, _frame: runner.request_stop(signal.Signals(number).name))
+                signal.signal(s, stop_on)
             try:
                 recording = runner.run()
             finally:
                 for s, handler in previous.items():
                     signal.signal(s, handler)
+        if interrupted:  # the vehicle is stopped; a partial record is not fitted
+            raise Interrupted(interrupted[0])
         started = time.monotonic()
         found = identify_response(recording)
         fitted_in = time.monotonic() - started
@@ -86,6 +107,8 @@ def identify(
         )
         write_vehicle(out, found.vehicle_file(name=name, source=source))
     except (AgvfmuError, ValueError, OSError) as error:
+        if interrupted:
+            raise Interrupted(interrupted[0]) from None
         raise fail(str(error)) from None
     table = Table(title=f"identified ({'car-like' if found.car_like else 'turns in place'})")
     for column in ("parameter", "value", "standard error"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import json
 import logging
 import math
@@ -9,21 +10,44 @@ import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import typer
-from rich.live import Live
-from rich.logging import RichHandler
 from rich.text import Text
 
 from ..errors import AgvfmuError
-from ..mavlink.gateway import GatewayConfig, OnExit
-from .common import console, errors, fail, fmu_file, output_file
+from .common import Interrupted, check_connection, console, errors, fail, flag_names, fmu_file, output_file
 
-_GATEWAY = GatewayConfig()  # the options' defaults are the configurations' own
+if TYPE_CHECKING:
+    from rich.logging import RichHandler
+
+# The options' defaults are GatewayConfig()'s own, written out so that the command line starts
+# without loading the MAVLink layer (pymavlink); tests/test_cli_startup.py checks they agree.
+_GATEWAY = SimpleNamespace(
+    rate=25.0, pose_rate=0.0, pose_stale=0.5, heartbeat_timeout=2.0, connect_timeout=10.0,
+    arm_timeout=90.0, speed_max=0.0, yaw_rate_max=0.0, max_error=1.0, pinned_time=1.0,
+    on_exit="hold", system_id=1, component_id=191,
+)  # fmt: skip
+_GATEWAY_FLAGS = {
+    name: "--" + name.replace("_", "-")
+    for name in ("rate", "pose_rate", "duration", "pose_stale", "heartbeat_timeout", "connect_timeout",
+                 "arm_timeout", "speed_max", "yaw_rate_max", "max_error", "pinned_time", "system_id",
+                 "component_id")
+}  # fmt: skip
+
+
+class ExitChoice(str, enum.Enum):
+    """The values of ``--on-exit``: :class:`agvfmu.mavlink.vehicle.OnExit`'s (a test checks)."""
+
+    HOLD = "hold"
+    STAY = "stay"
+    DISARM = "disarm"
 
 
 def _setup_logging(verbose: bool) -> RichHandler:
+    from rich.logging import RichHandler
+
     root = logging.getLogger("agvfmu")
     root.setLevel(logging.DEBUG if verbose else logging.INFO)
     for handler in root.handlers:
@@ -47,6 +71,8 @@ def _live_status(runner: Any, handler: RichHandler) -> Iterator[None]:
     if not console.is_terminal:
         yield
         return
+    from rich.live import Live
+
     with Live(get_renderable=lambda: _status_line(runner.status), console=console) as live:
         shared = errors.is_terminal and handler.console is errors
         if shared:
@@ -107,8 +133,11 @@ def gateway(
         "--gains",
         help="Scenario TOML whose [tracker] gains to use [default: the field gains, not the scenario's].",
     ),
-    vehicle: Path | None = typer.Option(
-        None, "--vehicle", help="Vehicle file (agvfmu identify): map commands to its response, predict."
+    vehicle: str | None = typer.Option(
+        None,
+        "--vehicle",
+        help="Vehicle file (agvfmu identify) or a shipped vehicle's name: map commands to its response, "
+        "predict.",
     ),
     predict: bool | None = typer.Option(
         None,
@@ -133,8 +162,8 @@ def gateway(
     pinned_time: float = typer.Option(
         _GATEWAY.pinned_time, "--pinned-time", help="End the run when the commands stay at a limit for, s."
     ),
-    on_exit: OnExit = typer.Option(
-        _GATEWAY.on_exit.value,
+    on_exit: ExitChoice = typer.Option(
+        _GATEWAY.on_exit,
         "--on-exit",
         help="Leave the vehicle: hold (HOLD, if the gateway set GUIDED or armed it), stay, or disarm.",
     ),
@@ -160,27 +189,38 @@ def gateway(
     from ..core.params import FIELD_GAINS
     from ..mavlink.compensate import check_turns
     from ..mavlink.control import FMULaw, InProcessLaw
-    from ..mavlink.gateway import Gateway, GatewayConfig
+    from ..mavlink.gateway import Gateway, GatewayConfig, OnExit
     from ..mavlink.link import Link, load_signing_key
     from ..mavlink.plan import make_plan
+    from ..sim.scenarios import vehicle_path
     from ..sim.vehiclefile import load_vehicle
 
     handler = _setup_logging(verbose)
     try:
-        plan = make_plan(trajectory, gains, FIELD_GAINS)
-        response = load_vehicle(vehicle).response if vehicle is not None else None
+        check_connection(connect, baud)
+        try:
+            plan = make_plan(trajectory, gains, FIELD_GAINS)
+        except AgvfmuError as error:
+            said = str(error)
+            named = trajectory in said or "--gains" in said  # the message names the file already
+            raise AgvfmuError(said if named else f"--trajectory {trajectory}: {said}") from None
+        response = load_vehicle(vehicle_path(vehicle)).response if vehicle is not None else None
         if predict and response is None:
             raise ValueError("--predict needs --vehicle FILE (the vehicle's measured response)")
         check_turns(plan.reference(), response)
         track_time = plan.scenario.stop_time if duration is None else duration
-        config = GatewayConfig(
-            rate=rate, pose_rate=pose_rate, duration=track_time,
-            arm=arm, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
-            connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
-            yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time, on_exit=OnExit(on_exit),
-            response=response, predict=response is not None if predict is None else predict,
-            system_id=system_id, component_id=component_id,
-        )  # fmt: skip
+        try:
+            config = GatewayConfig(
+                rate=rate, pose_rate=pose_rate, duration=track_time,
+                arm=arm, absolute=absolute, pose_stale=pose_stale, heartbeat_timeout=heartbeat_timeout,
+                connect_timeout=connect_timeout, arm_timeout=arm_timeout, speed_max=speed_max,
+                yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time,
+                on_exit=OnExit(on_exit.value), response=response,
+                predict=response is not None if predict is None else predict,
+                system_id=system_id, component_id=component_id,
+            )  # fmt: skip
+        except ValueError as error:
+            raise ValueError(flag_names(str(error), _GATEWAY_FLAGS)) from None
         key = load_signing_key(signing_key) if signing_key is not None else None
         if fmu is not None:
             fmu_file(fmu, "--fmu")
@@ -189,12 +229,18 @@ def gateway(
         law = FMULaw(fmu, plan.scenario) if fmu is not None else InProcessLaw(plan.scenario)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
+    interrupted: list[int] = []
+
+    def stop_on(number: int, _frame: Any) -> None:
+        interrupted.append(number)
+        runner.request_stop(signal.Signals(number).name)
+
     try:
         with Link(connect, system_id, component_id, key, not allow_unsigned, baud) as link:
             runner = Gateway(link, plan, law, config, log_file)
             previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
             for s in previous:
-                signal.signal(s, lambda number, _frame: runner.request_stop(signal.Signals(number).name))
+                signal.signal(s, stop_on)
             try:
                 with _live_status(runner, handler):
                     result = runner.run()
@@ -218,3 +264,5 @@ def gateway(
     console.print("summary: " + json.dumps(summary), highlight=False, soft_wrap=True)
     if result.fault is not None:
         raise fail(f"stopped: {result.fault}")
+    if interrupted:  # the vehicle was stopped first (zero setpoints, then HOLD as --on-exit says)
+        raise Interrupted(interrupted[0])

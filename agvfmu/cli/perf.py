@@ -13,11 +13,13 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from ..errors import AgvfmuError
-from .common import console, fail, output_dir, output_file
+from .common import MissingExtra, console, fail, installed, output_dir, output_file, require, signals, stage
+
+MAX_RUN_STEPS = 2_000_000_000
+"""A tuning of more simulated steps than this (runs x steps) asks for --force: about half an hour
+on one core of the project's machine (measured 3e5 to 1e6 run-steps a second)."""
 
 
 def _group_names(text: str | None) -> tuple[str, ...]:
@@ -54,6 +56,8 @@ def bench(
     ),
 ) -> None:
     """Measure the law, co-simulation, batch simulator, native tracker and gateway; print the figures."""
+    from rich.table import Table
+
     from ..tools.bench import FIGURES, TARGETS, run_benchmarks, select_groups
 
     if identify:
@@ -63,6 +67,8 @@ def bench(
         if json_path is not None:
             output_file(json_path, "--json")
         groups = select_groups(_group_names(only), _group_names(skip))
+        if "native" in groups:
+            require("ziglang", "the native group (the C tracker, cross-compiled by zig)")
         result = run_benchmarks(
             groups, quick=quick, progress=lambda m: console.print(f"measuring: {m}"), note=note
         )
@@ -123,6 +129,7 @@ class DaskUnreachable(AgvfmuError):
 
 @contextmanager
 def _dask_client(scheduler: str | None, workers: int | None):  # type: ignore[no-untyped-def]
+    require("distributed", "tuning on Dask (--serial runs without it)")
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -137,14 +144,15 @@ def _dask_client(scheduler: str | None, workers: int | None):  # type: ignore[no
         finally:
             client.close()
         return
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    with signals.ignored_by_children():  # a terminal's Ctrl-C stops this process, which stops them
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
     try:
         with Client(cluster) as client:
             yield client
@@ -205,27 +213,35 @@ def tune(
         None, "--workers", help="Workers of the local cluster [default: one per core]."
     ),
     serial: bool = typer.Option(False, "--serial", help="No Dask: run the batches in this process."),
-    vehicle: Path | None = typer.Option(
-        None, "--vehicle", help="A vehicle file (agvfmu identify): tune for its response."
+    vehicle: str | None = typer.Option(
+        None,
+        "--vehicle",
+        help="A vehicle file (agvfmu identify) or a shipped vehicle's name (skid-steer-s8): tune for "
+        "its response.",
     ),
     predict: bool | None = typer.Option(
         None,
         "--predict/--no-predict",
         help="Tune with the tracker's delay prediction [default: on with --vehicle, else the scenario's].",
     ),
+    force: bool = typer.Option(
+        False, "--force", help=f"Run even more than {MAX_RUN_STEPS:.0e} simulated steps (runs x steps)."
+    ),
 ) -> None:
     """Tune k1..k4 for a scenario family; write SCENARIO-tuned.toml, SCENARIO-tuning.md and .png."""
-    from ..sim.scenarios import load_scenario
+    from ..sim.scenarios import load_scenario, vehicle_path
     from ..tools.tuning import TuningOptions, summary, tuning_legs, write_outputs
     from ..tools.tuning import tune as run_tuning
 
     try:
         output_dir(out, "--out")
-        spec = load_scenario(scenario)
+        if not serial:
+            require("distributed", "tuning on a Dask cluster (--serial runs in this process without it)")
+        spec = _scenario_argument(load_scenario, scenario, "SCENARIO")
         if vehicle is not None:
             from ..sim.vehiclefile import load_vehicle
 
-            spec = spec.with_vehicle(load_vehicle(vehicle), str(vehicle))
+            spec = spec.with_vehicle(load_vehicle(vehicle_path(vehicle)), vehicle)
             predict = True if predict is None else predict
             measured = spec.response
             assert measured is not None
@@ -246,7 +262,9 @@ def tune(
         overrides = _plant_overrides(dead_time, wheel_lag, wheel_accel_max)
         if overrides:
             spec = spec.replace(plant=overrides)
-        legs = tuning_legs(spec, [load_scenario(name) for name in also or ()])[1:]
+        legs = tuning_legs(spec, [_scenario_argument(load_scenario, name, "--also") for name in also or ()])[
+            1:
+        ]
         try:
             options = TuningOptions(
                 budget=budget,
@@ -273,16 +291,25 @@ def tune(
                 f"--budget {options.budget} is rounded up to {total} evaluations: "
                 f"{generations} generation(s) of {options.population} candidates"
             )
-        columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-        with Progress(*columns, console=console, transient=False) as bar:
-            task = bar.add_task(f"tuning {spec.name}: evaluations", total=total)
-            advance = lambda count: bar.advance(task, count)  # noqa: E731
+        runs, run_steps = _tuning_size(spec, legs, options, total)
+        console.print(
+            f"tuning {spec.name}: {total:,} candidates x {runs // total:,} runs each = {runs:,} runs, "
+            f"{run_steps:.3g} simulated steps"
+        )
+        if run_steps > MAX_RUN_STEPS and not force:
+            raise AgvfmuError(
+                f"--budget {budget} x --family-size {family_size} is {runs:,} runs of {run_steps:.3g} "
+                f"steps in all, more than {MAX_RUN_STEPS:.0e} (about {run_steps / 5e5 / 3600:.2g} h on "
+                "one core here): pass --force to run it anyway"
+            )
+        with _progress(f"tuning {spec.name}: evaluations", total) as advance:
             if serial:
                 result = run_tuning(spec, options, None, advance, legs)
             else:
                 with _dask_client(scheduler, workers) as client:
                     result = run_tuning(spec, options, client, advance, legs)
-        paths = write_outputs(result, out)
+        figure = installed("matplotlib")
+        paths = write_outputs(result, out, figure=figure)
     except (AgvfmuError, ValueError) as error:
         raise fail(str(error)) from None
     except DaskUnreachable as error:
@@ -292,3 +319,50 @@ def tune(
     console.print(summary(result))
     for path in paths.values():
         console.print(f"wrote {path}")
+    if not figure:
+        console.print(f"note: no figure: {MissingExtra('drawing it', 'matplotlib')}")
+
+
+def _scenario_argument(load: Any, name: str, flag: str) -> Any:
+    """A scenario the command takes, its errors naming the argument (an FMU is not one)."""
+    try:
+        return load(name)
+    except AgvfmuError as error:
+        said = str(error)
+        raise AgvfmuError(said if name in said else f"{flag} {name}: {said}") from None
+
+
+def _tuning_size(spec: Any, legs: Any, options: Any, candidates: int) -> tuple[int, float]:
+    """Runs a tuning makes and the steps they simulate in all (an estimate before any work)."""
+    from ..tools.tuning.search import family_members
+
+    runs = steps = 0.0
+    for leg in (spec, *legs):
+        per_candidate = options.family_size * len(family_members(leg))
+        runs += candidates * per_candidate
+        steps += candidates * per_candidate * options.stop_for(leg) / options.step_for(leg)
+    return int(runs), steps
+
+
+@contextmanager
+def _progress(description: str, total: int):  # type: ignore[no-untyped-def]
+    """Evaluations done: a bar on a terminal, else a line at each tenth (and at most every 15 s)."""
+    if not console.is_terminal:
+        stage(f"{description}: {total:,}")
+        done = [0, 0]
+
+        def report(count: int) -> None:
+            done[0] += int(count)
+            tenth = 10 * done[0] // total
+            if tenth > done[1] and done[0] < total:
+                done[1] = tenth
+                console.print(f"{description}: {done[0]:,} of {total:,} ({100 * done[0] // total} %)")
+
+        yield report
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task(description, total=total)
+        yield lambda count: bar.advance(task, count)

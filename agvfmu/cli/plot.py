@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from ..errors import AgvfmuError
-from .common import console, fail, output_file
+from .common import console, fail, output_file, require
 
 
 def plot(
@@ -28,10 +28,11 @@ def plot(
 
     A gateway log is drawn from its tracking rows, with its stops marked.
     """
-    from ..sim.scenarios import load_scenario
-    from ..tools.plotting import csv_kind, plot_csv, read_run_csv
-
     try:
+        require("matplotlib", "drawing a figure")
+        from ..sim.scenarios import load_scenario
+        from ..tools.plotting import csv_kind, plot_csv, read_run_csv
+
         csv_kind(csv)  # a file that is not one of ours is refused before anything is written
         spec = None
         if scenario is not None:

@@ -6,15 +6,33 @@ import dataclasses
 import math
 import signal
 from pathlib import Path
+from types import SimpleNamespace
 
 import typer
 
 from ..errors import AgvfmuError
-from ..mavlink.simrover import SimRoverOptions
-from .common import console, fail
+from .common import Interrupted, check_connection, console, fail, flag_names
 from .mavlink import _setup_logging
 
-_ROVER = SimRoverOptions()
+# The options' defaults are SimRoverOptions()'s own, written out so that the command line starts
+# without loading the MAVLink layer; tests/test_cli_startup.py checks they agree.
+_ROVER = SimpleNamespace(ready_delay=5.0, max_message_rate=40.0, wp_speed=2.0, turn_rate_max=120.0,
+                         north=0.0, east=0.0, yaw=0.0)  # fmt: skip
+FRAME_NAMES = ("skid", "ackermann")
+"""The values of ``--frame``: :data:`agvfmu.mavlink.simrover.FRAMES`' names."""
+_FLAGS = {
+    "SimRoverOptions.ready_delay": "--ready-delay", "SimRoverOptions.max_message_rate": "--max-rate",
+    "SimRoverOptions.wp_speed": "--wp-speed", "SimRoverOptions.turn_rate_max": "--turn-rate-max",
+    "SimRoverOptions.noise_position_std": "--noise-position",
+    "SimRoverOptions.noise_heading_std": "--noise-heading",
+    "SimRoverOptions.noise_speed_std": "--noise-speed",
+    "SimRoverOptions.noise_yaw_rate_std": "--noise-yaw-rate", "SimRoverOptions.noise_seed": "--seed",
+    "SimRoverOptions.north": "--north", "SimRoverOptions.east": "--east", "SimRoverOptions.yaw": "--yaw-deg",
+    "Response.speed_dead_time": "--speed-dead-time", "Response.yaw_dead_time": "--yaw-dead-time",
+    "Response.speed_lag": "--speed-lag", "Response.yaw_lag": "--yaw-lag", "Response.accel_max": "--accel",
+    "Response.speed_gain": "--speed-gain", "Response.yaw_gain": "--yaw-gain",
+    "Response.pose_delay": "--pose-delay",
+}  # fmt: skip
 
 
 def simrover(
@@ -32,8 +50,11 @@ def simrover(
     frame: str = typer.Option(
         "skid", "--frame", help="Vehicle response: skid (skid steer, DESIGN §8) or ackermann (car-like)."
     ),
-    vehicle_file: Path | None = typer.Option(
-        None, "--vehicle", help="Vehicle file (agvfmu identify) whose response to simulate instead."
+    vehicle_file: str | None = typer.Option(
+        None,
+        "--vehicle",
+        help="Vehicle file (agvfmu identify) or a shipped vehicle's name, whose response to simulate "
+        "instead.",
     ),
     speed_dead_time: float | None = typer.Option(None, "--speed-dead-time", help="Speed dead time, s."),
     yaw_dead_time: float | None = typer.Option(None, "--yaw-dead-time", help="Yaw-rate dead time, s."),
@@ -65,37 +86,56 @@ def simrover(
     """A simulated ArduPilot Rover in GUIDED mode on a MAVLink link, in real time (see the README)."""
     from ..mavlink.link import load_signing_key
     from ..mavlink.simrover import FRAMES, SimRover, SimRoverOptions
+    from ..sim.scenarios import vehicle_path
     from ..sim.vehiclefile import load_vehicle
 
     _setup_logging(verbose)
     try:
+        check_connection(connect, None)
+        if not (math.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f"--duration must be >= 0 s (0 = until interrupted), got {duration!r}")
         if frame not in FRAMES:
             raise ValueError(f"--frame must be one of {', '.join(FRAMES)}, got {frame!r}")
-        response = load_vehicle(vehicle_file).response if vehicle_file is not None else FRAMES[frame]
+        if vehicle_file is not None:
+            response = load_vehicle(vehicle_path(vehicle_file)).response
+        else:
+            response = FRAMES[frame]
         overrides = {
             "speed_dead_time": speed_dead_time, "yaw_dead_time": yaw_dead_time, "speed_lag": speed_lag,
             "yaw_lag": yaw_lag, "accel_max": accel, "speed_gain": speed_gain, "yaw_gain": yaw_gain,
             "pose_delay": pose_delay,
         }  # fmt: skip
-        response = dataclasses.replace(response, **{k: v for k, v in overrides.items() if v is not None})
-        options = SimRoverOptions(
-            ready_delay=ready_delay, max_message_rate=max_rate, wp_speed=wp_speed, response=response,
-            turn_rate_max=turn_rate_max, noise_position_std=noise_position, noise_heading_std=noise_heading,
-            noise_speed_std=noise_speed, noise_yaw_rate_std=noise_yaw_rate, noise_seed=seed,
-            north=north, east=east, yaw=math.radians(yaw_deg),
-        )  # fmt: skip
+        try:
+            response = dataclasses.replace(response, **{k: v for k, v in overrides.items() if v is not None})
+            options = SimRoverOptions(
+                ready_delay=ready_delay, max_message_rate=max_rate, wp_speed=wp_speed, response=response,
+                turn_rate_max=turn_rate_max, noise_position_std=noise_position,
+                noise_heading_std=noise_heading, noise_speed_std=noise_speed,
+                noise_yaw_rate_std=noise_yaw_rate, noise_seed=seed, north=north, east=east,
+                yaw=math.radians(yaw_deg),
+            )  # fmt: skip
+        except ValueError as error:
+            raise ValueError(flag_names(str(error), _FLAGS)) from None
         key = load_signing_key(signing_key) if signing_key is not None else None
         rover = SimRover(connect, options, key, not allow_unsigned)
     except (AgvfmuError, ValueError, OSError) as error:
         raise fail(str(error)) from None
     host, port = rover.link.local_address() if not connect.startswith("udpout") else ("", 0)
     console.print(f"simrover on {connect}" + (f" (bound to {host}:{port})" if port else ""), highlight=False)
+    interrupted: list[int] = []
+
+    def stop_on(number: int, _frame: object) -> None:
+        interrupted.append(number)
+        rover.stop()
+
     previous = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     for s in previous:
-        signal.signal(s, lambda _n, _f: rover.stop())
+        signal.signal(s, stop_on)
     try:
         rover.run(duration or None)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     console.print(f"simrover stopped; {len(rover.setpoints)} setpoints received", highlight=False)
+    if interrupted:
+        raise Interrupted(interrupted[0])
