@@ -347,3 +347,145 @@ def test_the_plot_command_refuses_a_file_it_did_not_write_in_one_line(tmp_path, 
     assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in done.stderr, done.stderr
     assert re.search(says, lines[0]), lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written
+
+
+def _drawn(fig):
+    fig.draw_without_rendering()
+    return fig.canvas.get_renderer()
+
+
+def test_the_settling_times_labels_never_overlap():
+    # warehouse-route settles y_e at 2.16 s and x_e at 2.33 s: side by side, the labels would overlap
+    from agvfmu.tools.plotting import settling_label_rows
+
+    scenario = load_scenario("warehouse-route")
+    run = simulate(scenario)
+    m = run.metrics()
+    assert abs(m.settling_x - m.settling_y) < 0.5
+    fig = result_figure(run, scenario=scenario)
+    renderer = _drawn(fig)
+    errors_ax = _axes(fig)[1]
+    labels = settling_label_rows(errors_ax)
+    assert len(labels) == 3
+    boxes = [label.get_window_extent(renderer) for label in labels]
+    for i, a in enumerate(boxes):
+        assert errors_ax.get_window_extent().contains(a.x0, a.y0) and errors_ax.get_window_extent().contains(
+            a.x1, a.y1
+        )
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b), (a, b)
+    for label, when in zip(sorted(labels, key=lambda t: t.get_position()[0]),
+                           sorted((m.settling_x, m.settling_y, m.settling_theta)), strict=True):  # fmt: skip
+        assert label.get_position()[0] == when and f"{when:.2f} s" in label.get_text()
+
+
+def test_commanded_and_applied_both_show_where_the_limit_does_not_act():
+    scenario = load_scenario("paper-circle")  # no limit: applied = commanded exactly
+    run = simulate(scenario)
+    fig = result_figure(run, scenario=scenario)
+    _, _, v_ax, omega_ax, _, _ = _axes(fig)
+    for ax, which in ((v_ax, "v"), (omega_ax, "omega")):
+        commanded, applied = _line(ax, "commanded (law)"), _line(ax, "applied (no limit)")
+        actual = _line(ax, "plant's actual")
+        assert np.array_equal(commanded.get_ydata(), run[f"{which}_cmd"])
+        assert np.allclose(commanded.get_ydata(), applied.get_ydata())  # the case where one hid the other
+        assert commanded.get_linewidth() >= applied.get_linewidth() + 2.0  # it shows on both sides
+        assert (commanded.get_alpha() or 1.0) < 1.0 and applied.get_zorder() > commanded.get_zorder()
+        assert actual.get_zorder() > applied.get_zorder() and actual.get_linestyle() == ":"
+        legend = [text.get_text() for text in ax.get_legend().get_texts()]
+        assert {"commanded (law)", "applied (no limit)", "plant's actual"} <= set(legend)
+
+
+def test_a_legend_lists_only_what_can_be_seen():
+    from agvfmu.tools.plotting import new_figure, visible_legend
+
+    fig = new_figure(4, 3)
+    ax = fig.subplots()
+    t = np.linspace(0.0, 1.0, 50)
+    ax.plot(t, t, label="seen")
+    ax.plot(t, t + 100.0, label="out of view")
+    ax.plot(t, np.sin(t), linewidth=1.0, label="covered")
+    ax.plot(t, np.sin(t), linewidth=2.0, label="cover")
+    ax.plot(t, np.cos(t), linewidth=4.0, alpha=0.3, label="wide band")
+    ax.plot(t, np.cos(t), linewidth=1.0, label="over the band")
+    ax.plot([], [], label="legend only")
+    ax.set_ylim(-0.5, 1.5)
+    _drawn(fig)
+    assert visible_legend(ax)[1] == ["seen", "cover", "wide band", "over the band", "legend only"]
+
+
+def test_every_legend_entry_of_a_run_figure_is_drawn_inside_its_panel(tmp_path):
+    scenario = load_scenario(_limited_toml(tmp_path))
+    fig = result_figure(simulate(scenario), scenario=scenario)
+    _drawn(fig)
+    for ax in _axes(fig):
+        (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
+        for text in ax.get_legend().get_texts():
+            lines = [line for line in ax.get_lines() if line.get_label() == text.get_text()]
+            for line in lines:
+                x, y = (np.asarray(a, dtype=float) for a in line.get_data())
+                if line.get_transform() == ax.transData and x.size:
+                    assert np.any((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)), (
+                        ax.get_title(),
+                        text.get_text(),
+                    )
+                elif x.size:
+                    assert np.any((y >= y0) & (y <= y1)), (ax.get_title(), text.get_text())
+
+
+def test_the_papers_limited_circle_shows_the_limit_acting():
+    scenario = load_scenario("paper-circle")
+    limited = scenario.replace(tracker={"wheel_speed_max": 20.0}, plant={"wheel_speed_max": 20.0})
+    run = simulate(limited)
+    fig = result_figure(run, scenario=limited)
+    _drawn(fig)
+    _, _, v_ax, omega_ax, wheels_ax, _ = _axes(fig)
+    assert run.saturated.any()
+    for ax in (v_ax, omega_ax, wheels_ax):
+        legend = [text.get_text() for text in ax.get_legend().get_texts()]
+        assert "limit acting" in legend and any(label.startswith("limit ") and "=" in label or "±" in label
+                                                 for label in legend), legend  # fmt: skip
+    limit = _line(wheels_ax, "limit ±20 rad/s")
+    y0, y1 = wheels_ax.get_ylim()
+    assert y0 < -20.0 and 20.0 < y1 and limit.get_ydata()[0] == 20.0
+    assert "wheel limit ±20 rad/s" in fig.get_suptitle()
+    applied = _line(v_ax, "applied (after the limit)").get_ydata()
+    assert np.max(np.abs(applied)) <= 2.0 + 1e-9 < np.max(np.abs(run["v_cmd"]))  # asked for more
+
+
+@pytest.fixture(scope="module")
+def small_tunings():
+    from agvfmu.tools.tuning import TuningOptions, tune, tuning_legs
+
+    circle = load_scenario("paper-circle")
+    legs = tuning_legs(circle, [load_scenario("warehouse-route")])[1:]
+    options = TuningOptions(budget=32, family_size=2, stop_time=6.0)
+    return tune(circle, options), tune(circle, dataclasses.replace(options, budget=64), legs=legs)
+
+
+def test_the_tuning_figure_shows_its_search_at_one_generation_and_every_leg(small_tunings):
+    from agvfmu.tools.tuning.output import search_points, tuning_figure
+
+    one, two_legs = small_tunings
+    for result, legs in ((one, 1), (two_legs, 2)):
+        fig = tuning_figure(result)
+        _drawn(fig)
+        paths = [ax for ax in fig.axes if ax.get_title().startswith("path: ")]
+        assert [ax.get_title() for ax in paths] == [
+            f"path: {s.name} (nominal start)" for s in (result.scenario, *result.legs)
+        ]
+        assert len(paths) == legs
+        (search,) = [ax for ax in fig.axes if ax.get_title() == "search"]
+        generation, cost = search_points(result)
+        y0, y1 = search.get_ylim()
+        assert generation.size >= 1 and np.all((cost > y0) & (cost < y1))
+        assert y0 < result.baseline.cost < y1
+        ticks = [t for t in search.get_xticks() if search.get_xlim()[0] <= t <= search.get_xlim()[1]]
+        assert ticks and all(float(t).is_integer() for t in ticks)
+        (errors,) = [ax for ax in fig.axes if ax.get_title() == "position error"]
+        names = [line.get_label() for line in errors.get_lines()]
+        assert len(names) == 2 * legs  # both gain sets of every leg (--also drew the first leg only)
+        if legs > 1:
+            for leg in (result.scenario, *result.legs):
+                assert sum(name.startswith(f"{leg.name}, ") for name in names) == 2, names
+    assert list(search_points(one)[0]) == [1.0] and search_points(one)[1][0] == one.tuned.cost

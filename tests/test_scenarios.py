@@ -76,3 +76,55 @@ def test_a_scenario_name_becomes_a_safe_file_stem(name, stem):
 
     assert file_stem(name) == stem
     assert "/" not in file_stem(name) and not file_stem(name).startswith(".")
+
+
+def test_every_shipped_scenario_and_vehicle_has_the_name_the_commands_take():
+    from agvfmu.paths import models_dir
+    from agvfmu.sim.scenarios import scenario_path, shipped_scenarios, shipped_vehicles, vehicle_path
+
+    files = {p.stem: p for folder in ("", "tuning") for p in (models_dir() / folder).glob("*.toml")}
+    assert shipped_scenarios() == files and "laggy-circle" in files  # kills: models/tuning/ left out
+    for name, path in files.items():
+        assert scenario_path(name) == path
+        assert load_scenario(name).name  # each loads by its name
+    vehicles = {p.stem: p for p in (models_dir() / "vehicles").glob("*.toml")}
+    assert shipped_vehicles() == vehicles and vehicle_path("skid-steer-s8") == vehicles["skid-steer-s8"]
+    with pytest.raises(ScenarioError, match=r"no vehicle file 'nope'.*skid-steer-s8"):
+        vehicle_path("nope")
+    with pytest.raises(ScenarioError, match=r"no scenario 'nope'.*laggy-circle"):
+        load_scenario("nope")
+
+
+def test_a_scenario_includes_a_shipped_vehicle_by_its_name(tmp_path):
+    from agvfmu.sim.scenarios import shipped_vehicles
+    from agvfmu.sim.vehiclefile import load_vehicle
+
+    (tmp_path / "s.toml").write_text('name = "s"\nvehicle = "skid-steer-s8"\n', encoding="utf-8")
+    assert (
+        load_scenario(tmp_path / "s.toml").response
+        == load_vehicle(shipped_vehicles()["skid-steer-s8"]).response
+    )
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        (b"PK\x03\x04" + bytes(200), r"not a scenario file \(TOML text\): it is an FMU or SSP package"),
+        (bytes(range(256)), r"not a scenario file \(TOML text\): it is binary"),
+        (b'name = "v"\nvehicle = "r.toml"\n[vehicle]\nwheel_radius = 0.1\n', r"gives vehicle twice"),
+        (b'name = "g"\n[tracker]\nk1 = 2.0\nk3 = 9.0\n', r"gives k1, k3 but not k2, k4: give all four gains"),
+    ],
+    ids=["zip", "binary", "vehicle-twice", "some-gains"],
+)
+def test_a_file_that_is_no_scenario_is_refused_by_what_it_is(tmp_path, content, message):
+    path = tmp_path / "x.toml"
+    path.write_bytes(content)
+    with pytest.raises(ScenarioError, match=message):
+        load_scenario(path)
+    with pytest.raises(ScenarioError, match="is a folder"):
+        load_scenario(tmp_path)
+
+
+def test_no_gains_at_all_are_the_defaults():
+    s = scenario_from_dict({"name": "d", "tracker": {"wheel_speed_max": 10.0}})
+    assert (s.gains().k1, s.gains().k2, s.gains().k3, s.gains().k4) == (1.4, 1.4, 25.0, 5.0)

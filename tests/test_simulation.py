@@ -1,5 +1,6 @@
 """The closed loop in-process: the paper's experiments converge, so does a straight line."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -156,3 +157,39 @@ def test_the_csv_has_the_saturation_flag_and_the_plants_actual_velocity(fmu_dir)
         applied_v, _ = body_velocity(result["omega_left"], result["omega_right"], scenario.tracker_vehicle())
         assert np.max(np.abs(result["v"][1:] - applied_v[:-1])) > 1e-3  # lag: actual is not the command
         assert np.max(np.abs(result["v"][-50:] - applied_v[-50:])) < 1e-3  # but follows it when settled
+
+
+def test_divergence_is_judged_against_the_size_of_the_trajectory():
+    from agvfmu.sim.simulation import DIVERGENCE_BOUND, Recorder, divergence_bound, divergence_bounds
+
+    def row(t, error, x_ref=1.0, y_ref=0.0):
+        values = dict.fromkeys(COLUMNS, 0.0)
+        values.update(time=t, x_ref=x_ref, y_ref=y_ref, x=0.5, y=0.3, x_e=error)
+        return tuple(values[c] for c in COLUMNS)
+
+    # 57 m off a 1 m circle: diverged, though within the absolute bound of 100 m
+    circle = Recorder("circle", 10)
+    for k, angle in enumerate(np.linspace(0.0, 2.0 * np.pi, 8)):
+        assert circle.add(row(0.1 * k, 0.5, np.cos(angle), np.sin(angle)), False)
+    assert not circle.add(row(0.8, 57.0), False) and circle.diverged_at == 0.8
+    assert 57.0 < DIVERGENCE_BOUND
+    # the same error on a trajectory 10 m across is not, and the bound is never above 100 m
+    route = Recorder("route", 3)
+    assert route.add(row(0.0, 1.0, 0.0, 0.0), False) and route.add(row(0.1, 1.0, 6.0, 8.0), False)
+    assert route.add(row(0.2, 57.0, 6.0, 8.0), False) and route.diverged_at is None
+    assert divergence_bound(1e6) == DIVERGENCE_BOUND and divergence_bound(0.0) == 1.0
+    rows = np.array([row(0.0, 0.0, 0.0, 0.0), row(0.1, 0.0, 3.0, 4.0)])
+    assert np.allclose(divergence_bounds(rows), [10 * np.hypot(0.5, 0.3), 10 * np.hypot(3.0, 4.0)])
+
+
+def test_the_peaks_driven_are_what_the_plant_did_not_what_the_law_asked():
+    scenario = load_scenario("paper-circle")
+    limited = scenario.replace(tracker={"wheel_speed_max": 20.0}, plant={"wheel_speed_max": 20.0})
+    run = simulate(limited)
+    asked, driven = run.metrics(), run.driven()
+    r = scenario.tracker_vehicle().wheel_radius
+    assert asked.peak_v > 3.5  # the law asks for about 4 m/s
+    assert driven[0] <= r * 20.0 + 1e-9 < asked.peak_v  # the wheels cannot give more than 2 m/s
+    assert driven == pytest.approx((np.abs(run["v"]).max(), np.abs(run["omega"]).max()))
+    replayed = dataclasses.replace(run, exact_driven=None)
+    assert replayed.driven() == pytest.approx(driven)

@@ -1,5 +1,7 @@
 """The wheel is the product: built from the checkout, installed into a fresh virtual
-environment, and used from a folder outside the checkout, the commands work."""
+environment, and used from a folder outside the checkout, the commands work: with every extra
+(``agvfmu[all]``), and in the base install, which runs simulate, the FMUs, the gateway, identify
+and the simulated rover, and says which extra a command it cannot run needs."""
 
 import csv
 import os
@@ -11,6 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.slow, pytest.mark.build]
 
 
 def _run(command, cwd, timeout=900, env=None):
@@ -27,13 +30,27 @@ def wheel(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
-def installed(wheel, tmp_path_factory):
-    """A fresh venv with the wheel installed (its dependencies from the package index)."""
+def _venv(wheel, tmp_path_factory, extras=""):
     venv = tmp_path_factory.mktemp("venv")
     _run([sys.executable, "-m", "venv", str(venv)], venv)
-    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", str(wheel)], venv)
+    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", f"{wheel}{extras}"], venv)
     return venv / "bin"
+
+
+@pytest.fixture(scope="module")
+def installed(wheel, tmp_path_factory):
+    """A fresh venv with the wheel and all its extras installed (from the package index)."""
+    return _venv(wheel, tmp_path_factory, "[all]")
+
+
+@pytest.fixture(scope="module")
+def installed_base(wheel, tmp_path_factory):
+    """A fresh venv with the wheel alone: its base dependencies, no extra."""
+    return _venv(wheel, tmp_path_factory)
+
+
+def _outside_env():
+    return {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AGVFMU_MODELS", "VIRTUAL_ENV")}
 
 
 def test_the_wheel_carries_everything_the_commands_need(wheel):
@@ -59,10 +76,11 @@ def test_building_the_wheel_leaves_nothing_in_build(wheel):
 
 
 def test_the_installed_commands_work_outside_the_checkout(installed, tmp_path):
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AGVFMU_MODELS", "VIRTUAL_ENV")}
+    env = _outside_env()
     agvfmu = str(installed / "agvfmu")
     listed = _run([agvfmu, "scenarios"], tmp_path, env=env).stdout
-    for name in ("paper-linear", "paper-circle", "straight-line", "warehouse-route"):
+    for name in ("paper-linear", "paper-circle", "straight-line", "warehouse-route", "laggy-circle",
+                 "field-family", "skid-steer-s8"):  # fmt: skip
         assert name in listed
     _run([agvfmu, "build", "--out", "fmus"], tmp_path, env=env)
     built = sorted(p.name for p in (tmp_path / "fmus").iterdir())
@@ -81,3 +99,50 @@ def test_the_installed_commands_work_outside_the_checkout(installed, tmp_path):
         [str(installed / "python"), "-c", "import agvfmu; print(agvfmu.__file__)"], tmp_path, env=env
     )
     assert str(ROOT) not in where.stdout
+
+
+def test_the_shipped_names_work_from_the_wheel_outside_the_checkout(installed, tmp_path):
+    env = _outside_env()
+    agvfmu = str(installed / "agvfmu")
+    _run([agvfmu, "tune", "laggy-circle", "--serial", "--budget", "32", "--family-size", "2", "--out", "t"],
+         tmp_path, env=env)  # fmt: skip
+    assert (tmp_path / "t" / "laggy-circle-tuned.toml").is_file() and (
+        tmp_path / "t" / "laggy-circle-tuning.png"
+    ).is_file()
+    _run([agvfmu, "simulate", "paper-circle", "--vehicle", "skid-steer-s8", "--in-process", "--stop", "2",
+          "--no-plot", "--out", "v"], tmp_path, env=env)  # fmt: skip
+    assert (tmp_path / "v" / "paper-circle.csv").is_file()
+
+
+def test_the_base_install_runs_the_core_commands_and_names_the_extra_the_others_need(
+    installed_base, installed, tmp_path
+):
+    env = _outside_env()
+    python, agvfmu = str(installed_base / "python"), str(installed_base / "agvfmu")
+    present = _run([python, "-c", "import importlib.util as u; print([m for m in ('matplotlib', 'dask', "
+                    "'distributed', 'ziglang', 'scipy', 'fmpy', 'pymavlink') if u.find_spec(m)])"], tmp_path, env=env)  # fmt: skip
+    assert present.stdout.strip() == "['scipy', 'fmpy', 'pymavlink']"  # scipy: identify's fit
+    done = _run([agvfmu, "simulate", "paper-circle", "--in-process", "--out", "runs"], tmp_path, env=env)
+    assert (tmp_path / "runs" / "paper-circle.csv").is_file() and not (
+        tmp_path / "runs" / "paper-circle.png"
+    ).exists()
+    assert "pip install 'agvfmu[plot]'" in done.stdout
+    # the FMUs, built elsewhere (here: by the full install), run in the base install
+    _run([str(installed / "agvfmu"), "build", "--out", "fmus"], tmp_path, env=env)
+    _run(
+        [agvfmu, "simulate", "warehouse-route", "--fmu-dir", "fmus", "--no-plot", "--out", "runs"],
+        tmp_path,
+        env=env,
+    )
+    _run([agvfmu, "validate", "fmus/AGVTracker.fmu"], tmp_path, env=env)
+    for command in ("gateway", "identify", "simrover"):
+        assert "Usage" in _run([agvfmu, command, "-h"], tmp_path, env=env).stdout
+    for args, extra in ((["build", "--out", "b"], "native"), (["tune", "paper-circle", "--out", "t"], "tune"),
+                        (["plot", "runs/paper-circle.csv"], "plot"),
+                        (["simulate", "paper-circle", "--out", "s"], "native")):  # fmt: skip
+        done = subprocess.run(
+            [agvfmu, *args], cwd=tmp_path, capture_output=True, text=True, env=env, timeout=600
+        )
+        lines = [line for line in done.stderr.splitlines() if line.strip()]
+        assert done.returncode == 1 and len(lines) == 1, done.stdout + done.stderr
+        assert f"pip install 'agvfmu[{extra}]'" in lines[0], lines[0]

@@ -202,8 +202,10 @@ def gateway(
             plan = make_plan(trajectory, gains, FIELD_GAINS)
         except AgvfmuError as error:
             said = str(error)
-            named = trajectory in said or "--gains" in said  # the message names the file already
-            raise AgvfmuError(said if named else f"--trajectory {trajectory}: {said}") from None
+            if "--gains" not in said:  # name the flag, and the file once
+                said = said if said.startswith(trajectory) else f"{trajectory}: {said}"
+                said = f"--trajectory {said}"
+            raise AgvfmuError(said) from None
         response = load_vehicle(vehicle_path(vehicle)).response if vehicle is not None else None
         if predict and response is None:
             raise ValueError("--predict needs --vehicle FILE (the vehicle's measured response)")

@@ -166,7 +166,9 @@ def _plant_overrides(dead_time: float | None, wheel_lag: float | None, accel: fl
 
 
 def tune(
-    scenario: str = typer.Argument(..., help="Scenario name in models/ or a .toml file."),
+    scenario: str = typer.Argument(
+        ..., metavar="SCENARIO", help="A scenario: a name (see agvfmu scenarios) or a .toml file."
+    ),
     budget: int = typer.Option(
         640, "--budget", help="Candidate gain sets to evaluate (each over the family)."
     ),

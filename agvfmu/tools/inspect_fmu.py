@@ -53,9 +53,24 @@ def _model_description(path: Path) -> Any:
 
 
 def _host_platform(version: str) -> str:
+    """This machine's platform as the FMU's version names it."""
     from fmpy import platform, platform_tuple
 
     return str(platform_tuple if version.startswith("3") else platform)
+
+
+def _platforms(path: Path) -> list[str]:
+    """The ``binaries/`` folders of an FMU, and "C sources" when it carries ``sources/``."""
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
+    folders = sorted(
+        {
+            n.split("/")[1]
+            for n in names
+            if n.startswith("binaries/") and n.count("/") >= 2 and n.split("/")[1]
+        }
+    )
+    return folders + (["C sources"] if any(n.startswith("sources/") for n in names) else [])
 
 
 # -- info -----------------------------------------------------------------------------------
@@ -132,8 +147,6 @@ def _table(rows: list[tuple[str, ...]], indent: str = "  ") -> list[str]:
 
 def describe_fmu(path: Path) -> list[str]:
     """The lines ``agvfmu info FMU`` prints."""
-    from fmpy import supported_platforms
-
     md = _model_description(path)
     kinds = [k for k, v in (("co-simulation", md.coSimulation), ("model exchange", md.modelExchange)) if v]
     identifier = (md.coSimulation or md.modelExchange).modelIdentifier if kinds else ""
@@ -146,7 +159,7 @@ def describe_fmu(path: Path) -> list[str]:
         ("FMI version", md.fmiVersion),
         ("FMI type", ", ".join(kinds) or "none"),
         ("GUID" if md.fmiVersion.startswith("2") else "Instantiation token", md.guid or ""),
-        ("Platforms", ", ".join(supported_platforms(str(path))) or "none"),
+        ("Platforms", ", ".join(_platforms(path)) or "none"),
         ("Generation tool", md.generationTool or ""),
         ("Author", md.author or ""),
         ("License", md.license or ""),
@@ -295,20 +308,22 @@ def _guid_problems(archive: zipfile.ZipFile, md: Any) -> tuple[list[str], list[s
     notes = []
     if paired:
         where = ", ".join(Path(p).parent.name for p in paired)
-        notes.append(f"GUID: carried by {len(paired)} binaries ({where})")
+        notes.append(
+            f"GUID: carried by {len(paired)} {'binary' if len(paired) == 1 else 'binaries'} ({where})"
+        )
     if silent:
-        notes.append(f"GUID: not in {len(silent)} binaries (they do not check it: {', '.join(silent)})")
+        notes.append(
+            f"GUID: not in {len(silent)} of the binaries (they do not check it: {', '.join(silent)})"
+        )
     return problems, notes
 
 
 def _instantiates(path: Path, md: Any) -> tuple[list[str], list[str]]:
     """On this machine's platform: instantiated with its own GUID and initialized with its defaults."""
-    from fmpy import supported_platforms
-
     from ..fmi.instance import FMUInstance
 
     host = _host_platform(md.fmiVersion)
-    if host not in supported_platforms(str(path)):
+    if host not in _platforms(path):
         return [], [f"not instantiated: no binary for this machine's platform {host}"]
     if md.coSimulation is None:
         return [], ["not instantiated: not a co-simulation FMU"]

@@ -125,7 +125,7 @@ def tuning_figure(result: TuningResult) -> Figure:
         low, high = float(values.min()), float(values.max())
         ax.set_ylim(low / 1.5, high * 1.5)  # every point inside, on the log axis
     ax.set_xlim(0.5, float(generation[-1]) + 0.5)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))  # one generation: one tick
     ax.set(xlabel="generation", ylabel="best family cost (with penalty)", title="search", yscale="log")
     ax.legend(fontsize=8)
     fig.suptitle(f"{result.scenario.name}: tuned k = {', '.join(f'{g:.3g}' for g in result.tuned.gains)}")
