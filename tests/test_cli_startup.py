@@ -13,8 +13,10 @@ import sys
 
 import pytest
 
-HEAVY = ("scipy", "dask", "distributed", "matplotlib", "ziglang", "numpy", "pymavlink", "fmpy", "serial")
-"""Never imported to start the command line; the first four are the issue's, the rest cost as much."""
+HEAVY = ("scipy", "dask", "distributed", "matplotlib", "ziglang", "numpy", "pymavlink", "fmpy", "serial",
+         "pydantic")  # fmt: skip
+"""Never imported to start the command line; the first four are the issue's, the rest cost as much
+(pydantic: typer's type coercion, which COMMAND -h does not need)."""
 
 COMMANDS = ("build", "simulate", "paper", "scenarios", "info", "validate", "bench", "tune", "gateway",
             "simrover", "identify", "plot")  # fmt: skip

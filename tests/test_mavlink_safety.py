@@ -165,7 +165,8 @@ def test_heartbeat_loss_stops_and_recovery_resumes(run):
 
 def test_sigint_sends_a_stop_before_exit(run):
     rover, ev = run["rover"], run["events"]
-    assert run["code"] == 0, run["out"] + run["err"]
+    assert run["code"] == 130, run["out"] + run["err"]  # 128 + SIGINT, as every command (issue 19)
+    assert run["err"].strip().splitlines()[-1] == "error: interrupted by SIGINT"
     assert summary_of(run["out"])["reason"] == "SIGINT"
     after = setpoints_between(rover, ev["sigint"], ev["exit"])
     assert after and after[-1].vx == 0.0 and after[-1].yaw_rate == 0.0

@@ -107,6 +107,21 @@ def _start_value_pairs(args: list[str]) -> list[str]:
     return out
 
 
+def _command_help(command: Any, args: list[str]) -> bool:
+    """``agvfmu COMMAND -h``: the command's help, printed without processing its parameters.
+
+    The same text click prints; but typer's processing of a parameter, even of ``-h`` itself,
+    first imports pydantic (its type coercion), which alone costs more than the rest of startup.
+    """
+    if len(args) != 2 or args[1] not in ("-h", "--help") or args[0] not in command.commands:
+        return False
+    sub = command.commands[args[0]]
+    parent = command.context_class(command, info_name="agvfmu", **command.context_settings)
+    context = sub.context_class(sub, info_name=args[0], parent=parent, **sub.context_settings)
+    typer.echo(sub.get_help(context))
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of the ``agvfmu`` script: run the command, exit with its status."""
     signals.install()
@@ -116,6 +131,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     # click's exceptions, wherever this typer has click from (its own copy, since typer 0.20)
     click_errors = sys.modules[typer.BadParameter.__module__]
     no_args = getattr(click_errors, "NoArgsIsHelpError", ())
+    if _command_help(command, args):
+        sys.exit(0)
     try:
         status = command.main(args=args, prog_name="agvfmu", standalone_mode=False)
     except no_args as error:  # type: ignore[misc]
