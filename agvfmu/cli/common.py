@@ -256,8 +256,12 @@ class _Signals:
     def ignored_by_children(self) -> Iterator[None]:
         """Processes started inside ignore SIGINT (a terminal's Ctrl-C goes to the whole group).
 
-        The command itself still stops on it (the handler is back as soon as they are
-        started), and it stops them: a worker pool then closes without tracebacks of its own.
+        An ignored signal stays ignored in a child across exec (a handler does not: the child's
+        Python would raise KeyboardInterrupt in it, with a traceback of its own), so a worker
+        pool started here never sees a Ctrl-C; this process gets it again once they are
+        started, and stops them. A Ctrl-C while they start (a few seconds) is not seen (the
+        same signal disposition is the whole process's): pressed again, it stops the command.
+        (Blocking the signal instead is not inherited: the child's start unblocks it.)
         """
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:

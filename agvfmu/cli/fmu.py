@@ -256,7 +256,7 @@ def _check_combination(request: RunRequest, kind: str | None) -> None:
         if loop:
             raise usage(
                 f"{request.name} is an FMU, run alone (as fmpy runs it): {loop[0]} is an option of the "
-                f"closed loop (to put this tracker in it: agvfmu simulate SCENARIO --tracker {request.name})"
+                f"closed loop (a tracker FMU joins it as agvfmu simulate SCENARIO --tracker {request.name})"
             )
 
 

@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import typer
 
 from ..errors import AgvfmuError
-from .common import Interrupted, check_connection, console, fail, flag_names, output_file
+from .common import Interrupted, check_connection, console, fail, flag_names, output_file, stage
 from .mavlink import _setup_logging
 
 # The options' defaults are IdentifyConfig()'s own, written out so that the command line starts
@@ -99,6 +99,7 @@ def identify(
                     signal.signal(s, handler)
         if interrupted:  # the vehicle is stopped; a partial record is not fitted
             raise Interrupted(interrupted[0])
+        stage("fitting the vehicle's response to what was recorded (the core's rover model, least squares)")
         started = time.monotonic()
         found = identify_response(recording)
         fitted_in = time.monotonic() - started

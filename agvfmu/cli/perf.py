@@ -151,6 +151,9 @@ def _dask_client(scheduler: str | None, workers: int | None):  # type: ignore[no
             processes=True,
             host="127.0.0.1",
             dashboard_address=None,
+            # its HTTP server (health checks) on loopback and a free port: not 0.0.0.0:8787, which
+            # another cluster may hold (distributed then warns on stderr)
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
             silence_logs=logging.CRITICAL,
         )
     try:

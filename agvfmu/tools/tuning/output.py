@@ -90,7 +90,7 @@ def tuning_figure(result: TuningResult) -> Figure:
     mosaic = [[f"path{i}" for i in range(len(legs))], ["errors", "wheels", "search"]]
     columns = max(3, len(legs))
     mosaic = [row + [row[-1]] * (columns - len(row)) for row in mosaic]
-    fig = new_figure(max(11.0, 3.8 * columns), 8.5, layout="constrained")
+    fig = new_figure(11.0 if columns <= 3 else 3.7 * columns, 8.0, layout="constrained")  # 11 x 8 in
     axes = fig.subplot_mosaic(mosaic)
     for i, (leg, pair) in enumerate(zip(legs, runs, strict=True)):
         ax = axes[f"path{i}"]
