@@ -6,10 +6,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from agvfmu.sim.simulation import COLUMNS
 
 AGVFMU = [sys.executable, "-m", "agvfmu"]
+pytestmark = pytest.mark.build  # the commands build or run the FMUs
 
 
 def _run(*args, cwd):
@@ -40,6 +42,7 @@ def test_simulate_writes_the_csv_and_the_figure(fmu_dir, tmp_path):
     assert "paper-circle" in done.stdout
 
 
+@pytest.mark.slow
 def test_build_writes_three_fmus_and_the_ssp_package(tmp_path):
     done = _run("build", "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
@@ -51,6 +54,7 @@ def test_build_writes_three_fmus_and_the_ssp_package(tmp_path):
     ]
 
 
+@pytest.mark.slow
 def test_paper_job_prints_the_table_and_writes_the_summary(tmp_path):
     done = _run(
         "paper",
@@ -111,6 +115,7 @@ def test_bad_input_exits_non_zero_with_a_readable_message(tmp_path, fmu_dir):
     assert not list(Path(tmp_path).glob("bad.csv"))
 
 
+@pytest.mark.slow
 def test_build_native_adds_the_c_tracker_and_its_ssp_package(tmp_path):
     done = _run("build", "--native", "--out", str(tmp_path / "out"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr

@@ -16,6 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 AGVFMU = [sys.executable, "-m", "agvfmu"]
+pytestmark = pytest.mark.build  # the work folder holds the built FMUs
 
 
 def _tree(folder: Path) -> set[str]:

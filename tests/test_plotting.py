@@ -414,9 +414,15 @@ def test_a_legend_lists_only_what_can_be_seen():
     assert visible_legend(ax)[1] == ["seen", "cover", "wide band", "over the band", "legend only"]
 
 
-def test_every_legend_entry_of_a_run_figure_is_drawn_inside_its_panel(tmp_path):
+@pytest.mark.parametrize("kind", ["simulate", "gateway-log"])
+def test_every_legend_entry_of_a_run_figure_is_drawn_inside_its_panel(tmp_path, kind):
     scenario = load_scenario(_limited_toml(tmp_path))
-    fig = result_figure(simulate(scenario), scenario=scenario)
+    if kind == "simulate":
+        fig = result_figure(simulate(scenario), scenario=scenario)
+    else:
+        _gateway_log(tmp_path / "flight.csv", scenario)
+        run = read_run_csv(tmp_path / "flight.csv")
+        fig = result_figure(run.result, scenario=scenario, stops=run.stops, sent=run.sent)
     _drawn(fig)
     for ax in _axes(fig):
         (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
