@@ -45,16 +45,24 @@ def test_without_a_vehicle_file_the_setpoint_is_the_applied_wheel_speeds_within_
         out = output_for(v, omega)
         command = pipeline.command(0.1, out, REFERENCE, limits)
         expected_v, expected_w, limited = body_setpoint(out, VEHICLE, limits)
-        assert command.law == (expected_v, expected_w) and command.mapped == command.law
+        assert (command.law.v, command.law.omega) == (expected_v, expected_w)
+        assert command.mapped == (expected_v, expected_w)
         assert (command.setpoint.v, command.setpoint.yaw_rate) == (expected_v, -expected_w)
         assert command.limited == limited
 
 
-def test_the_wheel_limit_saturation_counts_as_limited():
-    command = CommandPipeline(VEHICLE).command(
-        0.0, output_for(0.2, 0.1, saturated=True), REFERENCE, Limits(1, 1)
-    )
-    assert command.limited
+def test_pinned_is_the_laws_own_command_beyond_a_limit_not_the_mapped_one():
+    pipeline = CommandPipeline(VEHICLE)
+    limits = Limits(1.0, 1.0)
+    assert pipeline.limit(output_for(0.2, 0.1, saturated=True), limits).pinned  # the tracker's wheel limit
+    assert pipeline.limit(output_for(2.0, 0.1), limits).pinned  # the law asks more speed
+    assert pipeline.limit(output_for(0.5, 3.0), limits).pinned  # the law asks more yaw rate
+    assert not pipeline.limit(output_for(0.5, 0.5), limits).pinned
+    # a car at low speed: the mapping asks the full yaw-rate limit to deliver the law's 0.5 rad/s,
+    # the law's own command is within the limits: not pinned (a car through a turn is no fault)
+    car = CommandPipeline(VEHICLE, Response(yaw_full_speed=1.0), predict=False)
+    command = car.command(0.0, output_for(0.1, 0.5), REFERENCE, limits)
+    assert abs(command.mapped[1]) == pytest.approx(1.0) and not command.pinned
 
 
 def test_with_a_vehicle_file_the_mapped_command_is_bounded_again_as_one_factor():

@@ -350,23 +350,36 @@ def test_diverging_is_a_fault():
     assert autopilot.commands[-1] == _ZERO
 
 
-def test_the_speed_pinned_at_its_limit_is_a_fault_the_turn_rate_at_its_limit_is_not():
+def test_the_laws_command_pinned_at_a_limit_is_a_fault_a_car_asked_its_full_steering_is_not(vehicle_files):
     plan = make_onboard_plan("arc v=0.4 radius=1.5", duration=6.0)
     slow = VehicleState(params={"WP_SPEED": 0.2, "ATC_STR_RAT_MAX": 120.0})
     autopilot = LuaAutopilot(generate_script(plan), slow)
     twin = OnboardTwin(plan)
     closed_loop(autopilot, SKID, 6.0, twin)
-    assert _stop_text(autopilot).startswith("AGV: run 1 stop: speed pinned 1.")
+    assert _stop_text(autopilot).startswith("AGV: run 1 stop: commands pinned 1.")
     assert autopilot.commands == twin.commands
-    # a turn-rate limit of 10 deg/s (0.17 rad/s) where the arc needs 0.27 rad/s
+    # a turn-rate limit of 10 deg/s (0.17 rad/s) where the arc needs 0.27 rad/s: the law itself asks
+    # more than the vehicle may turn, the arc cannot be followed; pinned, as in the gateway
     steering = VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 10.0})
     autopilot = LuaAutopilot(generate_script(plan), steering)
     twin = OnboardTwin(plan)
     closed_loop(autopilot, SKID, 4.0, twin)
+    assert _stop_text(autopilot).startswith("AGV: run 1 stop: commands pinned 1.")
+    assert autopilot.commands == twin.commands
+    # the car through the same arc: its mapping asks the full turn-rate limit for long stretches (it
+    # turns at a fraction of the rate asked at 0.4 m/s), the law's own command stays within: no fault
+    car_plan = make_onboard_plan("arc v=0.4 radius=1.5", vehicle_files["car"], duration=6.0, predict=False)
+    limit = VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 36.0})
+    autopilot = LuaAutopilot(generate_script(car_plan), limit)
+    twin = OnboardTwin(car_plan)
+    closed_loop(autopilot, CAR, 6.0, twin)
     rows = autopilot.rows("AGVC")
-    at_limit = [abs(r["YS"]) >= math.radians(10.0) * (1 - 1e-9) for r in rows]
-    assert sum(at_limit) > 0.5 * len(rows)  # held at the turn-rate limit over a second at a time
-    assert not any("stop" in t for t in autopilot.texts) and autopilot.commands == twin.commands
+    at_limit = [abs(r["YS"]) >= math.radians(36.0) * (1 - 1e-6) for r in rows]
+    longest = max(len(run) for run in "".join("x" if a else " " for a in at_limit).split())
+    assert longest > 1.2 * plan.rate, longest  # at the limit longer than the pinned time, without a stop
+    assert (
+        not any("stop: commands pinned" in t for t in autopilot.texts) and autopilot.commands == twin.commands
+    )
 
 
 def test_updates_too_far_apart_stop_the_run():
@@ -387,7 +400,18 @@ def test_updates_too_far_apart_stop_the_run():
         (VehicleState(healthy=False), {}, "EKF unhealthy"),
         (VehicleState(ned=None), {}, "no EKF position"),
         (VehicleState(), {"AGV_K3": 0.0}, "AGV_K1..K4 must be > 0"),
-        (VehicleState(params={"ATC_STR_RAT_MAX": 120.0}), {}, "no speed limit (WP_SPEED)"),
+        (VehicleState(params={"ATC_STR_RAT_MAX": 120.0}), {}, "no speed limit: set AGV_SPD_MAX"),
+        (
+            VehicleState(params={"WP_SPEED": 0.0, "ATC_STR_RAT_MAX": 120.0}),
+            {},
+            "no speed limit: set AGV_SPD_MAX",
+        ),
+        (
+            VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 0.0}),
+            {},
+            "no turn limit: set AGV_YAW_MAX",
+        ),
+        (VehicleState(params={"WP_SPEED": 2.0}), {}, "no turn limit: set AGV_YAW_MAX"),
     ],
 )
 def test_a_run_starts_only_on_a_vehicle_armed_in_guided_and_says_why_not(state, params, text):

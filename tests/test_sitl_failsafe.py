@@ -24,8 +24,8 @@ from pathlib import Path
 import pytest
 
 from agvfmu.mavlink.link import Link, mavlink
-from tests.helpers.loopback import Relay, packet, summary_of
-from tests.helpers.sitl import sitl_vehicle
+from tests.helpers.loopback import packet, summary_of
+from tests.helpers.sitl import Relay, sitl_vehicle
 
 pytestmark = [pytest.mark.sitl, pytest.mark.realtime, pytest.mark.slow]
 
@@ -126,7 +126,7 @@ def test_sigint_stops_the_real_rover_and_leaves_it_in_hold(skid, tmp_path):
     finally:
         if process.poll() is None:
             process.kill()
-    assert process.returncode == 0, err[-2000:]
+    assert process.returncode == 130, err[-2000:]  # 128 + SIGINT, after stopping the vehicle
     summary = summary_of(out)
     assert summary["reason"] == "SIGINT" and summary["left_in"] == "HOLD", summary
     time.sleep(2.5)

@@ -152,7 +152,9 @@ def gateway(
         False, "--allow-unsigned", help="With a key, still accept unsigned input."
     ),
     speed_max: float = typer.Option(
-        _GATEWAY.speed_max, "--speed-max", help="Speed limit, m/s [default: the vehicle's WP_SPEED; needed when that is 0]."
+        _GATEWAY.speed_max,
+        "--speed-max",
+        help="Speed limit, m/s [default: the vehicle's WP_SPEED; needed when that is 0].",
     ),
     yaw_rate_max: float = typer.Option(
         _GATEWAY.yaw_rate_max,

@@ -386,13 +386,15 @@ class Gateway:
             return None, fault
         limits = self.session.limits
         assert limits is not None
+        pipeline = self.pipeline
         try:
-            command = self.pipeline.command(now, output, reference, limits)
+            law = pipeline.limit(output, limits)
+            fault = self._faults.tracking(now, output, law.pinned)
+            if fault is not None:
+                return None, fault
+            command = pipeline.send(now, law, reference, limits)
         except ValueError as error:
             return None, f"command not finite: {error}"
-        fault = self._faults.tracking(now, output, command.limited)
-        if fault is not None:
-            return None, fault
         return command.setpoint, None
 
     def _reference_sample(self, pose_time: float, lead: float = 0.0) -> ReferenceSample:

@@ -2,7 +2,7 @@
 
 Each stage does one thing and can be called alone::
 
-    TrackerOutput --body_setpoint--> (v, omega) of the tracker's applied wheel speeds
+    TrackerOutput --body_velocity--> (v, omega) of the tracker's applied wheel speeds
                   --limit_command--> the vehicle's limits as one factor on both (the curvature kept)
                   --Compensator.map--> what the vehicle must be asked to deliver that (a vehicle file)
                   --limit_command--> within the limits again, as one factor (the mapping may ask more)
@@ -18,13 +18,39 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..core import ReferenceSample, Response, TrackerOutput, Vehicle
+from ..core import ReferenceSample, Response, TrackerOutput, Vehicle, body_velocity
 from .ardupilot import Setpoint
 from .compensate import Compensator, LawInput
-from .control import Limits, body_setpoint, limit_command
+from .control import Limits, limit_command, non_finite
 from .frames import Pose, yaw_rate_from_omega
 
-__all__ = ["Command", "CommandPipeline", "limit_command"]
+__all__ = ["Command", "CommandPipeline", "Limited", "limit_command"]
+
+
+@dataclass(frozen=True)
+class Limited:
+    """The first stages' result: the law's command within the vehicle's limits.
+
+    Attributes
+    ----------
+    v, omega : float
+        m/s and rad/s (CCW): the body velocity of the law's applied wheel speeds, scaled by one
+        factor to the limits.
+    limited : bool
+        A limit scaled it (either one).
+    pinned : bool
+        The law's own command is beyond a limit (speed or yaw rate), or the tracker's wheel limit
+        saturated it: what the pinned-commands fault counts. The mapped command at a limit does
+        not count: a car-like vehicle asked for its full steering through a turn (the mapping
+        amplifies the yaw rate it under-delivers) is normal, not a diverging loop; a law that
+        itself asks more than the vehicle can do for a second is (a limit cycle at the yaw-rate
+        limit with the heading swinging +-1.9 rad is caught by nothing else).
+    """
+
+    v: float
+    omega: float
+    limited: bool
+    pinned: bool
 
 
 @dataclass(frozen=True)
@@ -33,20 +59,25 @@ class Command:
 
     Attributes
     ----------
-    law : (v, omega)
-        The body velocity of the tracker's applied wheel speeds, within the vehicle's limits.
-    limited : bool
-        The vehicle's limits scaled the law's command (or the tracker's wheel limit saturated it).
+    law : Limited
+        The law's command within the vehicle's limits (and whether it was pinned there).
     mapped : (v, omega)
         What the vehicle is asked to deliver the law's command (the predictor is told this).
     setpoint : Setpoint
         What is sent (the mapped command with its channels aligned; MAVLink's clockwise yaw rate).
     """
 
-    law: tuple[float, float]
-    limited: bool
+    law: Limited
     mapped: tuple[float, float]
     setpoint: Setpoint
+
+    @property
+    def limited(self) -> bool:
+        return self.law.limited
+
+    @property
+    def pinned(self) -> bool:
+        return self.law.pinned
 
 
 class CommandPipeline:
@@ -60,6 +91,12 @@ class CommandPipeline:
         The vehicle's measured response (a vehicle file); None: nothing known.
     predict : bool
         Feed the law the pose predicted to when the setpoint acts (needs ``response``).
+
+    Notes
+    -----
+    :meth:`limit` (the first two stages) and :meth:`send` (the rest) are apart so the owner can
+    check its faults between them: a command the faults forbid never reaches the predictor.
+    :meth:`command` is both.
     """
 
     def __init__(self, vehicle: Vehicle, response: Response | None = None, predict: bool = False) -> None:
@@ -74,28 +111,42 @@ class CommandPipeline:
         """The pose the law is given at ``now`` for a pose that arrived at ``arrival`` (s)."""
         return self.compensator.law_input(measured, arrival, now)
 
-    def command(
-        self, now: float, output: TrackerOutput, reference: ReferenceSample, limits: Limits
-    ) -> Command:
-        """The setpoint to send at ``now`` for the law's ``output`` on ``reference``, within ``limits``.
+    def limit(self, output: TrackerOutput, limits: Limits) -> Limited:
+        """The body velocity of the law's applied wheel speeds within ``limits`` (one factor).
 
-        Raises
-        ------
-        ValueError
-            A number of the law's output or of a stage is not finite (nothing is sent).
+        Raises ValueError when the wheel speeds are not finite.
         """
-        v, omega, limited = body_setpoint(output, self.vehicle, limits)
-        limited = limited or bool(output.saturated)
-        mapped_v, mapped_omega = v, omega
+        if not (math.isfinite(output.omega_left) and math.isfinite(output.omega_right)):
+            raise ValueError(f"the tracker's wheel speeds are not finite: {non_finite(output)}")
+        v0, omega0 = body_velocity(output.omega_left, output.omega_right, self.vehicle)
+        v, omega, scale = limit_command(v0, omega0, limits)
+        return Limited(v, omega, scale < 1.0, scale < 1.0 or bool(output.saturated))
+
+    def send(self, now: float, law: Limited, reference: ReferenceSample, limits: Limits) -> Command:
+        """The rest, for a command about to go out at ``now``: mapped to what the vehicle delivers,
+        within the limits again as one factor, told to the predictor, aligned.
+
+        Raises ValueError when the mapped command is not finite (nothing is told or sent).
+        """
+        mapped_v, mapped_omega = law.v, law.omega
         if self.compensator.active:
-            mapped_v, mapped_omega = self.compensator.map(v, omega, now, reference, limits.yaw_rate_max)
+            mapped_v, mapped_omega = self.compensator.map(
+                law.v, law.omega, now, reference, limits.yaw_rate_max
+            )
             mapped_v, mapped_omega, _ = limit_command(mapped_v, mapped_omega, limits)
         if not (math.isfinite(mapped_v) and math.isfinite(mapped_omega)):
             raise ValueError(f"the mapped command is not finite: v={mapped_v!r}, omega={mapped_omega!r}")
         sent_v, sent_omega = self.compensator.sent(now, mapped_v, mapped_omega)
-        return Command(
-            (v, omega), limited, (mapped_v, mapped_omega), Setpoint(sent_v, yaw_rate_from_omega(sent_omega))
-        )
+        return Command(law, (mapped_v, mapped_omega), Setpoint(sent_v, yaw_rate_from_omega(sent_omega)))
+
+    def command(
+        self, now: float, output: TrackerOutput, reference: ReferenceSample, limits: Limits
+    ) -> Command:
+        """All the stages: the setpoint to send at ``now`` for the law's ``output`` on ``reference``.
+
+        Raises ValueError when a number of the law's output or of a stage is not finite.
+        """
+        return self.send(now, self.limit(output, limits), reference, limits)
 
     def stopped(self, now: float) -> None:
         """Zeros went out at ``now``: the predictor is told, the alignment's delay line emptied."""

@@ -13,6 +13,8 @@ function. Nothing is restated: the kernels are
 ``agv_error``           :func:`agvfmu.core.tracking_error` (the error at the measured pose's instant)
 ``agv_body``            :func:`agvfmu.core.body_velocity` (the law's applied wheel speeds)
 ``agv_limit``           :func:`agvfmu.mavlink.control.body_setpoint` (speed and yaw-rate limits)
+``agv_scale``           :func:`agvfmu.mavlink.control.limit_command` (the mapped command within the
+                        limits again, one factor on both; with a vehicle file)
 ``agv_command``         :func:`agvfmu.core.response.command_equations` (the car-like mapping; with a
                         vehicle file)
 ``agv_setpoint``        :func:`agvfmu.mavlink.frames.yaw_rate_from_omega` and ``math.degrees``
@@ -68,7 +70,7 @@ from ..fmi.native.trace import (
     trace_kernel,
     trace_tracker,
 )
-from ..mavlink.control import body_setpoint
+from ..mavlink.control import body_setpoint, limit_command
 from ..mavlink.frames import pose_from_ned, yaw_rate_from_omega
 from ..mavlink.plan import place_reference
 
@@ -149,6 +151,18 @@ def _limit_kernel(wheel_radius: float, track_width: float) -> Kernel:
     inputs = ("omega_left", "omega_right", "speed_max", "yaw_rate_max")
     return trace_kernel(
         "agv_limit", "agvfmu.mavlink.control.body_setpoint", inputs, ("v", "omega", "limited"), run
+    )
+
+
+def _scale_kernel() -> Kernel:
+    def run(v: dict[str, Traced]) -> Any:
+        limits = Namespace(speed_max=v["speed_max"], yaw_rate_max=v["yaw_rate_max"])
+        speed, omega, _ = limit_command(v["v"], v["omega"], limits)  # type: ignore[arg-type]  # traced
+        return speed, omega
+
+    inputs = ("v", "omega", "speed_max", "yaw_rate_max")
+    return trace_kernel(
+        "agv_scale", "agvfmu.mavlink.control.limit_command", inputs, ("v_out", "omega_out"), run
     )
 
 
@@ -298,7 +312,7 @@ def onboard_kernels(
     ]  # fmt: skip
     kernels += [make() for make in makers]
     if response is not None:
-        kernels.append(_command_kernel(response))
+        kernels += [_command_kernel(response), _scale_kernel()]
     if model is not None:
         kernels += _predictor_kernels(model)
     return OnboardKernels(trace_tracker(), tuple(kernels))

@@ -32,7 +32,6 @@ from ..core.response import _ALIGN_TOLERANCE, ChannelAlignment
 from ..core.trajectory import Reference
 from ..mavlink.ardupilot import GUIDED, HOLD, MODE_NAMES
 from ..mavlink.frames import Pose
-from ..mavlink.gateway import DEFAULT_YAW_RATE_MAX
 from ..mavlink.safety import FINAL_STOP_SETPOINTS, FaultLimits
 from .kernels import OnboardKernels, onboard_kernels
 from .lua import lua_kernel, lua_number, lua_program
@@ -122,10 +121,11 @@ _CAUSES = (
     ("law_not_finite", "law output not finite", 3, True),
     ("diverging", "diverging: error %.2f m", 3, True),
     ("heading", "heading error %+.2f rad", 3, True),
-    ("pinned", "speed pinned %.2f s", 3, True),
+    ("pinned", "commands pinned %.2f s", 3, True),
     ("history", "predictor history short", 3, True),
     ("gains", "AGV_K1..K4 must be > 0", 4, False),
-    ("no_speed_limit", "no speed limit (WP_SPEED)", 4, False),
+    ("no_speed_limit", "no speed limit: set AGV_SPD_MAX", 4, False),
+    ("no_yaw_rate_limit", "no turn limit: set AGV_YAW_MAX", 4, False),
 )
 CAUSES = tuple(
     Cause(code, key, text, severity, fault)
@@ -380,7 +380,6 @@ def _constants(plan: OnboardPlan) -> tuple[dict[str, float | int | bool | str], 
         "REF_X0": ref.x0, "REF_Y0": ref.y0, "REF_THETA0": ref.theta0,
         "START_X": start.x, "START_Y": start.y, "START_THETA": start.theta,
         "LEAD": plan.lead, "POSE_DELAY": plan.response.pose_delay if plan.response is not None else 0.0,
-        "DEFAULT_YAW_RATE_MAX": DEFAULT_YAW_RATE_MAX,
         "CONVERGED_ERROR": plan.fault_limits.converged_error,
         "CONVERGED_TIME": plan.fault_limits.converged_time,
         "GUIDED": GUIDED, "HOLD": HOLD, "TABLE_KEY": TABLE_KEY,

@@ -334,9 +334,9 @@ local function track(ms)
   end
   -- Gateway._command: the limits, the faults, then the vehicle's delivery
   local speed_max, yaw_rate_max = R.speed_max, R.yaw_rate_max
-  local v, w = agv_limit(left, right, speed_max, yaw_rate_max)
-  local v_body = agv_body(left, right)
-  cause = tracking_fault(now, x_e, y_e, theta_e, saturated or (speed_max > 0.0 and abs(v_body) > speed_max))
+  -- CommandPipeline.limit: pinned is the law's own command beyond a limit, or the wheel limit
+  local v, w, limited = agv_limit(left, right, speed_max, yaw_rate_max)
+  cause = tracking_fault(now, x_e, y_e, theta_e, saturated or limited > 0.5)
   if cause ~= nil then return finish(cause, x, y, theta) end
 --@@BEGIN MAP@@
   local speed_now = v
@@ -344,13 +344,14 @@ local function track(ms)
   model_advance(now)
   speed_now = M.v
 --@@END PREDICT@@
+  -- CommandPipeline.send: mapped, within the limits again (one factor), the predictor told it, aligned
   v, w = agv_command(v, w, speed_now, vr, yaw_rate_max, dvr, dwr)
+  v, w = agv_scale(v, w, speed_max, yaw_rate_max)
 --@@BEGIN PREDICT@@
   model_command(now, v, w)
   v, w = align_send(now, v, w)
   if M.short then return finish(@@CAUSE_HISTORY@@, x, y, theta) end
 --@@END PREDICT@@
-  if speed_max > 0.0 then v = min(max(v, -speed_max), speed_max) end
 --@@END MAP@@
   local yaw_rate, turn_deg = agv_setpoint(w)
   vehicle:set_desired_turn_rate_and_speed(turn_deg, v)
@@ -386,22 +387,24 @@ local function start(now_ms)
   ok3, R.k3 = positive(P.K3)
   ok4, R.k4 = positive(P.K4)
   if not (ok1 and ok2 and ok3 and ok4) then return refuse(@@CAUSE_GAINS@@) end
-  -- Gateway._limits: AGV_SPD_MAX within WP_SPEED; AGV_YAW_MAX, else ATC_STR_RAT_MAX, else the default
+  -- VehicleSession.limits_cause: AGV_SPD_MAX and AGV_YAW_MAX within WP_SPEED and ATC_STR_RAT_MAX;
+  -- each limit known, finite and > 0 (given, or the vehicle's), else no run
   local wp_speed = param:get("WP_SPEED")
   local speed_max = P.SPD_MAX:get()
-  if wp_speed ~= nil and wp_speed > 0.0 then
+  if wp_speed ~= nil and finite(wp_speed) and wp_speed > 0.0 then
     if speed_max > 0.0 then speed_max = min(speed_max, wp_speed) else speed_max = wp_speed end
   end
-  if not (speed_max > 0.0) then return refuse(@@CAUSE_NO_SPEED_LIMIT@@) end
+  if not (finite(speed_max) and speed_max > 0.0) then return refuse(@@CAUSE_NO_SPEED_LIMIT@@) end
   local yaw_rate_max = P.YAW_MAX:get()
-  if not (yaw_rate_max > 0.0) then
-    local turn_rate = param:get("ATC_STR_RAT_MAX")
-    if turn_rate ~= nil and turn_rate > 0.0 then
-      yaw_rate_max = agv_radians(turn_rate)
+  local turn_rate = param:get("ATC_STR_RAT_MAX")
+  if turn_rate ~= nil and finite(turn_rate) and turn_rate > 0.0 then
+    if yaw_rate_max > 0.0 then
+      yaw_rate_max = min(yaw_rate_max, agv_radians(turn_rate))
     else
-      yaw_rate_max = @@DEFAULT_YAW_RATE_MAX@@
+      yaw_rate_max = agv_radians(turn_rate)
     end
   end
+  if not (finite(yaw_rate_max) and yaw_rate_max > 0.0) then return refuse(@@CAUSE_NO_YAW_RATE_LIMIT@@) end
   R.speed_max, R.yaw_rate_max = speed_max, yaw_rate_max
   R.duration, R.logging = P.DUR:get(), P.LOG:get() > 0.5
   R.max_error, R.heading_max = P.MAX_ERR:get(), P.HDG_MAX:get()

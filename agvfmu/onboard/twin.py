@@ -4,17 +4,17 @@
 the objects the gateway and the simulators use instead of the script's traced kernels and
 hand-written glue: :func:`~agvfmu.mavlink.frames.pose_from_ned`,
 :func:`~agvfmu.mavlink.plan.place_reference`, the reference's ``sample``,
-:class:`~agvfmu.mavlink.compensate.Compensator` (prediction, channel alignment, the car-like
-mapping), :func:`agvfmu.core.track`, :func:`~agvfmu.mavlink.control.body_setpoint` and
+:class:`~agvfmu.mavlink.pipeline.CommandPipeline` (the gateway's one command pipeline: limits,
+the car-like mapping, prediction, channel alignment), :func:`agvfmu.core.track` and
 :class:`~agvfmu.mavlink.safety.FaultWatch`. Fed the same vehicle state at the same
 milliseconds, the script must send the same commands and log the same numbers (the tests run
 both, the script in a Lua interpreter, in double precision).
 
 Where the onboard loop differs from the gateway's, on purpose: every stop ends the run (the
 gateway resumes after a pose gap or a mode change); updates further apart than AGV_STALE stop it
-(the gateway's stale pose); and a command counts as pinned only when its *speed* is held at a
-limit (the speed limit scaled it, or the wheel-speed limit saturated it): a car at its steering
-limit in a turn is not a fault. Where the script may differ from the twin: after an update more
+(the gateway's stale pose). The limits and what counts as pinned are the gateway's (the law's
+own command beyond a limit; a car asked for its full steering by the mapping is no fault).
+Where the script may differ from the twin: after an update more
 than ``MAX_SUBSTEPS`` sub-steps late its predictor takes longer sub-steps (bounded work).
 """
 
@@ -24,12 +24,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..core import Gains, ReferenceSample, TrackerOutput, body_velocity, track, tracking_error
+from ..core import Gains, ReferenceSample, TrackerOutput, track, tracking_error
 from ..mavlink.ardupilot import GUIDED, HOLD, mode_name
-from ..mavlink.compensate import Compensator
-from ..mavlink.control import Limits, body_setpoint
-from ..mavlink.frames import Pose, pose_from_ned, yaw_rate_from_omega
-from ..mavlink.gateway import DEFAULT_YAW_RATE_MAX
+from ..mavlink.control import Limits
+from ..mavlink.frames import Pose, omega_from_yaw_rate, pose_from_ned, yaw_rate_from_omega
+from ..mavlink.pipeline import CommandPipeline
 from ..mavlink.plan import place_reference
 from ..mavlink.pose import StampedPose
 from ..mavlink.safety import FINAL_STOP_SETPOINTS, FaultLimits, FaultWatch
@@ -151,14 +150,16 @@ class OnboardTwin:
             return self._refuse("gains")
         wp_speed = vehicle.params.get("WP_SPEED")
         speed_max = p["AGV_SPD_MAX"]
-        if wp_speed is not None and wp_speed > 0.0:
+        if wp_speed is not None and math.isfinite(wp_speed) and wp_speed > 0.0:
             speed_max = min(speed_max, wp_speed) if speed_max > 0.0 else wp_speed
-        if not speed_max > 0.0:
+        if not (math.isfinite(speed_max) and speed_max > 0.0):
             return self._refuse("no_speed_limit")
         yaw_rate_max = p["AGV_YAW_MAX"]
-        if not yaw_rate_max > 0.0:
-            turn = vehicle.params.get("ATC_STR_RAT_MAX")
-            yaw_rate_max = math.radians(turn) if turn is not None and turn > 0.0 else DEFAULT_YAW_RATE_MAX
+        turn = vehicle.params.get("ATC_STR_RAT_MAX")
+        if turn is not None and math.isfinite(turn) and turn > 0.0:
+            yaw_rate_max = min(yaw_rate_max, math.radians(turn)) if yaw_rate_max > 0.0 else math.radians(turn)
+        if not (math.isfinite(yaw_rate_max) and yaw_rate_max > 0.0):
+            return self._refuse("no_yaw_rate_limit")
         self.limits = Limits(speed_max, yaw_rate_max)
         self.duration = p["AGV_DUR"]
         self.faults = FaultWatch(
@@ -173,8 +174,8 @@ class OnboardTwin:
             self.reference = plan.reference
         else:
             self.reference = place_reference(plan.reference, plan.start_pose, pose, 0.0)
-        self.compensator = Compensator(plan.response, plan.predict)
-        self.compensator.start(0.0)
+        self.pipeline = CommandPipeline(plan.vehicle, plan.response, plan.predict)
+        self.pipeline.start(0.0)
         self.run += 1
         self._tick = 0
         self._last_ms = 0
@@ -214,18 +215,15 @@ class OnboardTwin:
             return self._finish(
                 "pose_jump", (math.hypot(pose.x - previous.pose.x, pose.y - previous.pose.y), dt)
             )
-        law_input = self.compensator.law_input(pose, now, now)
+        law_input = self.pipeline.law_input(pose, now, now)
         law_pose, lead = law_input.pose, law_input.lead
         t_law = now + lead
         sample = self.reference.sample(t_law)
         output = track(sample, law_pose.x, law_pose.y, law_pose.theta, self.gains, self.plan.vehicle)
         if self.faults.output(output) is not None:
             return self._finish("law_not_finite")
-        v, w, _ = body_setpoint(output, self.plan.vehicle, self.limits)
-        v_body = body_velocity(output.omega_left, output.omega_right, self.plan.vehicle)[0]
-        speed_max = self.limits.speed_max
-        pinned = bool(output.saturated) or (speed_max > 0.0 and abs(v_body) > speed_max)
-        message = self.faults.tracking(now, output, pinned)
+        law = self.pipeline.limit(output, self.limits)
+        message = self.faults.tracking(now, output, law.pinned)
         if message is not None:
             key = message.split()[0]
             error = math.hypot(output.x_e, output.y_e)
@@ -235,10 +233,8 @@ class OnboardTwin:
                 return self._finish("heading", (output.theta_e,))
             assert self.faults._pinned_since is not None
             return self._finish("pinned", (now - self.faults._pinned_since,))
-        if self.compensator.active:
-            v, w = self.compensator.command(v, w, now, sample, self.limits.yaw_rate_max)
-            if speed_max > 0.0:
-                v = min(max(v, -speed_max), speed_max)
+        command = self.pipeline.send(now, law, sample, self.limits)
+        v, w = command.setpoint.v, omega_from_yaw_rate(command.setpoint.yaw_rate)
         yaw_rate = yaw_rate_from_omega(w)
         turn_deg = math.degrees(yaw_rate)
         self._send(turn_deg, v)

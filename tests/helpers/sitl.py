@@ -14,17 +14,31 @@ is stopped on exit, whatever happened.
 from __future__ import annotations
 
 import fcntl
+import heapq
 import os
+import select
+import socket
 import subprocess
+import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from agvfmu.mavlink.link import Link, mavlink
 
-__all__ = ["SITL_ENV", "Sitl", "sitl_folder", "sitl_vehicle", "SKIP_REASON"]
+LOOPBACK = "127.0.0.1"
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as probe:
+        probe.bind((LOOPBACK, 0))
+        return int(probe.getsockname()[1])
+
+
+__all__ = ["SITL_ENV", "Sitl", "sitl_folder", "sitl_vehicle", "SKIP_REASON", "Relay", "relay_thread"]
 
 SITL_ENV = "AGVFMU_SITL"
 """Environment variable naming the ardupilot-sitl folder (with its ``sitl`` launcher)."""
@@ -169,3 +183,95 @@ def sitl_vehicle(
             yield sitl
         finally:
             subprocess.run([str(folder / "sitl"), "stop", str(workdir)], capture_output=True, timeout=30)
+
+
+# -- a real TCP relay between a program and the real autopilot: the wire a fault is put on --------
+
+
+Rewrite = Callable[[Any, float], "list[tuple[float, bytes]] | None"]
+"""A relay's hook: a message from the rover and the time (monotonic s) -> what to forward instead,
+as (delay s, packet bytes) pairs, or None to forward it as it came."""
+
+
+@dataclass
+class Relay:
+    """A MAVLink-aware TCP relay between a program (connecting to :attr:`url`) and SITL's SERIAL0.
+
+    Bytes from the gateway go to the rover as they are; each message from the rover goes through
+    :attr:`rewrite` (change it, drop it, delay it), and :meth:`inject` puts extra packets on the
+    way to the gateway. It is the wire a fault shows up on: the gateway and the rover are the
+    real ones.
+    """
+
+    rover_port: int
+    port: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
+    rewrite: Rewrite | None = None
+    forwarded: list[tuple[float, str]] = field(default_factory=list)
+    """(monotonic s, message type) of each message forwarded to the gateway."""
+    _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
+    _count: int = 0
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    @property
+    def url(self) -> str:
+        return f"tcp:{LOOPBACK}:{self.port}"
+
+    def inject(self, packet: bytes, delay: float = 0.0) -> None:
+        """Send ``packet`` to the gateway ``delay`` s from now."""
+        with self._lock:
+            self._count += 1
+            heapq.heappush(self._queue, (time.monotonic() + delay, self._count, bytes(packet)))
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def run(self) -> None:
+        with socket.create_server((LOOPBACK, self.port)) as server:
+            server.settimeout(10.0)
+            gateway, _ = server.accept()
+        rover = socket.create_connection((LOOPBACK, self.rover_port))
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            while not self._stop.is_set():
+                readable, _, _ = select.select([gateway, rover], [], [], 0.005)
+                if gateway in readable:
+                    data = gateway.recv(4096)
+                    if not data:
+                        break
+                    rover.sendall(data)
+                if rover in readable:
+                    data = rover.recv(4096)
+                    if not data:
+                        break
+                    now = time.monotonic()
+                    for msg in parser.parse_buffer(data) or []:
+                        out = self.rewrite(msg, now) if self.rewrite is not None else None
+                        for delay, packet in out if out is not None else [(0.0, bytes(msg.get_msgbuf()))]:
+                            self.inject(packet, delay)
+                        self.forwarded.append((now, msg.get_type()))
+                with self._lock:
+                    due = []
+                    while self._queue and self._queue[0][0] <= time.monotonic():
+                        due.append(heapq.heappop(self._queue)[2])
+                for packet in due:
+                    gateway.sendall(packet)
+        except OSError:
+            pass
+        finally:
+            gateway.close()
+            rover.close()
+
+
+@contextmanager
+def relay_thread(rover_port: int, rewrite: Rewrite | None = None) -> Iterator[Relay]:
+    """A :class:`Relay` to SITL's SERIAL0 on ``rover_port``, in a daemon thread, stopped on exit."""
+    relay = Relay(rover_port, rewrite=rewrite)
+    thread = threading.Thread(target=relay.run, name="relay", daemon=True)
+    thread.start()
+    try:
+        yield relay
+    finally:
+        relay.stop()
+        thread.join(timeout=5.0)
