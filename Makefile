@@ -22,12 +22,15 @@ paper: $(STAMP)
 	@echo "make: building the FMUs and co-simulating the paper's experiments into results/ ..."
 	$(BIN)/agvfmu paper --out results
 
+# on every core (pytest-xdist; the FMUs are built once for all workers), then what runs in real
+# time or drives SITL on its own, so no other test's load is on its clock
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto -m "not realtime and not sitl"
+	$(BIN)/python -m pytest -m "realtime or sitl"
 
 # before every commit: no FMU build, nothing in real time, no SITL, nothing slow
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not build and not realtime and not sitl and not slow"
+	$(BIN)/python -m pytest -n auto -m "not build and not realtime and not sitl and not slow"
 
 build: $(STAMP)
 	$(BIN)/agvfmu build --out build

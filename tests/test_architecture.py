@@ -150,6 +150,7 @@ def test_importing_a_module_changes_no_process_wide_state(module, check):
     assert done.returncode == 0, done.stderr
 
 
+@pytest.mark.slow
 def test_python_dash_m_agvfmu_cli_knows_every_command():
     for command in (
         "build",

@@ -106,6 +106,7 @@ def test_per_run_gains_and_poses_of_one_scenario():
         np.testing.assert_allclose(batch.run(i).data, simulate(one, 0.01, 5.0).data, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_a_diverging_run_is_flagged_and_leaves_the_others_alone():
     laggy = CIRCLE.replace(
         reference={"v_ref0": 0.5, "omega_ref0": 0.25}, plant={"dead_time": 0.25, "wheel_lag": 0.3}

@@ -131,6 +131,7 @@ def test_the_json_holds_exactly_the_documented_keys(quick):
         assert isinstance(value, float) and math.isfinite(value), key
 
 
+@pytest.mark.slow
 def test_a_run_of_some_groups_holds_exactly_their_keys(tmp_path):
     result, stdout = _bench(tmp_path, "--only", "core,native", "--skip", "native")
     expected = {k for k, f in FIGURES.items() if f.group == "core"}

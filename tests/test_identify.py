@@ -166,6 +166,7 @@ def test_a_space_too_small_is_refused_before_connecting(tmp_path):
     assert not (tmp_path / "v.toml").exists()
 
 
+@pytest.mark.slow
 def test_a_bad_url_and_no_vehicle_are_one_line_errors(tmp_path):
     out = str(tmp_path / "v.toml")
     line = _one_error_line(_identify("--connect", "/dev/no-such-device-here", "--out", out))

@@ -122,6 +122,7 @@ def clean():
     return run
 
 
+@pytest.mark.slow
 def test_a_hundred_thousand_hostile_frames_change_nothing_on_a_datagram_link(clean):
     fuzzer = Fuzzer(seed=16, per_datagram=200, total=FRAMES)
     run = simulate_gateway(PLAN, CONFIG, ROVER, downlink=fuzzer, until=60.0)

@@ -131,6 +131,7 @@ def test_car_like_rover_with_identify_and_the_mapping(identified_car: Path, tmp_
         assert by[(trajectory, "identified")].max_error < 0.5 * by[(trajectory, "unknown")].max_error
 
 
+@pytest.mark.slow
 def test_a_turn_tighter_than_the_vehicle_can_drive_is_refused_before_connecting(tmp_path: Path) -> None:
     car = tmp_path / "car.toml"
     car.write_text("[response]\nturn_radius_min = 0.5\nyaw_full_speed = 1.0\n")

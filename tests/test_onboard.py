@@ -149,6 +149,7 @@ def test_the_tracker_in_lua_is_the_python_law_bit_for_bit():
         _equal(got, tuple(expected))
 
 
+@pytest.mark.slow
 def test_every_kernel_in_lua_is_its_python_function_bit_for_bit(vehicle_files):
     plan = make_onboard_plan(CAR_ROUTE, vehicle_files["car"])
     constant = _kernel_module(make_onboard_plan("arc v=0.3 radius=1.5"))
@@ -610,6 +611,7 @@ def test_the_shipped_route_is_refused_for_the_car_with_its_reason(vehicle_files)
     make_onboard_plan(CAR_ROUTE, vehicle_files["car"])  # 1.5 m arcs: driven
 
 
+@pytest.mark.slow
 def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
     from typer.testing import CliRunner
 
@@ -633,6 +635,7 @@ def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
 # -- single precision ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_traced_graph_in_double_is_the_python_law_and_in_single_precision_stays_close():
     plan = make_onboard_plan(ROUTE)
     tracker = plan.kernels().tracker

@@ -88,6 +88,7 @@ def _near(pixels, colour, tolerance=0.01):
     return int((np.abs(pixels - colour).max(axis=-1) < tolerance).sum())
 
 
+@pytest.mark.slow
 def test_plot_result_writes_a_png_of_the_documented_size(tmp_path):
     run = simulate(load_scenario("paper-circle"), 0.01, 2.0)
     path = plot_result(run, tmp_path / "figures" / "circle.png", "a title")
@@ -96,6 +97,7 @@ def test_plot_result_writes_a_png_of_the_documented_size(tmp_path):
     assert path.stat().st_size > 20_000  # six panels of curves, not an empty canvas
 
 
+@pytest.mark.slow
 def test_drawing_selects_no_backend_and_leaves_no_pyplot_figure(tmp_path):
     code = (
         "import os, sys; os.environ['MPLBACKEND'] = 'svg'\n"
@@ -113,6 +115,7 @@ def test_drawing_selects_no_backend_and_leaves_no_pyplot_figure(tmp_path):
     assert (tmp_path / "a.png").is_file()
 
 
+@pytest.mark.slow
 def test_the_figure_of_a_run_the_wheel_limit_acts_on(tmp_path):
     """CSV columns, then the PNG (every panel drawn, the limit and the saturated intervals in
     it) and the figure's artists: commanded, applied and actual v and omega, the settling
@@ -186,6 +189,7 @@ def test_a_tuned_scenario_shows_its_own_name_and_gains():
     assert Gains(2.5, 0.75, 12.125, 3.0) == tuned.gains()
 
 
+@pytest.mark.slow
 def test_the_path_of_a_straight_line_is_not_a_strip_and_its_legend_is_outside():
     run = simulate(load_scenario("straight-line"), 0.05, 20.0)
     fig = result_figure(run, scenario=load_scenario("straight-line"))
@@ -282,6 +286,7 @@ def _agvfmu(args, cwd):
     return subprocess.run([*AGVFMU, *args], cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_the_plot_command_redraws_what_simulate_drew_and_draws_a_gateway_log(tmp_path):
     toml = _limited_toml(tmp_path, stop_time=3.0)
     done = _agvfmu(["simulate", str(toml), "--in-process", "--out", "out"], tmp_path)
@@ -312,6 +317,7 @@ def test_applied_velocity_without_a_scenario_uses_the_geometry_the_rows_imply(tm
     assert "k1" not in fig.get_suptitle()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, content, says",
     [
@@ -354,6 +360,7 @@ def _drawn(fig):
     return fig.canvas.get_renderer()
 
 
+@pytest.mark.slow
 def test_the_settling_times_labels_never_overlap():
     # warehouse-route settles y_e at 2.16 s and x_e at 2.33 s: side by side, the labels would overlap
     from agvfmu.tools.plotting import settling_label_rows

@@ -34,6 +34,7 @@ def _scenario(name: str, response: Response | None, predict: bool, stop: float =
     return dataclasses.replace(base, response=response, predict=predict, stop_time=stop)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("predict", [False, True])
 def test_batch_equals_the_per_run_loop_with_responses_and_prediction(predict: bool) -> None:
     # kills: BatchRover.step without speed_gain; BatchPrediction.predict with lead 0 or the
@@ -51,6 +52,7 @@ def test_batch_equals_the_per_run_loop_with_responses_and_prediction(predict: bo
         assert np.max(np.abs(batch.trajectories[i] - alone.data)) < 1e-9
 
 
+@pytest.mark.slow
 def test_batch_maps_car_like_commands_as_the_per_run_loop() -> None:
     # kills: BatchPrediction.applied not mapping, mapping at the law's speed instead of the lead
     # model's, mapping the runs that do not predict, the reference speed not passed
@@ -204,6 +206,7 @@ def _cli(*args, cwd):
     )
 
 
+@pytest.mark.slow
 def test_simulate_with_a_vehicle_file(tmp_path) -> None:
     # kills: --vehicle ignored (the run equals the scenario's own)
     vehicle = write_vehicle(tmp_path / "rover.toml", VehicleFile.from_response(SKID))

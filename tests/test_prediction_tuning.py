@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from agvfmu.sim.scenarios import load_scenario
 from agvfmu.tools.tuning.search import TuningOptions, evaluate_gains, family_cost, gain_report
@@ -15,6 +16,7 @@ OPTIONS = TuningOptions(family_size=2)
 GAINS = [1.0, 1.0, 4.0, 2.0]
 
 
+@pytest.mark.slow
 def test_a_candidate_is_costed_over_every_member_and_start() -> None:
     # kills: the family reduced to its first member, or to the scenario's start
     report = gain_report(SMALL, GAINS, OPTIONS)
@@ -32,6 +34,7 @@ def test_a_diverged_member_dominates_the_family_cost() -> None:
     assert family_cost(costs[:2], np.array([False, False]), OPTIONS, SMALL) == 1.5
 
 
+@pytest.mark.slow
 def test_prediction_is_part_of_the_tuned_loop() -> None:
     # kills: TuningOptions.predict not reaching the batch
     plain = gain_report(SMALL, GAINS, OPTIONS).cost

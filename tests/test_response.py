@@ -77,6 +77,7 @@ def test_compose_and_relative_are_inverse() -> None:
     assert compose_pose(a, relative_pose(a, b)) == pytest.approx(b)
 
 
+@pytest.mark.slow
 def test_predictor_is_exact_on_its_own_model() -> None:
     vehicle = RoverModel(0.0, 0.0, 0.0, FIELD, record=5.0)
     predictor = DelayPredictor(FIELD)

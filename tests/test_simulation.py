@@ -104,6 +104,7 @@ def test_a_diverging_run_stops_at_its_first_bad_row_in_process_and_through_the_f
     assert simulate(scenario).diverged_at is None
 
 
+@pytest.mark.slow
 def test_the_recorder_keeps_exact_metrics_with_a_bounded_number_of_rows(tmp_path):
     from agvfmu.sim.simulation import Recorder
 

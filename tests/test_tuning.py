@@ -141,6 +141,7 @@ def test_on_the_circle_the_report_gives_tracking_and_penalty_apart_as_measured_p
     assert f"| {result.baseline.tracking_cost:.4f} | {result.baseline.penalty:.4f} |" in report
 
 
+@pytest.mark.slow
 def test_on_the_laggy_circle_the_tuned_gains_track_where_the_papers_diverge():
     options = TuningOptions(budget=64, family_size=4, seed=0)
     result = tune(LAGGY, options)
@@ -168,6 +169,7 @@ def test_on_the_laggy_circle_the_tuned_gains_track_where_the_papers_diverge():
     assert measured["diverged runs with the scenario's own tracker limit"].verdict == "improved"
 
 
+@pytest.mark.slow
 def test_tuned_scenario_file_is_a_complete_scenario_that_simulate_takes(
     circle_tuning, circle_outputs, tmp_path
 ):
@@ -209,6 +211,7 @@ def test_a_route_scenario_round_trips_through_toml(tmp_path):
     assert isinstance(tomllib.loads(text)["plant"]["noise_seed"], int)
 
 
+@pytest.mark.slow
 def test_the_same_seed_gives_the_same_result_on_a_two_worker_dask_cluster():
     from distributed import Client, LocalCluster
 
@@ -235,6 +238,7 @@ def test_the_same_seed_gives_the_same_result_on_a_two_worker_dask_cluster():
     assert distributed.tuned.cost == serial.tuned.cost
 
 
+@pytest.mark.slow
 def test_cost_is_the_documented_sum_and_divergence_costs_the_penalty():
     options = TuningOptions(
         effort_weight=0.01, saturation_weight=7.0, saturation_cost=3.0, diverged_cost=500.0
@@ -267,6 +271,7 @@ def test_tuning_options_are_checked():
     assert dataclasses.replace(TuningOptions(), wheel_limit=5.0).limit_for(CIRCLE) == 5.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -284,6 +289,7 @@ def test_bad_tune_input_is_one_readable_line(args, message, tmp_path):
     assert "Traceback" not in done.output
 
 
+@pytest.mark.slow
 def test_tune_command_writes_the_three_files(tmp_path):
     done = CliRunner().invoke(
         app,

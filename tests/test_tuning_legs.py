@@ -72,6 +72,7 @@ def test_a_legs_runs_join_the_family_cost_with_the_first_scenarios_vehicle() -> 
     assert abs(joined - float(np.mean(costs[0]))) > 1e-3  # the leg changed the cost
 
 
+@pytest.mark.slow
 def test_tune_with_a_leg_and_the_convergence_term_reports_both(tmp_path) -> None:
     # kills: --also or --convergence-weight not passed on to the tuning
     done = CliRunner().invoke(
