@@ -36,6 +36,7 @@ __all__ = [
     "DelayPredictor",
     "ChannelAlignment",
     "delivered_yaw_rate",
+    "speed_trim",
     "command_for",
     "command_equations",
     "compose_pose",
@@ -61,6 +62,12 @@ class Response:
         Limit on the yaw acceleration, rad/s^2 (0 = none).
     speed_gain, yaw_gain : float
         Steady-state delivery: speed (yaw rate) reached per unit asked, > 0.
+    speed_trim_time : float
+        Integral action of the vehicle's own speed controller, s (0 = none): the speed channel
+        follows ``speed_gain`` times the speed asked plus a trim, and the trim integrates what
+        the channel lacks of ``speed_gain`` times the asked speed over this time. The channel
+        still settles at ``speed_gain`` times the asked speed, but a ramp's lag winds the trim
+        up and the speed overshoots after it (ArduPilot Rover's ATC_SPEED_I: 5-30 % on SITL).
     yaw_full_speed : float
         Car-like delivery: below this speed (m/s) the yaw rate delivered falls in proportion
         to the speed, so at rest the vehicle cannot turn (0 = turns in place).
@@ -79,6 +86,7 @@ class Response:
     speed_lag: float = 0.0
     accel_max: float = 0.0
     speed_gain: float = 1.0
+    speed_trim_time: float = 0.0
     yaw_dead_time: float = 0.0
     yaw_lag: float = 0.0
     yaw_accel_max: float = 0.0
@@ -197,6 +205,29 @@ def delivered_yaw_rate(
         bound = absolute(speed) / select(radius > 0.0, radius, 1.0)
         omega = select((radius > 0.0) & (absolute(omega) > bound), copysign(bound, omega), omega)
     return omega
+
+
+def speed_trim(
+    trim: Any,
+    asked: Any,
+    speed: Any,
+    dt: Any,
+    response: Any,
+    select: Callable[[Any, Any, Any], Any],
+    some_trim: bool = True,
+) -> Any:
+    """The speed channel's trim (m/s) after ``dt`` s: :attr:`Response.speed_trim_time`'s integral.
+
+    It integrates ``speed_gain * asked - speed`` (``speed`` the channel's mean over ``dt``)
+    over ``speed_trim_time``; 0 where there is no trim. Written over ``select`` (floats:
+    a scalar select; arrays of runs: ``np.where``) like the channel equations; ``some_trim``
+    false says no run has a trim.
+    """
+    if not some_trim:
+        return 0.0 * trim
+    time = response.speed_trim_time
+    has = time > 0.0
+    return select(has, trim + (response.speed_gain * asked - speed) * dt / select(has, time, 1.0), 0.0 * trim)
 
 
 def command_for(
@@ -366,7 +397,8 @@ class RoverModel:
         self.t = check_finite("RoverModel", "t0", t0)
         self.v = check_finite("RoverModel", "v0", v0)
         self.w = check_finite("RoverModel", "omega0", omega0)
-        self._targets = [self.v, self.w]  # speed, yaw channel
+        self._targets = [self.v / self.response.speed_gain, self.w]  # speed asked, yaw channel
+        self._trim = 0.0  # the speed channel's trim (Response.speed_trim_time), m/s
         self._queues: tuple[deque[tuple[float, float]], deque[tuple[float, float]]] = (deque(), deque())
         self._keep = record
         self._history: deque[_Segment] = deque()
@@ -392,7 +424,7 @@ class RoverModel:
         check_finite("RoverModel.command", "omega", omega)
         self.advance(t)
         r = self.response
-        self._queues[0].append((t + r.speed_dead_time, r.speed_gain * v))
+        self._queues[0].append((t + r.speed_dead_time, v))
         self._queues[1].append((t + r.yaw_dead_time, omega))
 
     def step(self, t: float, h: float, v: float, omega: float) -> None:
@@ -445,21 +477,25 @@ class RoverModel:
 
     def _advance(self, dt: float, moving: bool = True) -> None:
         r = self.response
-        vt, wt = self._targets
+        asked, wt = self._targets
         if not r.has_dynamics:
+            vt = r.speed_gain * asked
             self.v, self.w = vt, wt
             self._move(self._segment_start, vt, self._deliver(wt, vt), dt)
             self._segment_start += dt
             return
         n = max(1, math.ceil(dt / r.internal_step - 1e-9))
         sub = dt / n
-        v, w = self.v, self.w
+        v, w, trim = self.v, self.w, self._trim
+        trimmed = r.speed_trim_time > 0.0
         for i in range(n):
-            v_new, v_mean = _channel(v, vt, sub, r.speed_lag, r.accel_max)
+            v_new, v_mean = _channel(v, r.speed_gain * asked + trim, sub, r.speed_lag, r.accel_max)
             w_new, w_mean = _channel(w, wt, sub, r.yaw_lag, r.yaw_accel_max)
             self._move(self._segment_start + i * sub, v_mean, self._deliver(w_mean, v_mean), sub)
+            if trimmed:
+                trim = float(speed_trim(trim, asked, v_mean, sub, r, select_scalar))
             v, w = v_new, w_new
-        self.v, self.w = v, w
+        self.v, self.w, self._trim = v, w, trim
         self._segment_start += dt
 
     def _move(self, t: float, v: float, omega: float, dt: float) -> None:

@@ -65,6 +65,7 @@ from ..core.response import (
     compose_pose,
     delivered_yaw_rate,
     relative_pose,
+    speed_trim,
 )
 from ..core.trajectory import Reference
 from .scenarios import Scenario
@@ -508,8 +509,10 @@ class BatchRover:
         self.x, self.y, self.theta = (pose0[:, i].copy() for i in range(3))
         self.pose0 = pose0.copy()
         self.v, self.w = np.array(v0, dtype=float), np.array(omega0, dtype=float)
-        self.initial = np.stack([self.v, self.w])
+        self.initial = np.stack([self.v / r.speed_gain, self.w])  # the speed asked, the yaw channel
         self.targets = self.initial.copy()
+        self.trim = np.zeros(self.n)  # the speed channel's trim (Response.speed_trim_time), m/s
+        self.some_trim = bool(np.any(r.speed_trim_time > 0.0))
         self.dead = np.stack([r.speed_dead_time, r.yaw_dead_time])
         self.ring_size = int(np.max(np.ceil(self.dead / h))) + 3
         self.ring = np.zeros((2, self.ring_size, self.n))
@@ -558,7 +561,7 @@ class BatchRover:
         """Give the setpoints (m/s, rad/s, shape (N,)) at t_k and advance to t_k + h."""
         t = self.t0 + k * self.h
         slot = k % self.ring_size
-        self.ring[0, slot] = self.response.speed_gain * v
+        self.ring[0, slot] = v
         self.ring[1, slot] = omega
         self._given, self._due = k, None
         follow_dead_time(
@@ -610,15 +613,19 @@ class BatchRover:
             substeps = np.where(mask, substeps, 0.0)
         sub = dt / np.maximum(substeps, 1.0)
         every_run = int(np.min(substeps))
-        v, w = self.v, self.w
+        v, w, trim = self.v, self.w, self.trim
+        asked = self.targets[0]
         (speed_lag, yaw_lag), (speed_accel, yaw_accel) = self.lags, self.accels
         (some_speed_lag, some_yaw_lag), (some_speed_accel, some_yaw_accel) = zip(*self.some, strict=True)
         for i in range(int(np.max(substeps))):
             acting = None if i < every_run else substeps > i
             v_new, v_mean = wheel_response(
-                v, self.targets[0], sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
+                v, r.speed_gain * asked + trim, sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
                 some_speed_lag, some_speed_accel,
             )  # fmt: skip
+            if self.some_trim:
+                trimmed = speed_trim(trim, asked, v_mean, sub, r, np.where)
+                trim = trimmed if acting is None else np.where(acting, trimmed, trim)
             w_new, w_mean = wheel_response(
                 w, self.targets[1], sub, yaw_lag, yaw_accel, np.exp, np.copysign, np.where,
                 some_yaw_lag, some_yaw_accel,
@@ -626,7 +633,7 @@ class BatchRover:
             self._move(v_mean, self._deliver(w_mean, v_mean), sub, acting)
             v = v_new if acting is None else np.where(acting, v_new, v)
             w = w_new if acting is None else np.where(acting, w_new, w)
-        self.v, self.w = v, w
+        self.v, self.w, self.trim = v, w, trim
 
     def _move(self, v: np.ndarray, omega: np.ndarray, dt: np.ndarray, mask: np.ndarray | None) -> None:
         if self.first is None:

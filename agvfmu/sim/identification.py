@@ -36,7 +36,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares  # type: ignore[import-untyped]
 
 from ..core import Response, RoverModel, Vehicle, wrap_angle
 from ..core.response import compose_pose, relative_pose
@@ -57,17 +56,21 @@ __all__ = [
     "CAR_PARAMETERS",
 ]
 
-SPEED_PARAMETERS = ("speed_dead_time", "speed_lag", "accel_max", "speed_gain")
-YAW_PARAMETERS = ("yaw_dead_time", "yaw_lag", "yaw_gain")
+SPEED_PARAMETERS = ("speed_dead_time", "speed_lag", "accel_max", "speed_gain", "speed_trim_time")
+YAW_PARAMETERS = ("yaw_dead_time", "yaw_lag", "yaw_accel_max", "yaw_gain")
 CAR_PARAMETERS = ("yaw_full_speed", "turn_radius_min")
 
 _UNITS = {
-    "speed_dead_time": "s", "speed_lag": "s", "accel_max": "m/s^2", "speed_gain": "",
-    "yaw_dead_time": "s", "yaw_lag": "s", "yaw_gain": "", "yaw_full_speed": "m/s",
+    "speed_dead_time": "s", "speed_lag": "s", "accel_max": "m/s^2", "speed_gain": "", "speed_trim_time": "s",
+    "yaw_dead_time": "s", "yaw_lag": "s", "yaw_accel_max": "rad/s^2", "yaw_gain": "", "yaw_full_speed": "m/s",
     "turn_radius_min": "m", "pose_delay": "s", "pose_rate": "Hz",
 }  # fmt: skip
 
 _ACCEL_NONE = 20.0  # m/s^2: an acceleration limit fitted at this bound does not limit (written as 0)
+_YAW_ACCEL_NONE = 50.0  # rad/s^2: the same for the yaw channel's
+_TRIM_NONE = 30.0  # s: a speed trim this slow (or slower) does not show (written as none)
+_RATE_LAG_MAX = 0.2  # s: the reported speed / yaw rate may lag the pose by up to this (a filter, the EKF)
+_RATE_WINDOW = 0.2  # s: pose increments over this window give the pose's own rates
 _SETTLE = 1.5  # s after the last setpoint still fitted (the vehicle coming to rest)
 _GRID_STEP = 5e-3  # s, the model's internal step on the coarse grids (the refinement uses the response's)
 _DEAD_TIMES = tuple(np.arange(0.0, 0.801, 0.025))  # s, the coarse grid of dead times
@@ -231,6 +234,10 @@ class Identification:
     excursion : float
         Largest distance of a measured pose from the start along either side of the square, m.
     car_like : bool
+    speed_report_lag, yaw_rate_report_lag : float
+        How late the reported speed and yaw rate are against the pose's own motion, s (an
+        estimator's or a gyro filter's delay; ArduPilot Rover SITL: about 0.02 s and 0.06 s). The
+        channels are fitted at those instants, so the response is the pose's.
     notes : tuple of str
         What could not be measured and what was assumed instead.
     """
@@ -249,6 +256,8 @@ class Identification:
     duration: float
     excursion: float
     car_like: bool
+    speed_report_lag: float = 0.0
+    yaw_rate_report_lag: float = 0.0
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def fit_section(self) -> dict[str, Any]:
@@ -264,6 +273,8 @@ class Identification:
             "setpoints": self.setpoints,
             "excursion_m": self.excursion,
             "car_like": self.car_like,
+            "speed_report_lag": self.speed_report_lag,
+            "yaw_rate_report_lag": self.yaw_rate_report_lag,
         }
         section.update({f"{name}_se": value for name, value in self.standard_errors.items()})
         if self.notes:
@@ -290,7 +301,7 @@ class Identification:
         for name in (*names, "pose_delay", "pose_rate"):
             unit = _UNITS[name]
             value = getattr(r, name)
-            shown = "none" if name == "accel_max" and value == 0.0 else f"{value:.4g} {unit}".strip()
+            shown = "none" if name in ("accel_max", "yaw_accel_max") and value == 0.0 else f"{value:.4g} {unit}".strip()
             se = self.standard_errors.get(name)
             rows.append((name, shown, "" if se is None else f"± {se:.2g} {unit}".strip()))
         rows.append(
@@ -351,24 +362,42 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
     w_meas = np.array([p.omega for p in poses])
     if len(times) < 20 or float(np.max(np.abs(v_meas))) < 1e-3:
         raise IdentificationError("the recording holds no motion to fit (the vehicle did not move)")
-    start = min(first, float(times[0])) - 1e-3
+    # the reported speed and yaw rate may lag the pose the tracker uses (an estimator's, a
+    # filtered gyro's delay): the speed channel is fitted to the reported speed at its own
+    # instant (the speed the vehicle's controller holds; the pose's own displacement carries
+    # the estimator's velocity bias, ArduPilot's EKF: a few cm/s in the world frame), the yaw
+    # channel to the pose's own heading change over short windows
+    windows = _pose_windows(times, poses)
+    speed_lag, yaw_lag = _report_lags(times, poses, windows)
+    start = min(first, float(times[0]) - max(speed_lag, yaw_lag)) - 1e-3
     base = Response(internal_step=internal_step)
+    speed_times = times - speed_lag
 
     def trace(response: Response) -> ModelTrace:
         return simulate_recording(setpoints, response, times, start)
 
+    def speed_residual(response: Response) -> np.ndarray:
+        return np.asarray(simulate_recording(setpoints, response, speed_times, start).v - v_meas, dtype=float)
+
+    def yaw_residual(response: Response) -> np.ndarray:
+        return windows.yaw_rate(trace(response)) - windows.pose_yaw_rate
+
     top_speed = float(np.max(np.abs(v_meas)))
-    speed = _fit_speed(base, trace, v_meas, top_speed)
+    speed = _fit_speed(base, speed_residual, top_speed)
     base = replace(base, **speed.values)
-    yaw = _fit_yaw(base, trace, w_meas, recording.car_like, top_speed, notes)
+    yaw = _fit_yaw(base, yaw_residual, recording.car_like, top_speed, notes)
     values = {**speed.values, **yaw.values}
-    if values["accel_max"] >= 0.9 * _ACCEL_NONE:
-        values["accel_max"] = 0.0
-        notes.append("accel_max: not limiting in the excitation (written as none)")
+    for name, bound in (("accel_max", _ACCEL_NONE), ("yaw_accel_max", _YAW_ACCEL_NONE)):
+        if values[name] >= 0.9 * bound:
+            values[name] = 0.0
+            notes.append(f"{name}: not limiting in the excitation (written as none)")
+    if values["speed_trim_time"] == 0.0:
+        notes.append("speed_trim_time: no integral action of the speed controller shows (written as none)")
     response = replace(base, **values, pose_delay=pose_delay, pose_rate=pose_rate)
 
     final = trace(response)
-    dv, dw = final.v - v_meas, final.omega - w_meas
+    dv, dw = speed_residual(response), windows.yaw_rate(final) - windows.pose_yaw_rate
+    reported = (dv, simulate_recording(setpoints, response, times - yaw_lag, start).omega - w_meas)
     position_std, heading_std = _increment_noise(poses, final)
     excursion = _excursion(recording.poses)
     return Identification(
@@ -378,14 +407,16 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
         yaw_rate_rms=float(np.sqrt(np.mean(dw**2))),
         noise_position_std=position_std,
         noise_heading_std=heading_std,
-        noise_speed_std=_robust_std(dv),
-        noise_yaw_rate_std=_robust_std(dw),
+        noise_speed_std=_robust_std(reported[0]),
+        noise_yaw_rate_std=_robust_std(reported[1]),
         pose_delay_std=float(np.std(delays)),
         samples=len(times),
         setpoints=len(setpoints),
         duration=recording.duration,
         excursion=excursion,
         car_like=recording.car_like,
+        speed_report_lag=speed_lag,
+        yaw_rate_report_lag=yaw_lag,
         notes=tuple(notes),
     )
 
@@ -393,39 +424,47 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
 # -- the two channels ----------------------------------------------------------------------
 
 
-def _fit_speed(
-    base: Response, trace: Callable[[Response], ModelTrace], measured: np.ndarray, top_speed: float
-) -> _ChannelFit:
-    def residual(response: Response) -> np.ndarray:
-        return np.asarray(trace(response).v - measured, dtype=float)
-
+def _fit_speed(base: Response, residual: Callable[[Response], np.ndarray], top_speed: float) -> _ChannelFit:
     coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
     starts = [
-        {"speed_dead_time": d, "speed_lag": 0.1, "accel_max": a, "speed_gain": 1.0}
+        {"speed_dead_time": d, "speed_lag": 0.1, "accel_max": a, "speed_gain": 1.0, "speed_trim_time": 0.0}
         for d in _DEAD_TIMES
         for a in (0.5 * top_speed, 2.0 * top_speed, 8.0 * top_speed)
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
-    lower = {"speed_dead_time": 0.0, "speed_lag": 0.0, "accel_max": 0.05, "speed_gain": 0.05}
-    upper = {"speed_dead_time": 2.0, "speed_lag": 3.0, "accel_max": _ACCEL_NONE, "speed_gain": 5.0}
-    return _refine(base, SPEED_PARAMETERS, best, lower, upper, residual)
+    starts = [
+        {**best, "speed_lag": lag, "speed_trim_time": trim}
+        for lag in (0.1, 0.3)
+        for trim in (0.0, 1.0, 4.0)
+    ]
+    best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
+    lower = {"speed_dead_time": 0.0, "speed_lag": 0.0, "accel_max": 0.05, "speed_gain": 0.05, "speed_trim_time": 0.0}
+    upper = {
+        "speed_dead_time": 2.0, "speed_lag": 3.0, "accel_max": _ACCEL_NONE, "speed_gain": 5.0,
+        "speed_trim_time": _TRIM_NONE,
+    }  # fmt: skip
+    fit = _refine(base, SPEED_PARAMETERS, best, lower, upper, residual)
+    trim = fit.values["speed_trim_time"]
+    if 0.0 < trim < 0.9 * _TRIM_NONE:
+        return fit
+    # no trim, or one too slow to show: the channel without it
+    free = SPEED_PARAMETERS[:-1]
+    fit = _refine(replace(base, speed_trim_time=0.0), free, fit.values, lower, upper, residual)
+    return _ChannelFit({**fit.values, "speed_trim_time": 0.0}, fit.errors, fit.rms, fit.samples)
 
 
 def _fit_yaw(
     base: Response,
-    trace: Callable[[Response], ModelTrace],
-    measured: np.ndarray,
+    residual: Callable[[Response], np.ndarray],
     car_like: bool,
     top_speed: float,
     notes: list[str],
 ) -> _ChannelFit:
-    def residual(response: Response) -> np.ndarray:
-        return np.asarray(trace(response).omega - measured, dtype=float)
-
     coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
     lower = {
         "yaw_dead_time": 0.0,
         "yaw_lag": 0.0,
+        "yaw_accel_max": 0.05,
         "yaw_gain": 0.05,
         "yaw_full_speed": 0.01,
         "turn_radius_min": 0.0,
@@ -433,20 +472,30 @@ def _fit_yaw(
     upper = {
         "yaw_dead_time": 2.0,
         "yaw_lag": 3.0,
+        "yaw_accel_max": _YAW_ACCEL_NONE,
         "yaw_gain": 5.0,
         "yaw_full_speed": 20.0,
         "turn_radius_min": 50.0,
     }
-    if not car_like:
-        starts = [{"yaw_dead_time": d, "yaw_lag": 0.05, "yaw_gain": 1.0} for d in _DEAD_TIMES]
-        best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
-        return _refine(base, YAW_PARAMETERS, best, lower, upper, residual)
+    fulls = (0.5, 1.0, 2.0, 4.0) if car_like else (0.0,)
+    # the dead time (and the car-like delivery) first, with and without a limit on the yaw
+    # acceleration; then the limit's size about the best of them
     starts = [
-        {"yaw_dead_time": d, "yaw_lag": 0.05, "yaw_gain": 1.0, "yaw_full_speed": f * top_speed}
+        {"yaw_dead_time": d, "yaw_lag": 0.03, "yaw_accel_max": a, "yaw_gain": 1.0, "yaw_full_speed": f * top_speed}
         for d in _DEAD_TIMES
-        for f in (0.5, 1.0, 2.0, 4.0)
+        for f in fulls
+        for a in (2.0, _YAW_ACCEL_NONE)
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
+    starts = [
+        {**best, "yaw_dead_time": max(0.0, best["yaw_dead_time"] + dd), "yaw_accel_max": a}
+        for dd in (-0.025, 0.0, 0.025)
+        for a in (0.5, 1.0, 2.0, 4.0, 8.0, _YAW_ACCEL_NONE)
+    ]
+    best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
+    if not car_like:
+        del best["yaw_full_speed"]
+        return _refine(base, YAW_PARAMETERS, best, lower, upper, residual)
     names = (*YAW_PARAMETERS, "yaw_full_speed")
     fit = _refine(base, names, best, lower, upper, residual)
     if fit.values["yaw_full_speed"] >= _NOT_REACHED * top_speed:
@@ -461,7 +510,8 @@ def _fit_yaw(
             "yaw_full_speed": fit.values["yaw_full_speed"] / fit.values["yaw_gain"],
         }
         fixed = replace(base, yaw_gain=1.0)
-        fit = _refine(fixed, (*YAW_PARAMETERS[:2], "yaw_full_speed"), start, lower, upper, residual)
+        free = tuple(n for n in names if n != "yaw_gain")
+        fit = _refine(fixed, free, start, lower, upper, residual)
         fit = _ChannelFit({**fit.values, "yaw_gain": 1.0}, fit.errors, fit.rms, fit.samples)
     return _fit_turn_radius(replace(base, **fit.values), fit, lower, upper, residual, notes)
 
@@ -512,15 +562,172 @@ def _refine(
     def f(x: np.ndarray) -> np.ndarray:
         return residual(replace(base, **dict(zip(names, map(float, x), strict=True))))
 
-    result = least_squares(f, x0, bounds=(lo, hi), diff_step=1e-3, x_scale=np.maximum(np.abs(x0), 0.05))
-    n, p = result.fun.size, len(names)
-    dof = max(1, n - p)
-    s2 = 2.0 * float(result.cost) / dof
-    jac = np.asarray(result.jac)
+    x, fun, jac = least_squares(f, x0, lo, hi, np.maximum(np.abs(x0), 0.05))
+    n, p = fun.size, len(names)
+    cost = float(fun @ fun)
+    s2 = cost / max(1, n - p)
     covariance = s2 * np.linalg.pinv(jac.T @ jac)
     errors = {name: float(math.sqrt(max(0.0, covariance[i, i]))) for i, name in enumerate(names)}
-    values = dict(zip(names, map(float, result.x), strict=True))
-    return _ChannelFit(values, errors, float(math.sqrt(2.0 * float(result.cost) / n)), n)
+    values = dict(zip(names, map(float, x), strict=True))
+    return _ChannelFit(values, errors, float(math.sqrt(cost / n)), n)
+
+
+def least_squares(
+    f: Callable[[np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    scale: np.ndarray,
+    diff_step: float = 1e-3,
+    max_iterations: int = 40,
+    tolerance: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise ``|f(x)|^2`` within ``lower <= x <= upper`` from ``x0``: Levenberg-Marquardt, numpy only.
+
+    The Jacobian is a forward difference of step ``diff_step * max(|x|, scale)`` (backward at an
+    upper bound); each step solves ``(J'J + lambda diag(J'J)) dx = -J'r`` over the parameters
+    not held at a bound by the gradient, the damping ``lambda`` shrinking after a step that
+    lowers the cost and growing until one does. It ends when a step lowers the cost by less
+    than ``tolerance`` of it, moves no parameter by more than ``tolerance`` of its scale, or
+    after ``max_iterations`` Jacobians. Returns the optimum, the residual there and the
+    Jacobian there (for the standard errors).
+    """
+    x = np.clip(np.asarray(x0, dtype=float), lower, upper)
+    r = f(x)
+    cost = float(r @ r)
+    damping = 1e-3
+    jac = _jacobian(f, x, r, lower, upper, scale, diff_step)
+    for _ in range(max_iterations):
+        gradient = jac.T @ r
+        free = ~(((x <= lower) & (gradient > 0.0)) | ((x >= upper) & (gradient < 0.0)))
+        if not free.any():
+            break
+        normal = jac[:, free].T @ jac[:, free]
+        diagonal = np.maximum(np.diag(normal), 1e-12 * max(1.0, float(np.max(np.diag(normal)))))
+        improved, gain, moved = False, 0.0, 0.0
+        while damping < 1e10:
+            step = np.zeros_like(x)
+            try:
+                step[free] = np.linalg.solve(normal + damping * np.diag(diagonal), -gradient[free])
+            except np.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            trial = np.clip(x + step, lower, upper)
+            r_trial = f(trial)
+            cost_trial = float(r_trial @ r_trial)
+            if cost_trial < cost:
+                moved = np.max(np.abs(trial - x) / scale)
+                gain = cost - cost_trial
+                x, r, cost = trial, r_trial, cost_trial
+                damping = max(damping / 3.0, 1e-9)
+                improved = True
+                break
+            damping *= 4.0
+        if not improved:
+            break
+        jac = _jacobian(f, x, r, lower, upper, scale, diff_step)
+        if gain <= tolerance * cost or moved <= tolerance:
+            break
+    return x, r, jac
+
+
+def _jacobian(
+    f: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    r: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    scale: np.ndarray,
+    diff_step: float,
+) -> np.ndarray:
+    jac = np.empty((r.size, x.size))
+    for i in range(x.size):
+        h = diff_step * max(abs(float(x[i])), float(scale[i]))
+        if x[i] + h > upper[i]:
+            h = -h
+        shifted = x.copy()
+        shifted[i] += h
+        jac[:, i] = (f(shifted) - r) / h
+    return jac
+
+
+# -- the reported rates against the pose ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _PoseWindows:
+    """Pairs of poses about :data:`_RATE_WINDOW` s apart and the pose's own rates over each.
+
+    ``pose_speed`` is the displacement along the first pose's heading over the window's time
+    (m/s), ``pose_yaw_rate`` the heading change over it (rad/s): what the pose shows of the
+    vehicle's speed and yaw rate. :meth:`speed` and :meth:`yaw_rate` are the same of a model.
+    """
+
+    first: np.ndarray
+    last: np.ndarray
+    span: np.ndarray
+    pose_speed: np.ndarray
+    pose_yaw_rate: np.ndarray
+
+    def speed(self, model: ModelTrace) -> np.ndarray:
+        j, k = self.first, self.last
+        ahead = relative_pose(
+            (model.x[j], model.y[j], model.theta[j]), (model.x[k], model.y[k], model.theta[k]), np.cos, np.sin
+        )[0]
+        return np.asarray(ahead / self.span, dtype=float)
+
+    def yaw_rate(self, model: ModelTrace) -> np.ndarray:
+        return np.asarray((model.theta[self.last] - model.theta[self.first]) / self.span, dtype=float)
+
+
+def _pose_windows(times: np.ndarray, poses: Sequence[PoseSample]) -> _PoseWindows:
+    period = float(np.median(np.diff(times))) if times.size > 1 else 0.0
+    n = max(1, int(round(_RATE_WINDOW / period))) if period > 0.0 else 1
+    n = min(n, max(1, times.size // 4))
+    j, k = np.arange(times.size - n), np.arange(n, times.size)
+    span = times[k] - times[j]
+    keep = span > 0.0
+    j, k, span = j[keep], k[keep], span[keep]
+    x, y = np.array([p.x for p in poses]), np.array([p.y for p in poses])
+    theta = np.unwrap(np.array([p.theta for p in poses]))
+    ahead = relative_pose((x[j], y[j], theta[j]), (x[k], y[k], theta[k]), np.cos, np.sin)[0]
+    return _PoseWindows(j, k, span, ahead / span, (theta[k] - theta[j]) / span)
+
+
+def _report_lags(times: np.ndarray, poses: Sequence[PoseSample], windows: _PoseWindows) -> tuple[float, float]:
+    """How late (s) the reported speed and yaw rate are against the pose's own motion.
+
+    Over each window, the reported speed and yaw rate integrated over the window moved later
+    by a lag are compared with the pose's displacement and heading change; the lag of least
+    squares in 0 to :data:`_RATE_LAG_MAX` s (a 5 ms grid, then the vertex of a parabola). No
+    lag where the pose did not move.
+    """
+    j, k, span = windows.first, windows.last, windows.span
+    if j.size < 5:
+        return 0.0, 0.0
+    reported = (np.array([p.v for p in poses]), np.array([p.omega for p in poses]))
+    lags = []
+    for pose_rate, rate in zip((windows.pose_speed, windows.pose_yaw_rate), reported, strict=True):
+        if float(np.max(np.abs(pose_rate))) < 1e-3:
+            lags.append(0.0)
+            continue
+        integral = np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(times))))
+
+        def misfit(lag: float, pose_rate: np.ndarray = pose_rate, integral: np.ndarray = integral) -> float:
+            moved = np.interp(times[k] + lag, times, integral) - np.interp(times[j] + lag, times, integral)
+            return float(np.sum((moved / span - pose_rate) ** 2))
+
+        grid = np.arange(0.0, _RATE_LAG_MAX + 1e-9, 0.005)
+        costs = np.array([misfit(float(g)) for g in grid])
+        i = int(np.argmin(costs))
+        lag = float(grid[i])
+        if 0 < i < grid.size - 1:
+            c0, c1, c2 = costs[i - 1], costs[i], costs[i + 1]
+            curvature = c0 - 2.0 * c1 + c2
+            if curvature > 0.0:
+                lag += 0.5 * 0.005 * (c0 - c2) / curvature
+        lags.append(max(0.0, lag))
+    return lags[0], lags[1]
 
 
 # -- noise and extent --------------------------------------------------------------------------

@@ -1,0 +1,577 @@
+"""ArduPilot Rover SITL as a bench: boot it, step-test it with plain MAVLink, and run the field cases on it.
+
+SITL (software in the loop: the real ArduRover firmware over a simulated vehicle) is not part of
+the project: it is found through the environment variable :data:`SITL_ENV` (``.ci/run`` sets it
+to ``../shared/ardupilot-sitl`` when that folder exists). :func:`sitl_vehicle` boots one
+instance in a folder of its own on loopback ports no other instance holds (a lock file per
+instance number, so parallel processes never share one), at a high speed-up while the estimator
+settles (about 40 s of simulated time before arming is possible), then sets ``SIM_SPEEDUP`` to
+the speed-up asked for, and stops it on exit whatever happened. The tests marked ``sitl`` use it
+through ``tests/helpers/sitl.py``.
+
+:func:`step_test` drives a SITL vehicle in GUIDED through a list of :class:`Step` (speed and yaw
+rate held for a time) with plain SET_POSITION_TARGET_LOCAL_NED setpoints and records every
+setpoint and pose as an identification :class:`~agvfmu.sim.identification.Recording` (with the
+TIMESYNC clock offset), plus the autopilot's parameters that shape its response
+(:data:`RESPONSE_PARAMETERS`). :func:`step_figures` measures each step of it: dead time to 10 %,
+the 10-90 % rise, the steepest slope (an acceleration limit shows as a constant one), the value
+held at the end against the value asked (the delivery). ``python -m agvfmu.tools.bench.sitl
+steps`` prints them for both frames; ``identify`` and ``field`` run ``agvfmu identify`` and
+``agvfmu gateway`` against SITL (:func:`main`). Nothing here passes or fails.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ...mavlink.ardupilot import GUIDED, Setpoint, command_long
+from ...mavlink.frames import omega_from_yawspeed, pose_from_ned, speed_from_ned_velocity, yaw_rate_from_omega
+from ...mavlink.link import Link, mavlink
+from ...sim.identification import PoseSample, Recording, SetpointSample
+
+__all__ = [
+    "SITL_ENV",
+    "SKIP_REASON",
+    "Sitl",
+    "sitl_folder",
+    "sitl_vehicle",
+    "set_param",
+    "read_params",
+    "RESPONSE_PARAMETERS",
+    "Step",
+    "StepRecording",
+    "StepFigures",
+    "step_test",
+    "step_figures",
+    "SPEED_STEPS",
+    "YAW_STEPS_IN_PLACE",
+    "YAW_STEPS_DRIVING",
+    "GatewayRun",
+    "run_gateway",
+    "run_identify",
+]
+
+SITL_ENV = "AGVFMU_SITL"
+"""Environment variable naming the ardupilot-sitl folder (with its ``sitl`` launcher)."""
+
+SKIP_REASON = (
+    f"ArduPilot Rover SITL not found: set {SITL_ENV} to the ardupilot-sitl folder "
+    "(.ci/run does when ../shared/ardupilot-sitl exists)"
+)
+
+RESPONSE_PARAMETERS = (
+    "ATC_STR_ACC_MAX", "ATC_STR_RAT_MAX", "ATC_STR_RAT_FF", "ATC_STR_RAT_P", "ATC_STR_RAT_I",
+    "ATC_STR_RAT_IMAX", "ATC_STR_RAT_FLTE", "ATC_STR_RAT_FLTT", "ATC_TURN_MAX_G",
+    "ATC_ACCEL_MAX", "ATC_DECEL_MAX", "ATC_SPEED_P", "ATC_SPEED_I", "ATC_SPEED_FF", "ATC_SPEED_FLTE",
+    "ATC_STOP_SPEED", "ATC_BRAKE", "CRUISE_SPEED", "CRUISE_THROTTLE", "WP_SPEED", "TURN_RADIUS",
+    "MOT_SLEWRATE", "SCHED_LOOP_RATE", "GUID_TIMEOUT",
+)  # fmt: skip
+"""The parameters of Rover's speed and turn-rate controllers (AR_AttitudeControl) and of GUIDED
+that shape how a setpoint becomes motion."""
+
+_LOCKS = Path(os.environ.get("TMPDIR", "/tmp"))
+_INSTANCES = 40
+_BOOT_SPEEDUP = 10.0
+_READY_TIMEOUT = 60.0  # wall s for the estimator to settle at the boot speed-up
+_GCS = (245, 190)  # our MAVLink ids (a ground station)
+
+
+def sitl_folder() -> Path | None:
+    """The ardupilot-sitl folder named by :data:`SITL_ENV`, if it holds the launcher."""
+    value = os.environ.get(SITL_ENV, "")
+    if not value:
+        return None
+    folder = Path(value)
+    return folder if (folder / "sitl").is_file() and (folder / "ardurover").is_file() else None
+
+
+@dataclass(frozen=True)
+class Sitl:
+    """A running SITL: its model, instance, speed-up, work folder and two TCP ports (SERIAL0, SERIAL1)."""
+
+    model: str
+    instance: int
+    speedup: float
+    workdir: Path
+    port0: int
+    port1: int
+
+    @property
+    def url(self) -> str:
+        """SERIAL0, for the program under test."""
+        return f"tcp:127.0.0.1:{self.port0}"
+
+    @property
+    def url1(self) -> str:
+        """SERIAL1, a second client (a ground station, a test's observer)."""
+        return f"tcp:127.0.0.1:{self.port1}"
+
+
+@contextmanager
+def _instance_lock() -> Iterator[int]:
+    """An instance number no other process holds (its lock file kept until the end)."""
+    for instance in range(_INSTANCES):
+        handle = open(_LOCKS / f"agvfmu-sitl-{instance}.lock", "w")  # noqa: SIM115
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        try:
+            yield instance
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+        return
+    raise RuntimeError(f"all {_INSTANCES} SITL instance numbers are taken")
+
+
+def _param_name(msg: object) -> str:
+    name = msg.param_id  # type: ignore[attr-defined]
+    return (name.decode(errors="replace") if isinstance(name, bytes) else str(name)).rstrip("\x00")
+
+
+def set_param(link: Link, name: str, value: float, timeout: float = 10.0) -> None:
+    """Set one parameter and wait until the vehicle's PARAM_VALUE says it holds ``value``."""
+    deadline = time.monotonic() + timeout
+    sent = -1.0
+    while time.monotonic() < deadline:
+        if time.monotonic() - sent > 1.0:
+            link.send(
+                mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+            )
+            sent = time.monotonic()
+        if link.wait(0.1):
+            for item in link.receive():
+                msg = item.message
+                if msg.get_type() == "PARAM_VALUE" and _param_name(msg) == name:
+                    if abs(msg.param_value - value) <= 1e-6 * max(1.0, abs(value)):
+                        return
+    raise RuntimeError(f"SITL did not take {name} = {value}")
+
+
+def read_params(link: Link, names: Sequence[str], timeout: float = 5.0) -> dict[str, float]:
+    """The values of ``names`` (those the vehicle has; a name it does not know is left out)."""
+    found: dict[str, float] = {}
+    deadline = time.monotonic() + timeout
+    asked = -1.0
+    while time.monotonic() < deadline and len(found) < len(names):
+        if time.monotonic() - asked > 1.0:
+            for name in names:
+                if name not in found:
+                    link.send(mavlink.MAVLink_param_request_read_message(1, 1, name.encode(), -1))
+            asked = time.monotonic()
+        if link.wait(0.1):
+            for item in link.receive():
+                msg = item.message
+                if msg.get_type() == "PARAM_VALUE" and _param_name(msg) in names:
+                    found[_param_name(msg)] = float(msg.param_value)
+    return {name: found[name] for name in names if name in found}
+
+
+def _wait_ready(link: Link, timeout: float) -> None:
+    """Until SYS_STATUS says the pre-arm checks pass (the estimator has settled)."""
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    deadline = time.monotonic() + timeout
+    asked = -1.0
+    while time.monotonic() < deadline:
+        if time.monotonic() - asked > 1.0:  # a ground station's heartbeat, and SYS_STATUS at 5 Hz
+            link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+            link.send(
+                command_long((1, 1), mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 200000)
+            )
+            asked = time.monotonic()
+        if link.wait(0.2):
+            for item in link.receive():
+                msg = item.message
+                if msg.get_type() == "SYS_STATUS" and msg.onboard_control_sensors_health & prearm:
+                    return
+    raise RuntimeError(f"SITL's pre-arm checks did not pass within {timeout:g} s")
+
+
+@contextmanager
+def sitl_vehicle(
+    workdir: Path,
+    model: str = "rover-skid",
+    speedup: float = 1.0,
+    params: Sequence[Path] = (),
+    scripts: Sequence[Path] = (),
+    ready: bool = True,
+) -> Iterator[Sitl]:
+    """A fresh SITL (wiped EEPROM) in ``workdir``; ready to arm on entry when ``ready``.
+
+    It boots at :data:`_BOOT_SPEEDUP` and runs at ``speedup`` once ready (an onboard script runs
+    in simulated time; a companion computer's program in real time wants ``speedup = 1``).
+    """
+    folder = sitl_folder()
+    if folder is None:
+        raise RuntimeError(SKIP_REASON)
+    with _instance_lock() as instance:
+        boot = max(speedup, _BOOT_SPEEDUP) if ready else speedup
+        command = [str(folder / "sitl"), "start", str(workdir), "--model", model, "--instance", str(instance)]
+        command += ["--speedup", f"{boot:g}", "--wipe"]
+        for p in params:
+            command += ["--param", str(p)]
+        for s in scripts:
+            command += ["--script", str(s)]
+        started = subprocess.run(command, capture_output=True, text=True, timeout=90)
+        if started.returncode != 0:
+            raise RuntimeError(f"sitl start failed: {started.stderr.strip() or started.stdout.strip()}")
+        sitl = Sitl(model, instance, speedup, Path(workdir), 5760 + 10 * instance, 5762 + 10 * instance)
+        try:
+            if ready:
+                with Link(sitl.url1, *_GCS) as link:
+                    _wait_ready(link, _READY_TIMEOUT)
+                    if boot != speedup:
+                        set_param(link, "SIM_SPEEDUP", speedup)
+            yield sitl
+        finally:
+            subprocess.run([str(folder / "sitl"), "stop", str(workdir)], capture_output=True, timeout=30)
+
+
+# -- step tests ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Step:
+    """Hold forward speed ``v`` (m/s) and yaw rate ``omega`` (rad/s, CCW) for ``duration`` s."""
+
+    duration: float
+    v: float
+    omega: float
+
+
+SPEED_STEPS = (
+    Step(1.0, 0.0, 0.0), Step(4.0, 0.5, 0.0), Step(3.0, 0.0, 0.0), Step(4.0, 1.0, 0.0), Step(3.0, 0.0, 0.0),
+    Step(3.0, 0.2, 0.0), Step(3.0, 0.5, 0.0), Step(3.0, 0.0, 0.0),
+)  # fmt: skip
+"""Speed steps from rest (0.5 and 1 m/s, long enough to settle), a small one and one up from it."""
+
+YAW_STEPS_IN_PLACE = (
+    Step(1.0, 0.0, 0.0), Step(3.0, 0.0, 1.0), Step(2.0, 0.0, 0.0), Step(3.0, 0.0, 0.5), Step(3.0, 0.0, -0.5),
+    Step(2.0, 0.0, 0.0), Step(3.0, 0.0, 2.0), Step(2.0, 0.0, 0.0),
+)  # fmt: skip
+"""Yaw-rate steps in place (1, 0.5, a reversal to -0.5, 2 rad/s past the default ATC_STR_RAT_MAX)."""
+
+YAW_STEPS_DRIVING = (
+    Step(1.0, 0.0, 0.0), Step(3.0, 0.5, 0.0), Step(3.0, 0.5, 0.4), Step(2.0, 0.5, 0.0), Step(3.0, 0.5, -0.4),
+    Step(2.0, 0.5, 0.0), Step(3.0, 0.5, 1.0), Step(2.0, 0.5, 0.0), Step(2.0, 0.0, 0.0),
+)  # fmt: skip
+"""Yaw-rate steps at 0.5 m/s (0.4 rad/s is a 1.25 m turn; 1 rad/s a 0.5 m one, past a 0.9 m car's)."""
+
+
+@dataclass(frozen=True)
+class StepRecording:
+    """A step test: the steps driven, the recording (setpoints, poses, clock offset) and the parameters read."""
+
+    steps: tuple[Step, ...]
+    starts: tuple[float, ...]
+    recording: Recording
+    params: dict[str, float]
+    model: str = ""
+
+
+def _ack(link: Link, command: int, timeout: float) -> int | None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if link.wait(0.05):
+            for item in link.receive():
+                msg = item.message
+                if msg.get_type() == "COMMAND_ACK" and msg.command == command:
+                    return int(msg.result)
+    return None
+
+
+def _guided_and_armed(link: Link, timeout: float = 30.0) -> None:
+    """GUIDED, then armed (retried: arming is refused until the estimator is ready)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        link.send(command_long((1, 1), mavlink.MAV_CMD_DO_SET_MODE, 1, GUIDED))
+        if _ack(link, mavlink.MAV_CMD_DO_SET_MODE, 1.0) == mavlink.MAV_RESULT_ACCEPTED:
+            break
+    while time.monotonic() < deadline:
+        link.send(command_long((1, 1), mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1))
+        if _ack(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mavlink.MAV_RESULT_ACCEPTED:
+            return
+        time.sleep(0.5)
+    raise RuntimeError("SITL could not be put in GUIDED and armed")
+
+
+def step_test(
+    url: str,
+    steps: Sequence[Step],
+    pose_rate: float = 40.0,
+    setpoint_rate: float = 50.0,
+    model: str = "",
+    params: Sequence[str] = RESPONSE_PARAMETERS,
+) -> StepRecording:
+    """Drive ``steps`` on the SITL vehicle at ``url`` in GUIDED (armed here) and record it.
+
+    Setpoints repeat at ``setpoint_rate`` Hz, each step also sent at its own instant; poses are
+    LOCAL_POSITION_NED + ATTITUDE of one ``time_boot_ms`` at ``pose_rate`` Hz, their forward
+    speed the NED velocity along the heading, their yaw rate ATTITUDE's yawspeed. The clock
+    offset is TIMESYNC's shortest round trip. Ends with zero setpoints and disarmed.
+    """
+    with Link(url, *_GCS) as link:
+        link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+        interval = int(1e6 / pose_rate)
+        for message in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            link.send(command_long((1, 1), mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message, interval))
+            _ack(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1.0)
+        values = read_params(link, params)
+        offset, uncertainty = _timesync(link)
+        _guided_and_armed(link)
+        setpoints: list[SetpointSample] = []
+        poses: list[PoseSample] = []
+        pending: dict[int, dict[str, object]] = {}
+        vel = (0.0, 0.0)
+        yawspeed = 0.0
+
+        def take(deadline: float) -> None:
+            nonlocal vel, yawspeed
+            if not link.wait(max(0.0, deadline - time.monotonic())):
+                return
+            for item in link.receive():
+                msg = item.message
+                kind = msg.get_type()
+                if kind not in ("LOCAL_POSITION_NED", "ATTITUDE") or msg.get_srcSystem() != 1:
+                    continue
+                entry = pending.setdefault(int(msg.time_boot_ms), {})
+                entry[kind] = msg
+                entry["arrival"] = item.arrival
+                if "LOCAL_POSITION_NED" in entry and "ATTITUDE" in entry:
+                    pos, att = entry["LOCAL_POSITION_NED"], entry["ATTITUDE"]
+                    pose = pose_from_ned(pos.x, pos.y, att.yaw)  # type: ignore[attr-defined]
+                    v = speed_from_ned_velocity(pos.vx, pos.vy, pose.theta)  # type: ignore[attr-defined]
+                    w = omega_from_yawspeed(att.yawspeed)  # type: ignore[attr-defined]
+                    poses.append(
+                        PoseSample(float(entry["arrival"]), int(msg.time_boot_ms), pose.x, pose.y, pose.theta, v, w)  # type: ignore[arg-type]
+                    )
+                    del pending[int(msg.time_boot_ms)]
+                    for stale in [k for k in pending if k < int(msg.time_boot_ms)]:
+                        del pending[stale]
+
+        def send(v: float, omega: float) -> None:
+            now = time.monotonic()
+            link.send(Setpoint(v, yaw_rate_from_omega(omega)).message(int(now * 1000.0), (1, 1)))
+            setpoints.append(SetpointSample(now, v, omega))
+
+        period = 1.0 / setpoint_rate
+        starts = []
+        begin = time.monotonic() + 0.2
+        take(begin)
+        heartbeat = begin
+        for step in steps:
+            starts.append(begin)
+            end = begin + step.duration
+            send(step.v, step.omega)
+            k = 1
+            while True:
+                now = time.monotonic()
+                if now >= end:
+                    break
+                if now >= heartbeat:
+                    link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                    heartbeat += 1.0
+                due = begin + k * period
+                if now >= due:
+                    send(step.v, step.omega)
+                    k += 1
+                    continue
+                take(min(due, end))
+            begin = end
+        for _ in range(3):
+            send(0.0, 0.0)
+            take(time.monotonic() + 0.05)
+        link.send(command_long((1, 1), mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196))
+        _ack(link, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    recording = Recording(setpoints, poses, offset, uncertainty)
+    return StepRecording(tuple(steps), tuple(starts), recording, values, model)
+
+
+def _timesync(link: Link, count: int = 10) -> tuple[float | None, float]:
+    """(local monotonic s of the vehicle's time 0, half the shortest round trip s) from TIMESYNC."""
+    sent: dict[int, float] = {}
+    answers: list[tuple[float, float, int]] = []
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and len(answers) < count:
+        stamp = time.monotonic_ns()
+        sent[stamp] = time.monotonic()
+        link.send(link.mav.timesync_encode(0, stamp))
+        until = time.monotonic() + 0.05
+        while time.monotonic() < until:
+            if link.wait(until - time.monotonic()):
+                for item in link.receive():
+                    msg = item.message
+                    if msg.get_type() == "TIMESYNC" and msg.tc1 != 0 and int(msg.ts1) in sent:
+                        answers.append((sent[int(msg.ts1)], item.arrival, int(msg.tc1)))
+    if not answers:
+        return None, 0.0
+    s, r, ns = min(answers, key=lambda a: a[1] - a[0])
+    return 0.5 * (s + r) - ns * 1e-9, 0.5 * (r - s)
+
+
+# -- step figures ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StepFigures:
+    """One step of one channel, as measured (s, the channel's unit and its unit per s).
+
+    ``before`` and ``asked`` are the setpoint before and during the step; ``held`` the mean
+    measured value over the step's last ``tail`` s; ``dead_time`` from the step's setpoint to
+    the measured value's first 10 % of the change; ``rise`` from 10 % to 90 %; ``slope`` the
+    steepest change (a median over 0.1 s), ``overshoot`` the largest excursion past ``held``
+    as a share of the change.
+    """
+
+    channel: str
+    start: float
+    before: float
+    asked: float
+    speed: float
+    held: float
+    dead_time: float
+    rise: float
+    slope: float
+    overshoot: float
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def delivery(self) -> float:
+        change = self.asked - self.before
+        return (self.held - self.before) / change if change else math.nan
+
+
+def step_figures(test: StepRecording, tail: float = 0.5) -> list[StepFigures]:
+    """The figures of every step of ``test`` that changes a channel (see :class:`StepFigures`)."""
+    rec = test.recording
+    t = rec.measured_at()
+    v = np.array([p.v for p in rec.poses])
+    w = np.array([p.omega for p in rec.poses])
+    out: list[StepFigures] = []
+    for i, step in enumerate(test.steps):
+        if i == 0:
+            continue
+        prev = test.steps[i - 1]
+        start = test.starts[i]
+        end = start + step.duration
+        for channel, before, asked, series in (("speed", prev.v, step.v, v), ("yaw", prev.omega, step.omega, w)):
+            if asked == before:
+                continue
+            window = (t >= start) & (t <= end)
+            ts, ys = t[window] - start, series[window]
+            if ts.size < 5:
+                continue
+            settled = ts >= step.duration - tail
+            held = float(np.mean(ys[settled])) if settled.any() else math.nan
+            origin = float(np.mean(series[(t >= start - 0.2) & (t <= start)])) if np.any((t >= start - 0.2) & (t <= start)) else float(ys[0])
+            change = held - origin
+            frac = (ys - origin) / change if change else np.zeros_like(ys)
+            dead = _crossing(ts, frac, 0.1)
+            rise = _crossing(ts, frac, 0.9) - dead
+            dt = np.diff(ts)
+            slopes = np.diff(ys) / np.where(dt > 0, dt, np.nan)
+            n = max(1, int(round(0.1 / max(float(np.median(dt)), 1e-3))))
+            smooth = np.array([np.nanmedian(slopes[k : k + n]) for k in range(max(1, slopes.size - n + 1))])
+            slope = float(np.nanmax(np.abs(smooth))) if smooth.size else math.nan
+            beyond = (ys - held) * np.sign(change) if change else np.zeros_like(ys)
+            overshoot = float(max(0.0, np.max(beyond)) / abs(change)) if change else math.nan
+            speed = float(np.mean(v[window][settled])) if settled.any() else math.nan
+            out.append(StepFigures(channel, start, before, asked, speed, held, dead, rise, slope, overshoot))
+    return out
+
+
+def _crossing(t: np.ndarray, fraction: np.ndarray, level: float) -> float:
+    above = np.nonzero(fraction >= level)[0]
+    if above.size == 0:
+        return math.nan
+    k = int(above[0])
+    if k == 0:
+        return float(t[0])
+    f0, f1 = fraction[k - 1], fraction[k]
+    return float(t[k - 1] + (level - f0) / (f1 - f0) * (t[k] - t[k - 1]))
+
+
+# -- the gateway and identify on SITL --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class GatewayRun:
+    """``agvfmu gateway`` against SITL: its exit status and reason, and the measured errors (m).
+
+    ``max_error`` and ``rms_error`` are the position errors of the measured poses against the
+    reference at each pose's own instant (:func:`~.field.true_errors`), after ``settle`` s of
+    reference time.
+    """
+
+    trajectory: str
+    gains: str
+    model: str
+    returncode: int
+    reason: str
+    settle: float
+    max_error: float = math.nan
+    rms_error: float = math.nan
+    rows: int = 0
+    log: Path | None = None
+    stderr: str = ""
+
+
+def run_gateway(
+    sitl: Sitl,
+    trajectory: str,
+    duration: float,
+    settle: float,
+    log: Path,
+    options: Sequence[str] = (),
+    gains: str = "default",
+    timeout_margin: float = 90.0,
+) -> GatewayRun:
+    """Run ``agvfmu gateway --arm`` on ``sitl``'s SERIAL0 along ``trajectory`` (real time) and measure it."""
+    from .field import read_log, true_errors
+
+    command = [
+        sys.executable, "-m", "agvfmu", "gateway", "--connect", sitl.url, "--trajectory", trajectory,
+        "--duration", f"{duration:g}", "--arm", "--log", str(log), *options,
+    ]  # fmt: skip
+    done = subprocess.run(
+        command, capture_output=True, text=True, timeout=duration + timeout_margin,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )  # fmt: skip
+    reason = ""
+    for text in (done.stdout + done.stderr).splitlines():
+        if "gateway finished:" in text or text.startswith("error:"):
+            reason = text.split("gateway finished:")[-1].strip()
+    run = GatewayRun(trajectory, gains, sitl.model, done.returncode, reason, settle, log=log, stderr=done.stderr)
+    if not log.exists():
+        return run
+    columns = read_log(log)
+    if not columns or not np.any(columns["state"] == "tracking"):
+        return run
+    when, error = true_errors(columns)
+    after = error[when > settle]
+    if not after.size:
+        return run
+    return replace(
+        run, max_error=float(after.max()), rms_error=float(np.sqrt(np.mean(after**2))), rows=int(after.size)
+    )
+
+
+def run_identify(sitl: Sitl, out: Path, options: Sequence[str] = ()) -> subprocess.CompletedProcess[str]:
+    """``agvfmu identify --arm`` on ``sitl``'s SERIAL0, writing the vehicle file ``out``."""
+    return subprocess.run(
+        [sys.executable, "-m", "agvfmu", "identify", "--connect", sitl.url, "--arm", "--out", str(out), *options],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
