@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import IO, Any
 
-from ..core import ReferenceSample, TrackerOutput
+from ..core import ReferenceSample, TrackerOutput, wrap_angle
 from ..sim.simulation import COLUMNS
 from .ardupilot import Setpoint
 from .frames import Pose
@@ -17,6 +17,7 @@ __all__ = ["LOG_COLUMNS", "FlightLog"]
 LOG_COLUMNS = COLUMNS + (
     "dv_ref", "domega_ref", "v_sp", "yaw_rate_sp", "pose_age", "state", "wall_time",
     "x_law", "y_law", "theta_law", "lead",
+    "time_pose", "x_ref_pose", "y_ref_pose", "theta_ref_pose", "error_pose", "theta_error_pose",
 )  # fmt: skip
 """The ``--log`` CSV: the core's columns (``time`` is the reference's time, s), the reference's
 rates (so the law can be re-evaluated from the file), the setpoint sent (forward speed m/s,
@@ -68,12 +69,16 @@ class FlightLog:
         setpoint: Setpoint | None = None,
         law_pose: Pose | None = None,
         lead: float = 0.0,
+        pose_reference: ReferenceSample | None = None,
     ) -> None:
         """One row: monotonic ``now`` (s), the state, the pose and its age (s), and what the tick did.
 
         ``reference_time``, ``sample`` and ``output`` are those of a tracking tick (nan
         otherwise); ``setpoint`` what was sent (nan when nothing was); ``law_pose`` the pose the
         law was given (default: ``pose``) and ``lead`` how far ahead of the pose it stands (s).
+        ``pose_reference`` is the reference at the measured pose's own instant (reference time
+        ``reference_time - lead``; default: ``sample`` when ``lead`` is 0, else nan), and the
+        measured pose's errors against it are written beside it.
         """
         if self._writer is None:
             return
@@ -90,6 +95,15 @@ class FlightLog:
             ref.dv, ref.domega, v_sp, yaw_rate_sp, pose_age,
         )  # fmt: skip
         law = (q.x, q.y, q.theta, lead if sample is not None else _NAN)
+        own = pose_reference if pose_reference is not None else (sample if lead == 0.0 else None)
+        if own is not None and sample is not None:
+            error = math.hypot(p.x - own.x, p.y - own.y)
+            heading = wrap_angle(p.theta - own.theta) if math.isfinite(p.theta - own.theta) else _NAN
+            at_pose = (t - lead, own.x, own.y, own.theta, error, heading)
+        else:
+            at_pose = (_NAN,) * 6
         self._writer.writerow(
-            [repr(float(v)) for v in numbers] + [state, repr(now)] + [repr(float(v)) for v in law]
+            [repr(float(v)) for v in numbers]
+            + [state, repr(now)]
+            + [repr(float(v)) for v in (*law, *at_pose)]
         )

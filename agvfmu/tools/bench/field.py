@@ -118,10 +118,13 @@ def read_log(path: Path) -> dict[str, np.ndarray]:
 def true_errors(log: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Reference time and position error of the measured pose (not the predicted one) per tracking row.
 
-    The law's reference stands ``lead`` s after the measured pose (0 without prediction); the
+    The log's own ``time_pose`` and ``error_pose`` when every tracking row has them; else the
+    law's reference stands ``lead`` s after the measured pose (0 without prediction) and the
     reference at the measured pose's own instant is interpolated from the logged samples.
     """
     tracking = log["state"] == "tracking"
+    if "error_pose" in log and np.all(np.isfinite(log["error_pose"][tracking])):
+        return log["time_pose"][tracking], log["error_pose"][tracking]  # the gateway logged them
     t = log["time"][tracking]
     lead = log["lead"][tracking] if "lead" in log else np.zeros_like(t)
     when = t - lead
