@@ -81,7 +81,9 @@ def test_a_predicting_row_pairs_the_measured_pose_with_the_reference_at_its_own_
     predicted, unknown = _rows(path)
     assert float(predicted["time_pose"]) == 5.0 - 0.2
     assert [float(predicted[k]) for k in ("x_ref_pose", "y_ref_pose", "theta_ref_pose")] == [1.1, 2.0, 0.28]
-    assert float(predicted["error_pose"]) == math.hypot(1.07 - 1.1, 2.04 - 2.0)  # 5 cm, not the 13 cm to x_ref
+    assert float(predicted["error_pose"]) == math.hypot(
+        1.07 - 1.1, 2.04 - 2.0
+    )  # 5 cm, not the 13 cm to x_ref
     assert float(predicted["theta_error_pose"]) == 0.31 - 0.28
     assert float(predicted["x_law"]) == 1.17 and float(predicted["lead"]) == 0.2
     # predicting, but no reference at the pose's instant given: nothing is made up
@@ -98,5 +100,7 @@ def test_without_prediction_the_pose_and_the_law_share_the_reference(tmp_path):
     row, stop = _rows(path)
     assert float(row["time_pose"]) == 2.0 and float(row["x_ref_pose"]) == 1.0
     assert float(row["error_pose"]) == 0.03
-    assert float(row["theta_error_pose"]) == pytest.approx(2 * math.pi - 6.2, abs=1e-12)  # wrapped into (-pi, pi]
+    assert float(row["theta_error_pose"]) == pytest.approx(
+        2 * math.pi - 6.2, abs=1e-12
+    )  # wrapped into (-pi, pi]
     assert math.isnan(float(stop["error_pose"]))

@@ -8,6 +8,7 @@ import math
 import random
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds
@@ -249,3 +250,84 @@ def test_command_for_feeds_each_lag_forward() -> None:
     # after the lag's transient the fed-forward channel is on the ramp; the plain one 0.3 s behind
     assert model.velocity[0] == pytest.approx(ramp * 3.0, abs=5e-3)  # h/2 of zero-order hold
     assert plain.velocity[0] == pytest.approx(ramp * (3.0 - 0.3), abs=5e-3)
+
+
+# -- what ArduPilot Rover SITL showed (agvfmu.tools.bench.sitl): yaw ramps, speed trim, caps ------
+
+SITL_SKID = Response(
+    speed_dead_time=0.16, speed_lag=0.16, accel_max=1.0, speed_trim_time=4.9, yaw_accel_max=2.1,
+    yaw_rate_max=2.094, speed_max=3.0, internal_step=0.01,
+)  # fmt: skip
+SITL_CAR = dataclasses.replace(
+    SITL_SKID, speed_lag=0.47, speed_trim_time=0.93, yaw_full_speed=1.0, turn_radius_min=0.9, speed_max=5.0
+)
+
+
+def _speeds(response: Response, asked: float, until: float, h: float = 0.01) -> list[float]:
+    model = RoverModel(0.0, 0.0, 0.0, response)
+    model.command(0.0, asked, 0.0)
+    out = []
+    for k in range(1, round(until / h) + 1):
+        model.advance(k * h)
+        out.append(model.velocity[0])
+    return out
+
+
+def test_the_speed_trim_overshoots_after_a_ramp_and_settles_at_the_steady_gain() -> None:
+    # kills: the trim integrating the wrong sign, not at all, or towards the asked speed instead of
+    # speed_gain times it; the queue still holding speed_gain * v (the gain applied twice)
+    trimmed = dataclasses.replace(SITL_CAR, speed_gain=0.95)
+    plain = dataclasses.replace(trimmed, speed_trim_time=0.0)
+    with_trim, without = _speeds(trimmed, 0.5, 12.0), _speeds(plain, 0.5, 12.0)
+    assert max(without) == pytest.approx(0.95 * 0.5, abs=1e-9)  # a lag and a ramp never overshoot
+    assert max(with_trim) > 1.1 * 0.95 * 0.5  # the ramp's lag wound the trim up (SITL car: +30 %)
+    assert with_trim[-1] == pytest.approx(0.95 * 0.5, abs=1e-3)  # and it settles where the plain one does
+
+
+def test_a_yaw_rate_step_ramps_at_the_acceleration_limit_to_the_cap() -> None:
+    model = RoverModel(0.0, 0.0, 0.0, SITL_SKID)
+    model.command(0.0, 0.0, 3.0)  # past ATC_STR_RAT_MAX
+    model.advance(0.5)
+    assert model.velocity[1] == pytest.approx(2.1 * 0.5)
+    model.advance(2.0)
+    assert model.velocity[1] == pytest.approx(2.094)  # the vehicle's cap, not the 3 rad/s asked
+
+
+def test_limit_command_keeps_the_curvature_and_says_when_it_limited() -> None:
+    from agvfmu.core.kinematics import select_scalar
+    from agvfmu.core.response import limit_command
+
+    ops = (abs, min, select_scalar)
+    assert limit_command(0.5, 1.0, 3.0, 2.0, *ops) == (0.5, 1.0, False)
+    v, omega, limited = limit_command(0.5, 4.0, 3.0, 2.0, *ops)
+    assert limited and omega == pytest.approx(2.0) and v / omega == pytest.approx(0.5 / 4.0)
+    v, omega, limited = limit_command(-6.0, 1.0, 3.0, 2.0, *ops)
+    assert limited and v == pytest.approx(-3.0) and omega == pytest.approx(0.5)
+    assert limit_command(9.0, 9.0, 0.0, 0.0, *ops) == (9.0, 9.0, False)  # no caps
+
+
+@pytest.mark.parametrize("predict", [False, True])
+def test_the_batch_runs_the_sitl_responses_as_the_per_run_loop(predict: bool) -> None:
+    # kills: BatchRover without the trim or the caps, the batch not scaling the law's command to
+    # the caps as the per-run loop (and the gateway) does, the mapping not bounded by yaw_rate_max
+    from agvfmu.sim.batch import BatchRuns, simulate_batch
+    from agvfmu.sim.scenarios import load_scenario
+    from agvfmu.sim.simulation import simulate
+
+    gains = {"k1": 1.0, "k2": 2.0, "k3": 8.0, "k4": 4.0, "wheel_speed_max": 30.0}
+    tight = dataclasses.replace(SITL_SKID, yaw_rate_max=0.8)  # the circle's start needs more: pinned
+    scenarios = [
+        dataclasses.replace(load_scenario(name).replace(tracker=gains), response=r, predict=predict, stop_time=10.0)
+        for name, r in (
+            ("warehouse-route", SITL_SKID), ("paper-circle", tight),
+            ("warehouse-route", dataclasses.replace(SITL_CAR, turn_radius_min=0.5)),
+        )
+    ]  # fmt: skip
+    batch = simulate_batch(BatchRuns.from_scenarios(scenarios), 0.01, 10.0, keep_trajectories=True)
+    assert batch.trajectories is not None
+    for i, scenario in enumerate(scenarios):
+        alone = simulate(scenario)
+        assert np.max(np.abs(batch.trajectories[i] - alone.data)) < 1e-9, scenario.name
+    assert batch.pinned_time[1] > 0.5  # held at 0.8 rad/s while it turns onto the circle
+    omega = batch.trajectories[1][:, 18]
+    assert np.max(np.abs(omega)) <= 0.8 + 1e-9  # the vehicle never turned faster than its cap

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -55,7 +57,10 @@ def test_a_legs_runs_join_the_family_cost_with_the_first_scenarios_vehicle() -> 
     # kills: evaluate_gains ignoring its legs; a leg keeping its own wheel limit
     route = load_scenario("models/tuning/field-family.toml")
     circle = load_scenario("paper-circle")
-    options = TuningOptions(family_size=2, stop_time=4.0, position_spread=0.3, heading_spread=0.3)
+    # no pinned-commands stop here (these gains saturate the wheels for seconds): the costs alone
+    options = TuningOptions(
+        family_size=2, stop_time=4.0, position_spread=0.3, heading_spread=0.3, pinned_time=math.inf
+    )
     (leg,) = tuning_legs(route, [circle])[1:]
     assert leg.reference == circle.reference and leg.family == route.family
     assert leg.tracker["wheel_speed_max"] == route.tracker["wheel_speed_max"] == 15.0

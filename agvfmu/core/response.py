@@ -37,6 +37,8 @@ __all__ = [
     "ChannelAlignment",
     "delivered_yaw_rate",
     "speed_trim",
+    "limit_command",
+    "clip_setpoint",
     "command_for",
     "command_equations",
     "compose_pose",
@@ -74,6 +76,10 @@ class Response:
     turn_radius_min : float
         Tightest turn the vehicle can drive, m: |yaw rate| <= |speed| / turn_radius_min
         (0 = none).
+    speed_max, yaw_rate_max : float
+        The vehicle's own caps on the speed and the yaw rate asked, m/s and rad/s (0 = none):
+        a setpoint beyond is clipped to them (ArduPilot Rover: WP_SPEED, ATC_STR_RAT_MAX). A
+        gateway bounds its commands by them too (:func:`limit_command`).
     pose_delay : float
         Age of a pose when it arrives (its transport delay), s.
     pose_rate : float
@@ -93,6 +99,8 @@ class Response:
     yaw_gain: float = 1.0
     yaw_full_speed: float = 0.0
     turn_radius_min: float = 0.0
+    speed_max: float = 0.0
+    yaw_rate_max: float = 0.0
     pose_delay: float = 0.0
     pose_rate: float = 0.0
     internal_step: float = 1e-3
@@ -205,6 +213,54 @@ def delivered_yaw_rate(
         bound = absolute(speed) / select(radius > 0.0, radius, 1.0)
         omega = select((radius > 0.0) & (absolute(omega) > bound), copysign(bound, omega), omega)
     return omega
+
+
+def limit_command(
+    v: Any,
+    omega: Any,
+    speed_max: Any,
+    yaw_rate_max: Any,
+    absolute: Callable[[Any], Any],
+    minimum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> tuple[Any, Any, Any]:
+    """A command (v m/s, omega rad/s) within a vehicle's caps, its curvature kept: (v, omega, limited).
+
+    Both are scaled by the one factor that brings the larger excess to its cap (``speed_max``,
+    ``yaw_rate_max``; 0 = none), as a gateway bounds the law's command before it is sent;
+    ``limited`` is true where that factor is below 1 (the command is held at a limit).
+    Written over the operations it is handed (floats: ``abs``, ``min``, a scalar select;
+    arrays: ``np.abs``, ``np.minimum``, ``np.where``).
+    """
+    one = 1.0 + 0.0 * v
+    speed_scale = select(
+        (speed_max > 0.0) & (absolute(v) > speed_max),
+        speed_max / select(absolute(v) > 0.0, absolute(v), 1.0),
+        one,
+    )
+    yaw_scale = select(
+        (yaw_rate_max > 0.0) & (absolute(omega) > yaw_rate_max),
+        yaw_rate_max / select(absolute(omega) > 0.0, absolute(omega), 1.0),
+        one,
+    )
+    scale = minimum(speed_scale, yaw_scale)
+    return v * scale, omega * scale, scale < 1.0
+
+
+def clip_setpoint(
+    v: Any,
+    omega: Any,
+    response: Any,
+    minimum: Callable[[Any, Any], Any],
+    maximum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> tuple[Any, Any]:
+    """The setpoint as the vehicle takes it: each value clipped to its cap (``speed_max``,
+    ``yaw_rate_max``; 0 = none), channel by channel, as Rover clips its desired speed and turn rate."""
+    cap_v, cap_w = response.speed_max, response.yaw_rate_max
+    v = select(cap_v > 0.0, minimum(maximum(v, -cap_v), cap_v), v)
+    omega = select(cap_w > 0.0, minimum(maximum(omega, -cap_w), cap_w), omega)
+    return v, omega
 
 
 def speed_trim(
@@ -424,6 +480,7 @@ class RoverModel:
         check_finite("RoverModel.command", "omega", omega)
         self.advance(t)
         r = self.response
+        v, omega = clip_setpoint(v, omega, r, min, max, select_scalar)
         self._queues[0].append((t + r.speed_dead_time, v))
         self._queues[1].append((t + r.yaw_dead_time, omega))
 

@@ -61,9 +61,11 @@ from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
 from ..core.response import (
     ChannelAlignment,
+    clip_setpoint,
     command_equations,
     compose_pose,
     delivered_yaw_rate,
+    limit_command,
     relative_pose,
     speed_trim,
 )
@@ -561,6 +563,7 @@ class BatchRover:
         """Give the setpoints (m/s, rad/s, shape (N,)) at t_k and advance to t_k + h."""
         t = self.t0 + k * self.h
         slot = k % self.ring_size
+        v, omega = clip_setpoint(v, omega, self.response, np.minimum, np.maximum, np.where)
         self.ring[0, slot] = v
         self.ring[1, slot] = omega
         self._given, self._due = k, None
@@ -708,8 +711,9 @@ class BatchPrediction:
     the plant is sent: the alignment's delay line is a ring of past body commands, the held
     channel read ``holds`` steps back (the initial velocity before the first is old enough).
     Before that, a run's command is mapped through its vehicle's delivery as
-    :meth:`~agvfmu.sim.rover.TrackerPrediction.applied` maps it (the same equations, no yaw-rate
-    bound), and the lead model is fed the mapped command. Runs without ``predict`` see the
+    :meth:`~agvfmu.sim.rover.TrackerPrediction.applied` maps it (the same equations, the mapped
+    yaw rate bounded by the response's ``yaw_rate_max``), and the lead model is fed the mapped
+    command. Runs without ``predict`` see the
     measured pose (and ``lead`` 0) and are sent their own commands, unmapped.
     """
 
@@ -767,7 +771,8 @@ class BatchPrediction:
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         if np.any(self.mapped):
             v_ask, omega_ask = command_equations(
-                self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float), 0.0, 0.1,
+                self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float),
+                self.delivery.yaw_rate_max, 0.1,
                 np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
                 np.asarray(reference.dv, dtype=float), np.asarray(reference.domega, dtype=float),
             )  # fmt: skip
@@ -811,6 +816,11 @@ class BatchResult:
     saturation_time : numpy.ndarray
         Time during which the tracker's wheel-speed limit scaled the applied command, s
         (h for every step whose command was saturated).
+    pinned_time : numpy.ndarray
+        The longest unbroken time the command was held at a limit, s: the tracker's wheel-speed
+        limit, or the vehicle's speed or yaw-rate cap (``Response.speed_max``, ``yaw_rate_max``:
+        the command is then scaled to it as the gateway scales it). The gateway stops a run
+        whose commands stay at their limits longer than its ``--pinned-time``.
     final_x_e, final_y_e, final_theta_e : numpy.ndarray
         Errors at the last communication point.
     diverged : numpy.ndarray of bool
@@ -836,6 +846,7 @@ class BatchResult:
     peak_omega: np.ndarray
     peak_wheel: np.ndarray
     saturation_time: np.ndarray
+    pinned_time: np.ndarray
     final_x_e: np.ndarray
     final_y_e: np.ndarray
     final_theta_e: np.ndarray
@@ -868,6 +879,15 @@ def _settling(last_outside: np.ndarray, time: np.ndarray) -> np.ndarray:
     n = time.size - 1
     after = np.minimum(last_outside + 1, n)
     return np.where(last_outside < 0, time[0], np.where(last_outside >= n, math.inf, time[after]))
+
+
+def _caps(runs: BatchRuns) -> tuple[np.ndarray, np.ndarray] | None:
+    """The vehicles' speed and yaw-rate caps (m/s, rad/s, 0 = none), None when no run has one."""
+    if runs.responses is None:
+        return None
+    speed = np.array([r.speed_max for r in runs.responses])
+    yaw = np.array([r.yaw_rate_max for r in runs.responses])
+    return (speed, yaw) if np.any(speed > 0.0) or np.any(yaw > 0.0) else None
 
 
 def simulate_batch(
@@ -914,6 +934,9 @@ def simulate_batch(
     late_start = int(np.searchsorted(time, late_after - 1e-9 * h)) if math.isfinite(late_after) else n + 1
     peak_v, peak_omega, peak_wheel = np.zeros(size), np.zeros(size), np.zeros(size)
     saturated_steps = np.zeros(size)
+    pinned_steps = np.zeros(size, dtype=np.int64)
+    longest_pinned = np.zeros(size, dtype=np.int64)
+    caps = _caps(runs)
     diverged = np.zeros(size, dtype=bool)
     rows = np.empty((size, n + 1, len(COLUMNS))) if keep_trajectories else None
     flags = np.empty((size, n + 1), dtype=bool) if keep_trajectories else None
@@ -955,6 +978,16 @@ def simulate_batch(
                 saturated_steps += out.saturated
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
+                at_limits = np.asarray(out.saturated, dtype=bool)
+                if caps is not None:
+                    v_law, omega_law = body_velocity(left, right, vehicle)
+                    v_cap, omega_cap, limited = limit_command(
+                        v_law, omega_law, caps[0], caps[1], np.abs, np.minimum, np.where
+                    )
+                    left, right = wheel_speeds(v_cap, omega_cap, vehicle)
+                    at_limits = at_limits | limited
+                pinned_steps = np.where(at_limits & ~diverged, pinned_steps + 1, 0)
+                longest_pinned = np.maximum(longest_pinned, pinned_steps)
                 if prediction is not None:
                     left, right = prediction.applied(k, left, right, ref)
                     left, right = np.where(diverged, 0.0, left), np.where(diverged, 0.0, right)
@@ -973,6 +1006,7 @@ def simulate_batch(
         peak_omega=peak_omega,
         peak_wheel=peak_wheel,
         saturation_time=saturated_steps * h,
+        pinned_time=longest_pinned * h,
         final_x_e=final[0].copy(),
         final_y_e=final[1].copy(),
         final_theta_e=final[2].copy(),

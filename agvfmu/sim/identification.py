@@ -301,7 +301,11 @@ class Identification:
         for name in (*names, "pose_delay", "pose_rate"):
             unit = _UNITS[name]
             value = getattr(r, name)
-            shown = "none" if name in ("accel_max", "yaw_accel_max") and value == 0.0 else f"{value:.4g} {unit}".strip()
+            shown = (
+                "none"
+                if name in ("accel_max", "yaw_accel_max") and value == 0.0
+                else f"{value:.4g} {unit}".strip()
+            )
             se = self.standard_errors.get(name)
             rows.append((name, shown, "" if se is None else f"± {se:.2g} {unit}".strip()))
         rows.append(
@@ -380,7 +384,7 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
         return np.asarray(simulate_recording(setpoints, response, speed_times, start).v - v_meas, dtype=float)
 
     def yaw_residual(response: Response) -> np.ndarray:
-        return windows.yaw_rate(trace(response)) - windows.pose_yaw_rate
+        return np.asarray(windows.yaw_rate(trace(response)) - windows.pose_yaw_rate, dtype=float)
 
     top_speed = float(np.max(np.abs(v_meas)))
     speed = _fit_speed(base, speed_residual, top_speed)
@@ -433,12 +437,16 @@ def _fit_speed(base: Response, residual: Callable[[Response], np.ndarray], top_s
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
     starts = [
-        {**best, "speed_lag": lag, "speed_trim_time": trim}
-        for lag in (0.1, 0.3)
-        for trim in (0.0, 1.0, 4.0)
+        {**best, "speed_lag": lag, "speed_trim_time": trim} for lag in (0.1, 0.3) for trim in (0.0, 1.0, 4.0)
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
-    lower = {"speed_dead_time": 0.0, "speed_lag": 0.0, "accel_max": 0.05, "speed_gain": 0.05, "speed_trim_time": 0.0}
+    lower = {
+        "speed_dead_time": 0.0,
+        "speed_lag": 0.0,
+        "accel_max": 0.05,
+        "speed_gain": 0.05,
+        "speed_trim_time": 0.0,
+    }
     upper = {
         "speed_dead_time": 2.0, "speed_lag": 3.0, "accel_max": _ACCEL_NONE, "speed_gain": 5.0,
         "speed_trim_time": _TRIM_NONE,
@@ -481,7 +489,13 @@ def _fit_yaw(
     # the dead time (and the car-like delivery) first, with and without a limit on the yaw
     # acceleration; then the limit's size about the best of them
     starts = [
-        {"yaw_dead_time": d, "yaw_lag": 0.03, "yaw_accel_max": a, "yaw_gain": 1.0, "yaw_full_speed": f * top_speed}
+        {
+            "yaw_dead_time": d,
+            "yaw_lag": 0.03,
+            "yaw_accel_max": a,
+            "yaw_gain": 1.0,
+            "yaw_full_speed": f * top_speed,
+        }
         for d in _DEAD_TIMES
         for f in fulls
         for a in (2.0, _YAW_ACCEL_NONE)
@@ -524,17 +538,30 @@ def _fit_turn_radius(
     residual: Callable[[Response], np.ndarray],
     notes: list[str],
 ) -> _ChannelFit:
-    """A turning-radius limit, kept only where it explains the record better than none."""
+    """A turning-radius limit, kept only where it explains the record better than none.
+
+    A turn at the limit also looks like a lower delivery (a higher ``yaw_full_speed``): the
+    radius is searched with the delivery free about the fitted one, then both are refined.
+    """
     free = _cost(residual, base)
-    radii = np.geomspace(0.05, 10.0, 24)
-    costs = [_cost(residual, replace(base, turn_radius_min=float(r))) for r in radii]
+    full = base.yaw_full_speed
+    coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
+    candidates = [
+        {"turn_radius_min": float(r), "yaw_full_speed": full * f}
+        for r in np.geomspace(0.05, 10.0, 24)
+        for f in (0.5, 0.7, 1.0)
+    ]
+    costs = [_cost(residual, replace(coarse, **c)) for c in candidates]
     best = int(np.argmin(costs))
-    if costs[best] > 0.9 * free:
+    if costs[best] > 0.9 * _cost(residual, coarse):
         notes.append("turn_radius_min: no turn of the excitation reached a limit (written as none)")
         return _ChannelFit({**fit.values, "turn_radius_min": 0.0}, fit.errors, fit.rms, fit.samples)
     names = (*fit.errors, "turn_radius_min")
-    start = {**fit.values, "turn_radius_min": float(radii[best])}
+    start = {**fit.values, **candidates[best]}
     refined = _refine(base, names, start, lower, upper, residual)
+    if refined.rms**2 * refined.samples > 0.9 * free:
+        notes.append("turn_radius_min: no turn of the excitation reached a limit (written as none)")
+        return _ChannelFit({**fit.values, "turn_radius_min": 0.0}, fit.errors, fit.rms, fit.samples)
     return _ChannelFit({**fit.values, **refined.values}, refined.errors, refined.rms, refined.samples)
 
 
@@ -694,7 +721,9 @@ def _pose_windows(times: np.ndarray, poses: Sequence[PoseSample]) -> _PoseWindow
     return _PoseWindows(j, k, span, ahead / span, (theta[k] - theta[j]) / span)
 
 
-def _report_lags(times: np.ndarray, poses: Sequence[PoseSample], windows: _PoseWindows) -> tuple[float, float]:
+def _report_lags(
+    times: np.ndarray, poses: Sequence[PoseSample], windows: _PoseWindows
+) -> tuple[float, float]:
     """How late (s) the reported speed and yaw rate are against the pose's own motion.
 
     Over each window, the reported speed and yaw rate integrated over the window moved later

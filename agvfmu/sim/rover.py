@@ -126,8 +126,8 @@ class TrackerPrediction:
     t0 : float
         Time of the first command, s.
     yaw_rate_max : float
-        Bound on the mapped yaw rate, rad/s (0 = none: a simulator knows no turn-rate limit
-        of its vehicle, the gateway reads the vehicle's own).
+        Bound on the mapped yaw rate, rad/s (0: the response's own ``yaw_rate_max``, the
+        vehicle's cap, as the gateway bounds it by the vehicle's ATC_STR_RAT_MAX).
 
     Attributes
     ----------
@@ -152,7 +152,7 @@ class TrackerPrediction:
     ) -> None:
         self.vehicle = vehicle
         self.response = response
-        self.yaw_rate_max = yaw_rate_max
+        self.yaw_rate_max = yaw_rate_max if yaw_rate_max > 0.0 else response.yaw_rate_max
         self.alignment = ChannelAlignment(response, v0, omega0)
         self.predictor = DelayPredictor(self.alignment.response, t0, v0, omega0)
         self.lead = self.predictor.lead

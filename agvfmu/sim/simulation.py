@@ -19,11 +19,13 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
-from ..core import track
+from ..core import Vehicle, track
+from ..core.kinematics import body_velocity, select_scalar, wheel_speeds
+from ..core.response import limit_command
 from .scenarios import Scenario
 
 __all__ = [
@@ -273,6 +275,14 @@ def read_csv(path: Path) -> np.ndarray:
     return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
 
 
+def _within_caps(wheels: tuple[float, float], response: Any, vehicle: Vehicle) -> tuple[float, float]:
+    """The tracker's wheel speeds as the gateway sends them: within the vehicle's speed and
+    yaw-rate caps (:func:`~agvfmu.core.response.limit_command`), as wheel speeds again."""
+    v, omega = body_velocity(*wheels, vehicle)
+    v, omega, _ = limit_command(v, omega, response.speed_max, response.yaw_rate_max, abs, min, select_scalar)
+    return wheel_speeds(float(v), float(omega), vehicle)
+
+
 def simulate(
     scenario: Scenario,
     step: float | None = None,
@@ -315,6 +325,8 @@ def simulate(
     plant = scenario.make_plant()
     prediction = scenario.make_prediction() if (scenario.predict if predict is None else predict) else None
     lead = 0.0 if prediction is None else prediction.lead
+    response = scenario.response
+    capped = response is not None and (response.speed_max > 0.0 or response.yaw_rate_max > 0.0)
     record = (recorder or (lambda total: Recorder(scenario.name, total)))(n + 1)
     t0 = 0.0
     try:
@@ -339,6 +351,8 @@ def simulate(
                 break
             if k < n:
                 wheels = (out.omega_left, out.omega_right)
+                if capped:
+                    wheels = _within_caps(wheels, scenario.response, vehicle)
                 if prediction is not None:
                     wheels = prediction.applied(t, *wheels, ref)
                 plant.step(t, h, *wheels)

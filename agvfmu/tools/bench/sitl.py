@@ -57,6 +57,7 @@ __all__ = [
     "SPEED_STEPS",
     "YAW_STEPS_IN_PLACE",
     "YAW_STEPS_DRIVING",
+    "proposed_excitation",
     "GatewayRun",
     "run_gateway",
     "run_identify",
@@ -189,7 +190,9 @@ def _wait_ready(link: Link, timeout: float) -> None:
         if time.monotonic() - asked > 1.0:  # a ground station's heartbeat, and SYS_STATUS at 5 Hz
             link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
             link.send(
-                command_long((1, 1), mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 200000)
+                command_long(
+                    (1, 1), mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_SYS_STATUS, 200000
+                )
             )
             asked = time.monotonic()
         if link.wait(0.2):
@@ -273,7 +276,7 @@ YAW_STEPS_DRIVING = (
 
 @dataclass(frozen=True)
 class StepRecording:
-    """A step test: the steps driven, the recording (setpoints, poses, clock offset) and the parameters read."""
+    """A step test: the steps driven, the recording (setpoints, poses, clock offset), the parameters read."""
 
     steps: tuple[Step, ...]
     starts: tuple[float, ...]
@@ -356,7 +359,9 @@ def step_test(
                     v = speed_from_ned_velocity(pos.vx, pos.vy, pose.theta)  # type: ignore[attr-defined]
                     w = omega_from_yawspeed(att.yawspeed)  # type: ignore[attr-defined]
                     poses.append(
-                        PoseSample(float(entry["arrival"]), int(msg.time_boot_ms), pose.x, pose.y, pose.theta, v, w)  # type: ignore[arg-type]
+                        PoseSample(
+                            float(entry["arrival"]), int(msg.time_boot_ms), pose.x, pose.y, pose.theta, v, w
+                        )  # type: ignore[arg-type]
                     )
                     del pending[int(msg.time_boot_ms)]
                     for stale in [k for k in pending if k < int(msg.time_boot_ms)]:
@@ -382,7 +387,11 @@ def step_test(
                 if now >= end:
                     break
                 if now >= heartbeat:
-                    link.send(link.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0))
+                    link.send(
+                        link.mav.heartbeat_encode(
+                            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                        )
+                    )
                     heartbeat += 1.0
                 due = begin + k * period
                 if now >= due:
@@ -420,6 +429,40 @@ def _timesync(link: Link, count: int = 10) -> tuple[float | None, float]:
         return None, 0.0
     s, r, ns = min(answers, key=lambda a: a[1] - a[0])
     return 0.5 * (s + r) - ns * 1e-9, 0.5 * (r - s)
+
+
+def proposed_excitation(
+    speed: float, yaw_rate: float, car_like: bool, yaw_rate_max: float = 0.0
+) -> tuple[Step, ...]:
+    """An excitation for ``agvfmu identify`` that Rover's controllers settle in (a proposal).
+
+    What the SITL step tests showed identify's own excitation lacks: speed steps long enough
+    for the speed controller's integral to settle (2.5 s; ATC_SPEED_I's overshoot decays over
+    1-5 s, so 1.2 s steps bias the gain), yaw steps of two sizes (half and full), held long
+    enough for a ramp at ATC_STR_ACC_MAX (about 2.1 rad/s^2) to end, and for a car a
+    turning-radius probe: ``yaw_rate_max`` (ATC_STR_RAT_MAX; else twice ``yaw_rate``) held 2 s
+    at ``speed``, past its tightest turn. Forward then the same path in reverse, so it ends
+    near the start; the in-place probe and its reversal first when the vehicle turns in place.
+    """
+    v, w = speed, yaw_rate
+    top = yaw_rate_max if yaw_rate_max > 0.0 else 2.0 * w
+    probe = (Step(0.5, 0.0, 0.0), Step(1.2, 0.0, w))
+    in_place = () if car_like else (Step(1.2, 0.0, -w), Step(0.8, 0.0, 0.0), Step(1.0, 0.0, 0.5 * w))
+    steps = (
+        Step(0.8, 0.0, 0.0),
+        Step(2.5, v, 0.0),
+        Step(1.5, 0.0, 0.0),
+        Step(2.5, -v, 0.0),
+        Step(1.5, 0.0, 0.0),
+    )
+    forward: tuple[Step, ...] = (
+        Step(0.5, 0.5 * v, 0.0), Step(1.0, 0.5 * v, 0.5 * w), Step(1.0, 0.5 * v, -0.5 * w),
+        Step(0.4, v, 0.0), Step(0.8, v, w), Step(0.8, v, -w),
+    )  # fmt: skip
+    if car_like:
+        forward += (Step(2.0, v, top), Step(0.6, v, 0.0))
+    back = tuple(Step(s.duration, -s.v, -s.omega) for s in reversed(forward))
+    return (*probe, *in_place, *steps, *forward, Step(0.8, 0.0, 0.0), *back, Step(1.0, 0.0, 0.0))
 
 
 # -- step figures ------------------------------------------------------------------------------
@@ -467,7 +510,10 @@ def step_figures(test: StepRecording, tail: float = 0.5) -> list[StepFigures]:
         prev = test.steps[i - 1]
         start = test.starts[i]
         end = start + step.duration
-        for channel, before, asked, series in (("speed", prev.v, step.v, v), ("yaw", prev.omega, step.omega, w)):
+        for channel, before, asked, series in (
+            ("speed", prev.v, step.v, v),
+            ("yaw", prev.omega, step.omega, w),
+        ):
             if asked == before:
                 continue
             window = (t >= start) & (t <= end)
@@ -476,7 +522,11 @@ def step_figures(test: StepRecording, tail: float = 0.5) -> list[StepFigures]:
                 continue
             settled = ts >= step.duration - tail
             held = float(np.mean(ys[settled])) if settled.any() else math.nan
-            origin = float(np.mean(series[(t >= start - 0.2) & (t <= start)])) if np.any((t >= start - 0.2) & (t <= start)) else float(ys[0])
+            origin = (
+                float(np.mean(series[(t >= start - 0.2) & (t <= start)]))
+                if np.any((t >= start - 0.2) & (t <= start))
+                else float(ys[0])
+            )
             change = held - origin
             frac = (ys - origin) / change if change else np.zeros_like(ys)
             dead = _crossing(ts, frac, 0.1)
@@ -554,7 +604,9 @@ def run_gateway(
     for text in (done.stdout + done.stderr).splitlines():
         if "gateway finished:" in text or text.startswith("error:"):
             reason = text.split("gateway finished:")[-1].strip()
-    run = GatewayRun(trajectory, gains, sitl.model, done.returncode, reason, settle, log=log, stderr=done.stderr)
+    run = GatewayRun(
+        trajectory, gains, sitl.model, done.returncode, reason, settle, log=log, stderr=done.stderr
+    )
     if not log.exists():
         return run
     columns = read_log(log)
@@ -572,6 +624,7 @@ def run_gateway(
 def run_identify(sitl: Sitl, out: Path, options: Sequence[str] = ()) -> subprocess.CompletedProcess[str]:
     """``agvfmu identify --arm`` on ``sitl``'s SERIAL0, writing the vehicle file ``out``."""
     return subprocess.run(
-        [sys.executable, "-m", "agvfmu", "identify", "--connect", sitl.url, "--arm", "--out", str(out), *options],
+        [sys.executable, "-m", "agvfmu", "identify", "--connect", sitl.url, "--arm", "--out", str(out),
+         *options],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip

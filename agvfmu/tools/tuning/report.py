@@ -220,10 +220,13 @@ def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
     tuned, base = result.tuned, result.baseline
     name = result.scenario.name
     limit = (
-        "The tuned gains stay within the wheel-speed limit on every run of the family "
-        f"(peak {tuned.peak_wheel:.2f} rad/s, never saturated)."
+        "The tuned gains stay within the wheel-speed limit and the vehicle's speed and yaw-rate "
+        f"caps on every run of the family (peak {tuned.peak_wheel:.2f} rad/s, never saturated)."
         if tuned.within_limit
-        else f"The tuned gains reach the wheel-speed limit for up to {tuned.saturation_time:.2f} s."
+        else f"The tuned gains reach the wheel-speed limit for up to {tuned.saturation_time:.2f} s; "
+        f"their commands stay at a limit (the wheel speeds or the vehicle's caps) for up to "
+        f"{tuned.pinned_time:.2f} s at a time, and the gateway's pinned-commands rule "
+        f"(--pinned-time {o.pinned_time:g} s) stops {tuned.pinned} run(s) of the family."
     )
     r = result.scenario.reference
     p = result.scenario.plant

@@ -64,6 +64,7 @@ __all__ = [
     "family_cost",
     "MemberErrors",
     "run_costs",
+    "stopped",
     "evaluate_gains",
     "tracking_costs",
     "simulate_family",
@@ -127,7 +128,12 @@ class TuningOptions:
         Cost of a run that reached the limit at all (on top of the weighted time), so that
         any gain set that stays clear of the limit beats one that reaches it.
     diverged_cost : float
-        Cost of a run that diverged.
+        Cost of a run that diverged, or that the gateway would have stopped because its
+        commands stayed at their limits for longer than ``pinned_time``.
+    pinned_time : float
+        The gateway's ``--pinned-time``, s: a run whose command stays at a limit (the tracker's
+        wheel-speed limit, or the vehicle's speed or yaw-rate cap, ``Response.speed_max`` and
+        ``yaw_rate_max``) for longer is stopped there, and costs ``diverged_cost`` (inf: none).
     seed : int
         Seeds the family and the search.
     batch_size : int
@@ -156,6 +162,7 @@ class TuningOptions:
     saturation_weight: float = 100.0
     saturation_cost: float = 100.0
     diverged_cost: float = 1e3
+    pinned_time: float = 1.0
     seed: int = 0
     batch_size: int = 256
     stop_time: float | None = None
@@ -174,6 +181,8 @@ class TuningOptions:
                 value = getattr(self, name)
                 if not valid(value):
                     raise ValueError(f"TuningOptions.{name} must be {wanted}, got {value!r}")
+        if not self.pinned_time > 0.0:
+            raise ValueError(f"TuningOptions.pinned_time must be > 0 s, got {self.pinned_time!r}")
         if self.wheel_limit is not None and not (math.isfinite(self.wheel_limit) and self.wheel_limit > 0.0):
             raise ValueError(f"TuningOptions.wheel_limit must be > 0 rad/s, got {self.wheel_limit!r}")
 
@@ -267,16 +276,22 @@ def run_costs(result: BatchResult, options: TuningOptions) -> np.ndarray:
     :class:`agvfmu.sim.batch.BatchResult`); ``saturation_time`` the time the tracker's
     wheel-speed limit scaled the command (s). The limit is thus never exceeded (the tracker
     scales the wheels), and reaching it at all costs a fixed ``saturation_cost`` on top,
-    which makes the limit in effect a constraint. A run that diverged, or whose cost is not
-    finite, costs ``diverged_cost``.
+    which makes the limit in effect a constraint. A run that diverged, that the gateway would
+    have stopped (:func:`stopped`), or whose cost is not finite, costs ``diverged_cost``.
     """
     cost = (
         tracking_costs(result, options)
         + options.saturation_weight * result.saturation_time
         + np.where(result.saturation_time > 0.0, options.saturation_cost, 0.0)
     )
-    bad = result.diverged | ~np.isfinite(cost)
+    bad = stopped(result, options) | ~np.isfinite(cost)
     return np.where(bad, options.diverged_cost, np.minimum(cost, options.diverged_cost))
+
+
+def stopped(result: BatchResult, options: TuningOptions) -> np.ndarray:
+    """The runs that did not finish: diverged, or stopped by the gateway's pinned-commands rule
+    (commands held at their limits for longer than ``options.pinned_time``)."""
+    return np.asarray(result.diverged | (result.pinned_time > options.pinned_time), dtype=bool)
 
 
 def tracking_costs(result: BatchResult, options: TuningOptions) -> np.ndarray:
@@ -347,7 +362,7 @@ def _evaluate_batch(
     """Costs and divergence flags of one batch of runs: row i has gains[i] from poses[i] with
     responses[i]. Runs on a Dask worker."""
     result = simulate_family(scenario, gains, poses, options, responses=responses)
-    return run_costs(result, options), result.diverged
+    return run_costs(result, options), stopped(result, options)
 
 
 def serial_mapper(
@@ -507,7 +522,8 @@ class GainReport:
     saturation_time : float
         Longest time the tracker's limit scaled the command, over the family's runs, s.
     diverged : int
-        Runs that diverged with the tuning's wheel-speed limit.
+        Runs that diverged with the tuning's wheel-speed limit, or that the gateway's
+        pinned-commands rule would have stopped (:func:`stopped`).
     iae : float
         Mean over the family of IAE(x_e) + IAE(y_e) + IAE(theta_e), m s.
     effort : float
@@ -516,6 +532,11 @@ class GainReport:
         Mean of :func:`tracking_costs`: the cost without the limit terms; inf if a run diverged.
     diverged_without_limit : int
         Runs that diverge with the scenario's own tracker limit (0 = none) instead.
+    pinned_time : float
+        Longest unbroken time a run's command was held at a limit (the tracker's wheel-speed
+        limit or the vehicle's speed or yaw-rate cap), over the family, s.
+    pinned : int
+        Runs the gateway's pinned-commands rule would have stopped (also counted in ``diverged``).
     members : tuple of MemberErrors
         Each vehicle response of the family from the scenario's start.
     """
@@ -535,11 +556,13 @@ class GainReport:
     tracking_cost: float
     diverged_without_limit: int
     members: tuple[MemberErrors, ...] = ()
+    pinned_time: float = 0.0
+    pinned: int = 0
 
     @property
     def within_limit(self) -> bool:
-        """Never saturated and never diverged on the family."""
-        return self.saturation_time == 0.0 and self.diverged == 0
+        """Never at a limit (the tracker's wheel speeds, the vehicle's caps) and never diverged."""
+        return self.saturation_time == 0.0 and self.pinned_time == 0.0 and self.diverged == 0
 
     @property
     def penalty(self) -> float:
@@ -609,7 +632,8 @@ def gain_report(
         return np.concatenate([getattr(r, name) for r in results])
 
     costs = np.concatenate([run_costs(r, options) for r in results])
-    diverged = joined("diverged")
+    diverged = np.concatenate([stopped(r, options) for r in results])
+    pinned = np.concatenate([stopped(r, options) & ~r.diverged for r in results])
     nominal = results[0]
     members = member_errors(scenario, gains, options)
     names = [name for name, _ in family_members(scenario)]
@@ -634,6 +658,8 @@ def gain_report(
         tracking_cost=float(np.mean(np.concatenate([tracking_costs(r, options) for r in results]))),
         diverged_without_limit=int(sum(np.count_nonzero(r.diverged) for r in unlimited)),
         members=members,
+        pinned_time=float(np.max(joined("pinned_time"))),
+        pinned=int(np.count_nonzero(pinned)),
     )
 
 
