@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import pytest
 
+from agvfmu.core import Response
 from agvfmu.mavlink.ardupilot import HOLD
 from agvfmu.mavlink.identify import (
     SPACE_MARGIN,
@@ -179,3 +180,104 @@ def test_a_refused_arm_is_one_line_with_the_vehicles_reason(tmp_path):
         line = _one_error_line(result)
         assert "did not enter GUIDED and arm" in line and "EKF3 waiting" in line
         assert not rover.armed and not any(s.acted_on for s in rover.setpoints)
+
+
+# -- the fit alone, on recordings of known responses (no vehicle, no real time) -----------------
+
+
+def _recording(truth, car_like, rate_lags=(0.02, 0.06)):
+    """The proposed excitation run on ``truth``: setpoints at 20 Hz, poses at 40 Hz, the reported
+    speed and yaw rate ``rate_lags`` s late against the pose (as ArduPilot's EKF and gyro are)."""
+    import numpy as np
+
+    from agvfmu.sim.identification import PoseSample, Recording, SetpointSample, simulate_recording
+    from agvfmu.tools.bench.sitl import proposed_excitation
+
+    setpoints, t = [], 0.0
+    for step in proposed_excitation(0.5, 1.0, car_like, 2.094):
+        count = round(step.duration * 20)
+        setpoints += [SetpointSample(t + i / 20, step.v, step.omega) for i in range(count)]
+        t += step.duration
+    times = np.arange(0.0, t + 1.5, 1 / 40) + 0.0123
+    pose = simulate_recording(setpoints, truth, times, -0.01)
+    v = simulate_recording(setpoints, truth, times - rate_lags[0], -0.3).v
+    w = simulate_recording(setpoints, truth, times - rate_lags[1], -0.3).omega
+    poses = [
+        PoseSample(s + truth.pose_delay, int(s * 1000), pose.x[k], pose.y[k], pose.theta[k], v[k], w[k])
+        for k, s in enumerate(times)
+    ]
+    return Recording(setpoints, poses, 0.0, 0.0, car_like, 4.0, speed_max=3.0, yaw_rate_max=2.094)
+
+
+SITL_LIKE = {
+    # what the step tests of ArduPilot Rover SITL showed (agvfmu.tools.bench.sitl)
+    "skid steer": Response(
+        speed_dead_time=0.15, speed_lag=0.15, accel_max=1.0, speed_trim_time=4.0, yaw_dead_time=0.03,
+        yaw_accel_max=2.1, pose_delay=0.004,
+    ),
+    "Ackermann": Response(
+        speed_dead_time=0.25, speed_lag=0.45, accel_max=1.0, speed_trim_time=0.9, yaw_dead_time=0.03,
+        yaw_lag=0.05, yaw_accel_max=2.1, yaw_full_speed=1.0, turn_radius_min=0.9, pose_delay=0.004,
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(SITL_LIKE))
+def test_the_fit_finds_the_yaw_ramp_the_speed_trim_and_the_turning_radius(name):
+    # kills: yaw_accel_max left out of the fit (the issue: always 0, so a 0.7 s "lag" and a gain
+    # of 1.5); the trim left out (the speed gain biased by the overshoot); the reported rates
+    # taken at their own time (the yaw dead time 0.06 s late); no radius search with the delivery free
+    from agvfmu.sim.identification import identify_response
+
+    truth = SITL_LIKE[name]
+    found = identify_response(_recording(truth, truth.car_like))
+    r = found.response
+    for field in ("speed_dead_time", "yaw_dead_time", "pose_delay"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), abs=0.005), field
+    for field in ("speed_lag", "accel_max", "speed_trim_time", "yaw_accel_max", "turn_radius_min"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.02, abs=1e-3), field
+    for field in ("speed_gain", "yaw_gain", "yaw_full_speed"):
+        assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.01, abs=1e-3), field
+    assert found.speed_report_lag == pytest.approx(0.02, abs=0.003)
+    assert found.yaw_rate_report_lag == pytest.approx(0.06, abs=0.003)
+    assert (r.speed_max, r.yaw_rate_max) == (3.0, 2.094)  # the caps the vehicle answered
+    assert found.fit_section()["yaw_rate_report_lag"] == found.yaw_rate_report_lag
+
+
+def test_a_clock_that_falls_behind_is_said_in_the_notes():
+    from dataclasses import replace as copy
+
+    from agvfmu.sim.identification import identify_response
+
+    recording = _recording(SITL_LIKE["skid steer"], False)
+    late = [copy(p, arrival=p.arrival + (0.5 if i > len(recording.poses) // 2 else 0.0))
+            for i, p in enumerate(recording.poses)]  # fmt: skip
+    found = identify_response(copy(recording, poses=late))
+    assert any("clock fell 0.50 s behind" in note for note in found.notes)
+
+
+def test_the_least_squares_is_numpy_only_and_finds_a_bounded_optimum():
+    import numpy as np
+
+    from agvfmu.sim.identification import least_squares
+
+    t = np.linspace(0.0, 3.0, 60)
+    data = 2.0 * (1.0 - np.exp(-t / 0.4))
+    fit = lambda x: x[0] * (1.0 - np.exp(-t / x[1])) - data  # noqa: E731
+    x, residual, jac = least_squares(fit, np.array([1.0, 1.0]), np.array([0.0, 0.01]), np.array([5.0, 5.0]),
+                                     np.array([1.0, 1.0]))  # fmt: skip
+    assert x == pytest.approx([2.0, 0.4], rel=1e-6) and float(residual @ residual) < 1e-12
+    assert jac.shape == (60, 2)
+    # an optimum beyond a bound stops at the bound
+    x, _, _ = least_squares(fit, np.array([1.0, 1.0]), np.array([0.0, 0.01]), np.array([1.5, 5.0]),
+                            np.array([1.0, 1.0]))  # fmt: skip
+    assert x[0] == 1.5
+
+
+def test_identification_imports_without_scipy():
+    script = (
+        "import sys; sys.modules['scipy'] = None; sys.modules['scipy.optimize'] = None\n"
+        "import agvfmu.sim.identification as i; print(i.identify_response.__name__)"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr

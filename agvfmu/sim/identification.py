@@ -71,8 +71,10 @@ _YAW_ACCEL_NONE = 50.0  # rad/s^2: the same for the yaw channel's
 _TRIM_NONE = 30.0  # s: a speed trim this slow (or slower) does not show (written as none)
 _RATE_LAG_MAX = 0.2  # s: the reported speed / yaw rate may lag the pose by up to this (a filter, the EKF)
 _RATE_WINDOW = 0.2  # s: pose increments over this window give the pose's own rates
+_CLOCK_STEP = 0.05  # s: a step of the poses' delays this large is the vehicle's clock, not transport
 _SETTLE = 1.5  # s after the last setpoint still fitted (the vehicle coming to rest)
-_GRID_STEP = 5e-3  # s, the model's internal step on the coarse grids (the refinement uses the response's)
+_GRID_STEP = 5e-3  # s, the model's internal step on the coarse grids
+_REFINE_STEP = 2e-3  # s, its step in the refinement (at most; the response written has the one asked)
 _DEAD_TIMES = tuple(np.arange(0.0, 0.801, 0.025))  # s, the coarse grid of dead times
 _INTERNAL_STEP = Response().internal_step  # s, the model's own
 _NOT_REACHED = 0.95  # a car-like yaw_full_speed above this share of the top speed driven is not separable
@@ -136,6 +138,9 @@ class Recording:
         The in-place turn of the probe gave no yaw rate: the vehicle steers like a car.
     space : float
         Side of the square around the start the excitation was bounded to, m.
+    speed_max, yaw_rate_max : float
+        The vehicle's own caps on the speed and yaw rate asked, m/s and rad/s (0 = not known):
+        what it answered for WP_SPEED and ATC_STR_RAT_MAX; written into the response.
     """
 
     setpoints: Sequence[SetpointSample]
@@ -144,6 +149,8 @@ class Recording:
     clock_uncertainty: float = 0.0
     car_like: bool = False
     space: float = 0.0
+    speed_max: float = 0.0
+    yaw_rate_max: float = 0.0
 
     @property
     def duration(self) -> float:
@@ -352,6 +359,12 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
     pose_delay = max(0.0, float(np.median(delays)))
     if recording.clock_offset is None:
         notes.append("pose_delay not measured (no TIMESYNC answer): the dead times include it")
+    step = _clock_step(arrival, measured)
+    if step > _CLOCK_STEP:
+        notes.append(
+            f"the vehicle's clock fell {step:.2f} s behind during the excitation (a simulator that "
+            "could not keep real time?): the dead times and the pose delay are not to be trusted"
+        )
     stamps = np.array([p.stamp_ms for p in recording.poses], dtype=float) * 1e-3
     span = float(stamps[-1] - stamps[0])
     pose_rate = (len(stamps) - 1) / span if span > 0.0 else 0.0
@@ -374,7 +387,7 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
     windows = _pose_windows(times, poses)
     speed_lag, yaw_lag = _report_lags(times, poses, windows)
     start = min(first, float(times[0]) - max(speed_lag, yaw_lag)) - 1e-3
-    base = Response(internal_step=internal_step)
+    base = Response(internal_step=max(internal_step, _REFINE_STEP))
     speed_times = times - speed_lag
 
     def trace(response: Response) -> ModelTrace:
@@ -397,7 +410,10 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
             notes.append(f"{name}: not limiting in the excitation (written as none)")
     if values["speed_trim_time"] == 0.0:
         notes.append("speed_trim_time: no integral action of the speed controller shows (written as none)")
-    response = replace(base, **values, pose_delay=pose_delay, pose_rate=pose_rate)
+    response = replace(
+        base, **values, pose_delay=pose_delay, pose_rate=pose_rate, internal_step=internal_step,
+        speed_max=recording.speed_max, yaw_rate_max=recording.yaw_rate_max,
+    )  # fmt: skip
 
     final = trace(response)
     dv, dw = speed_residual(response), windows.yaw_rate(final) - windows.pose_yaw_rate
@@ -757,6 +773,16 @@ def _report_lags(
                 lag += 0.5 * 0.005 * (c0 - c2) / curvature
         lags.append(max(0.0, lag))
     return lags[0], lags[1]
+
+
+def _clock_step(arrival: np.ndarray, measured: np.ndarray) -> float:
+    """How far (s) the poses' delays rose from the excitation's first fifth to its last: a step of the
+    vehicle's own clock against ours (SITL stalled by a loaded machine falls behind and stays so)."""
+    delays = arrival - measured
+    if delays.size < 10:
+        return 0.0
+    fifth = max(2, delays.size // 5)
+    return float(np.percentile(delays[-fifth:], 10) - np.percentile(delays[:fifth], 10))
 
 
 # -- noise and extent --------------------------------------------------------------------------
