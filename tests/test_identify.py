@@ -57,8 +57,17 @@ def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, nam
     loop = 0.5 / SimRoverOptions().physics_rate
     for field, extra in (("speed_dead_time", loop), ("yaw_dead_time", loop), ("pose_delay", 0.0)):
         assert getattr(r, field) == pytest.approx(getattr(truth, field) + extra, abs=0.020), field
-    for field in ("speed_lag", "yaw_lag", "accel_max"):
-        assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.10), field
+    assert r.accel_max == pytest.approx(truth.accel_max, rel=0.10)
+    assert r.yaw_accel_max == pytest.approx(truth.yaw_accel_max, rel=0.05)
+    assert r.speed_trim_time == pytest.approx(truth.speed_trim_time, rel=0.20)
+    # a first-order lag behind an acceleration limit shows only over the last accel * lag of a
+    # step: checked where that is a fifth of the speed (a sixth of the yaw rate) asked or more
+    for field, accel, share in (
+        ("speed_lag", "accel_max", 0.5 / 5.0),
+        ("yaw_lag", "yaw_accel_max", 1.0 / 6.0),
+    ):
+        if getattr(truth, field) * getattr(truth, accel) >= share:
+            assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.10), field
     for field in ("speed_gain", "yaw_gain"):
         assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.03), field
     assert r.pose_rate == pytest.approx(40.0, rel=0.05)  # the highest rate the simrover grants
@@ -74,9 +83,16 @@ def test_identify_writes_a_vehicle_file_with_its_fit_and_prints_what_it_found(ou
     setting, found = _found(outcomes, name)
     fit = found.fit
     assert found.plant["dead_time"] == found.response.speed_dead_time  # the nearest AGVPlant options
-    for key in ("speed_rms", "yaw_rate_rms", "speed_dead_time_se", "yaw_lag_se", "samples", "excitation_s"):
+    for key in (
+        "speed_rms",
+        "yaw_rate_rms",
+        "speed_dead_time_se",
+        "yaw_accel_max_se",
+        "samples",
+        "excitation_s",
+    ):
         assert key in fit, key
-    assert fit["speed_dead_time_se"] < 0.02 and fit["yaw_lag_se"] < 0.01  # confident where it is right
+    assert fit["speed_dead_time_se"] < 0.02 and fit["yaw_accel_max_se"] < 0.1  # confident where it is right
     assert 15.0 < fit["excitation_s"] < 20.0 and fit["samples"] > 500
     assert fit["excursion_m"] < 0.5 * CONFIG.space  # it stayed in its square
     stdout = outcomes[name].stdout

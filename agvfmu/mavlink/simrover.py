@@ -2,7 +2,7 @@
 
 For tests, demos and users without a vehicle. The vehicle is the core's
 :class:`~agvfmu.core.RoverModel`: the speed and yaw-rate channels answer a setpoint each with
-its own dead time, lag and limit (:data:`SKID_STEER`: the response §8 measured on Rover's
+its own dead time, lag and limits (:data:`SKID_STEER`: ArduPilot Rover SITL's measured
 skid-steer model; :data:`ACKERMANN`: the car-like default frame, which cannot turn in place and
 delivers only part of the yaw rate at low speed), the yaw rate capped at ATC_STR_RAT_MAX. Poses
 go out in NED through :mod:`.frames`, the same module the gateway converts them back with,
@@ -29,7 +29,7 @@ import random
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from ..core import Response, RoverModel, Vehicle
@@ -55,13 +55,31 @@ log.addHandler(logging.NullHandler())
 _STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE)
 _NOT_READY = "EKF3 waiting for GPS config data"
 
-SKID_STEER = Response(speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03)
-"""Rover's skid-steer model as §8 measured it: 0.25 s dead time on speed, 90 % of a 0.5 m/s step
-in about 0.7 s (1 m/s^2 and a 0.1 s lag), the yaw rate at 90 % in about 0.17 s (0.1 s + 0.03 s lag)."""
+SKID_STEER = Response(
+    speed_dead_time=0.16, speed_lag=0.16, accel_max=1.0, speed_trim_time=4.9,
+    yaw_dead_time=0.02, yaw_lag=0.03, yaw_accel_max=2.1,
+)  # fmt: skip
+"""ArduPilot Rover SITL's skid steer (``--model rover-skid``, ArduRover 4.7.0-dev) as step tests and
+identify's fit measured it against the pose (``agvfmu.tools.bench.sitl``): speed 0.16 s dead time,
+ATC_ACCEL_MAX 1 m/s^2 and a 0.16 s lag, ATC_SPEED_I's trim (5-8 % overshoot after a step, settled
+at the speed asked over about 5 s); the yaw rate answers within about 0.02 s and ramps at
+ATC_STR_ACC_MAX (120 deg/s^2, 2.1 rad/s^2) to the rate asked (a first-order lag fitted to it
+found 0.73 s). What the double does not do as SITL does: its reported speed and yaw rate are the
+pose's own (SITL's EKF velocity lags the pose by 0.02 s and carries a bias of 2-3 cm/s in the world
+frame; its gyro yaw rate lags by 0.06 s), and its heading has no estimator error (SITL's EKF yaw
+steps by about 2 degrees when the vehicle starts to move and takes minutes to settle)."""
 
-ACKERMANN = replace(SKID_STEER, yaw_full_speed=1.0, turn_radius_min=0.5)
-"""The car-like frame (ArduPilot's default ``rover``): the skid steer's channels, but no turning in
-place, half the yaw rate at 0.5 m/s (full from 1 m/s) and no turn tighter than 0.5 m."""
+ACKERMANN = Response(
+    speed_dead_time=0.25, speed_lag=0.47, accel_max=1.0, speed_trim_time=0.93,
+    yaw_dead_time=0.02, yaw_lag=0.05, yaw_accel_max=2.1, yaw_full_speed=1.0, turn_radius_min=0.9,
+)  # fmt: skip
+"""ArduPilot Rover SITL's car (``--model rover``, its default frame), measured alike: no turning in
+place; the yaw rate falls in proportion to the speed below 1 m/s (its steering rate controller's
+I term is held at low speed, so FF + P deliver about the speed in m/s times the rate asked) and no
+turn is tighter than 0.9 m (SITL's turning circle of 1.8 m); the speed answers slowly (0.25 s, a
+0.47 s lag) and overshoots by 15-30 % after a step (its cruise throttle feeds 1.2 times the speed
+forward, ATC_SPEED_I trims it back over about 1 s). The double's yaw delivery is linear in the speed
+up to 1 m/s; SITL's is not quite (1.08 times the speed at 0.2 m/s, 0.91 at 1 m/s)."""
 
 FRAMES = {"skid": SKID_STEER, "ackermann": ACKERMANN}
 _SETPOINT_FRAMES = (

@@ -447,13 +447,17 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
 def _fit_speed(base: Response, residual: Callable[[Response], np.ndarray], top_speed: float) -> _ChannelFit:
     coarse = replace(base, internal_step=max(base.internal_step, _GRID_STEP))
     starts = [
-        {"speed_dead_time": d, "speed_lag": 0.1, "accel_max": a, "speed_gain": 1.0, "speed_trim_time": 0.0}
+        {"speed_dead_time": d, "speed_lag": 0.1, "accel_max": a, "speed_gain": 1.0, "speed_trim_time": trim}
         for d in _DEAD_TIMES
         for a in (0.5 * top_speed, 2.0 * top_speed, 8.0 * top_speed)
+        for trim in (0.0, 3.0)
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
     starts = [
-        {**best, "speed_lag": lag, "speed_trim_time": trim} for lag in (0.1, 0.3) for trim in (0.0, 1.0, 4.0)
+        {**best, "speed_lag": lag, "speed_trim_time": trim, "speed_gain": gain}
+        for lag in (0.1, 0.3)
+        for trim in (0.0, 1.0, 4.0)
+        for gain in (0.8, 1.0, 1.2)
     ]
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
     lower = {
@@ -467,7 +471,11 @@ def _fit_speed(base: Response, residual: Callable[[Response], np.ndarray], top_s
         "speed_dead_time": 2.0, "speed_lag": 3.0, "accel_max": _ACCEL_NONE, "speed_gain": 5.0,
         "speed_trim_time": _TRIM_NONE,
     }  # fmt: skip
-    fit = _refine(base, SPEED_PARAMETERS, best, lower, upper, residual)
+    # from the best start, and from it with a trim (a slow vehicle's short steps hide one)
+    fits = [_refine(base, SPEED_PARAMETERS, best, lower, upper, residual)]
+    if best["speed_trim_time"] == 0.0:
+        fits.append(_refine(base, SPEED_PARAMETERS, {**best, "speed_trim_time": 3.0}, lower, upper, residual))
+    fit = min(fits, key=lambda f: f.rms)
     trim = fit.values["speed_trim_time"]
     if 0.0 < trim < 0.9 * _TRIM_NONE:
         return fit

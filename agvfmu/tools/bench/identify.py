@@ -77,8 +77,8 @@ SETTINGS = (
 """The settings the tests and the bench identify."""
 
 COMPARED = (
-    "speed_dead_time", "speed_lag", "accel_max", "speed_gain", "yaw_dead_time", "yaw_lag", "yaw_gain",
-    "yaw_full_speed", "pose_delay",
+    "speed_dead_time", "speed_lag", "accel_max", "speed_gain", "speed_trim_time", "yaw_dead_time", "yaw_lag",
+    "yaw_accel_max", "yaw_gain", "yaw_full_speed", "turn_radius_min", "pose_delay",
 )  # fmt: skip
 """The response's fields compared with the truth."""
 
