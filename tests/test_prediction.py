@@ -27,6 +27,13 @@ CAR = Response(
     yaw_full_speed=1.0, turn_radius_min=0.5,
 )  # fmt: skip
 GAINS = {"k1": 1.0, "k2": 1.0, "k3": 4.0, "k4": 2.0, "wheel_speed_max": 15.0}
+CAR_05 = Response(
+    speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03, yaw_full_speed=1.0,
+    turn_radius_min=0.5,
+)  # fmt: skip
+"""A car-like vehicle that can drive the paper circle's convergence (the simrover's earlier
+ACKERMANN; SITL's car, the simrover's now, turns no tighter than 0.9 m, and the circle's 1 m from a
+0.58 m start needs tighter)."""
 
 
 def _scenario(name: str, response: Response | None, predict: bool, stop: float = 12.0):
@@ -94,9 +101,9 @@ def test_the_mapping_tracks_the_ackermann_rover_on_the_paper_circle() -> None:
     # vehicle file runs it: 0.41 m (0.40 m through the gateway over loopback)
     gains = {"k1": 0.5, "k2": 1.0, "k3": 4.0, "k4": 3.0}
     scenario = dataclasses.replace(
-        load_scenario("paper-circle").replace(tracker=gains), response=ACKERMANN, stop_time=20.0
+        load_scenario("paper-circle").replace(tracker=gains), response=CAR_05, stop_time=20.0
     )
-    assert ACKERMANN.pose_delay == 0.0  # the measured pose is the pose now
+    assert CAR_05.pose_delay == 0.0  # the measured pose is the pose now
     mapped = _true_error_after(scenario, simulate(scenario, predict=True), 10.0)
     unknown = _true_error_after(scenario, simulate(scenario, predict=False), 10.0)
     skid = _KnowsTheSkidSteer(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(scenario)})

@@ -46,6 +46,7 @@ __all__ = [
 ]
 
 _GAINS = ("speed_gain", "yaw_gain")
+_SIGNED = ("heading_offset",)
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +81,10 @@ class Response:
         The vehicle's own caps on the speed and the yaw rate asked, m/s and rad/s (0 = none):
         a setpoint beyond is clipped to them (ArduPilot Rover: WP_SPEED, ATC_STR_RAT_MAX). A
         gateway bounds its commands by them too (:func:`limit_command`).
+    heading_offset : float
+        Error of the heading the vehicle reports, rad (an estimator's yaw error: ArduPilot's
+        EKF on SITL, about 1.5-2 degrees while driving); the model itself ignores it, a plant
+        reports its pose with it. May be negative.
     pose_delay : float
         Age of a pose when it arrives (its transport delay), s.
     pose_rate : float
@@ -101,6 +106,7 @@ class Response:
     turn_radius_min: float = 0.0
     speed_max: float = 0.0
     yaw_rate_max: float = 0.0
+    heading_offset: float = 0.0
     pose_delay: float = 0.0
     pose_rate: float = 0.0
     internal_step: float = 1e-3
@@ -109,7 +115,7 @@ class Response:
         for f in fields(self):
             value = check_finite("Response", f.name, getattr(self, f.name))
             object.__setattr__(self, f.name, value)
-            if value < 0.0:
+            if value < 0.0 and f.name not in _SIGNED:
                 raise ValueError(f"Response.{f.name} must be >= 0, got {value!r}")
         for name in (*_GAINS, "internal_step"):
             if getattr(self, name) <= 0.0:

@@ -137,6 +137,11 @@ class BatchRuns:
         wheel plant :class:`BatchPlant` for every run.
     predict : numpy.ndarray of bool, shape (N,), or None
         The runs whose tracker predicts over the delay (None: none does).
+    models : tuple of Response, or None
+        Each run's tracker's model of its vehicle (the predictor's and the command mapping's)
+        where it differs from the vehicle's true response (a tuning family's mismatch: the
+        identified vehicle against a vehicle that delivers other than identified); None: the
+        responses themselves.
     """
 
     references: tuple[Reference, ...]
@@ -148,6 +153,7 @@ class BatchRuns:
     options: dict[str, np.ndarray]
     responses: tuple[Response, ...] | None = None
     predict: np.ndarray | None = None
+    models: tuple[Response, ...] | None = None
 
     def __post_init__(self) -> None:
         n = self.size
@@ -175,9 +181,13 @@ class BatchRuns:
             raise ValueError("responses must hold one Response per run")
         if self.predict is not None and self.predict.shape != (n,):
             raise ValueError("predict must have shape (N,)")
+        if self.models is not None and (self.responses is None or len(self.models) != n):
+            raise ValueError("models must hold one Response per run, beside the responses")
 
     def predictor_responses(self) -> tuple[Response, ...]:
-        """Each run's predictor model: its response, else the response of its plant options."""
+        """Each run's predictor model: its model, else its response, else its plant options' response."""
+        if self.models is not None:
+            return self.models
         if self.responses is not None:
             return self.responses
         return tuple(
@@ -229,6 +239,7 @@ class BatchRuns:
         n: int | None = None,
         responses: Sequence[Response] | None = None,
         predict: bool | None = None,
+        models: Sequence[Response] | None = None,
     ) -> BatchRuns:
         """Runs of one scenario, with per-run gains (N, 4), initial poses (N, 3), responses (N).
 
@@ -267,6 +278,7 @@ class BatchRuns:
                 else None
             ),
             predict=np.full(size, True) if (scenario.predict if predict is None else predict) else None,
+            models=None if models is None else tuple(models),
         )
 
 
@@ -673,12 +685,16 @@ class BatchRoverPlant:
             runs.responses, runs.pose0, o["v0"], o["omega0"], t0, h, int(np.max(self.delay_steps)) + 1
         )
         self.noise = _PoseNoise(o, rng)
+        offset = np.array([r.heading_offset for r in runs.responses])
+        self.offset = offset if np.any(offset != 0.0) else None
 
     def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose that arrives at t_k (the pose pose_delay earlier, with noise), m, m, rad."""
         rover = self.rover
         tau = (rover.t0 + k * self.h) - self.pose_delay
         x, y, theta = rover.pose_back(k, self.delay_steps, tau) if np.any(self.delay_steps) else rover.pose
+        if self.offset is not None:
+            theta = theta + self.offset
         if not self.noise.noisy:
             return x, y, theta
         return x + self.noise.values[0], y + self.noise.values[1], theta + self.noise.values[2]

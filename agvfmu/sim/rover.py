@@ -86,12 +86,13 @@ class RoverPlant:
 
     @property
     def measured_pose(self) -> tuple[float, float, float]:
-        """The pose as it arrives now: the pose ``pose_delay`` ago plus this instant's noise."""
+        """The pose as it arrives now: the pose ``pose_delay`` ago plus this instant's noise (and the
+        response's ``heading_offset`` on its heading)."""
         model = self.model
         delay = self.response.pose_delay
         x, y, theta = model.pose_at(model.t - delay) if delay > 0.0 else model.pose
         nx, ny, nth = self._noise
-        return x + nx, y + ny, theta + nth
+        return x + nx, y + ny, theta + nth + self.response.heading_offset
 
     @property
     def velocity(self) -> tuple[float, float]:

@@ -333,8 +333,8 @@ def step_test(
             link.send(command_long((1, 1), mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, message, interval))
             _ack(link, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1.0)
         values = read_params(link, params)
-        offset, uncertainty = _timesync(link)
         _guided_and_armed(link)
+        offset, uncertainty = _timesync(link)  # now: SITL's clock may have fallen behind while arming
         setpoints: list[SetpointSample] = []
         poses: list[PoseSample] = []
         pending: dict[int, dict[str, object]] = {}
@@ -577,6 +577,13 @@ class GatewayRun:
     rows: int = 0
     log: Path | None = None
     stderr: str = ""
+    pose_age_max: float = math.nan
+    pauses: int = 0
+
+    @property
+    def disturbed(self) -> bool:
+        """SITL fell behind real time (a loaded machine): a pose older than 0.3 s, or tracking paused."""
+        return self.pauses > 0 or self.pose_age_max > 0.3
 
 
 def run_gateway(
@@ -612,6 +619,11 @@ def run_gateway(
     columns = read_log(log)
     if not columns or not np.any(columns["state"] == "tracking"):
         return run
+    tracking = columns["state"] == "tracking"
+    engaged = np.nonzero(tracking)[0]
+    span = slice(int(engaged[0]), int(engaged[-1]) + 1)
+    paused = int(np.count_nonzero(~tracking[span]))  # rows between the first and last tracking ones
+    run = replace(run, pose_age_max=float(np.max(columns["pose_age"][span])), pauses=paused)
     when, error = true_errors(columns)
     after = error[when > settle]
     if not after.size:
@@ -628,3 +640,206 @@ def run_identify(sitl: Sitl, out: Path, options: Sequence[str] = ()) -> subproce
          *options],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
+
+
+# -- the command line ---------------------------------------------------------------------------
+
+ROUTE = "warehouse-route"
+CIRCLE = "paper-circle"
+CAR_ROUTE = "route v=0.4: line 4; arc 1.5 90; line 2; arc 1.5 -90; line 2"
+"""The route the issue asks of the car (its arcs wider than its 0.9 m turning circle)."""
+
+_STEP_SETS = {"speed": SPEED_STEPS, "in-place": YAW_STEPS_IN_PLACE, "driving": YAW_STEPS_DRIVING}
+
+
+def _print_steps(model: str, name: str, test: StepRecording) -> None:
+    print(
+        f"\n{model}, {name} steps "
+        f"({len(test.recording.poses)} poses, {len(test.recording.setpoints)} setpoints)"
+    )
+    print(f"{'channel':8} {'asked':>13} {'speed':>6} {'held':>7} {'deliv':>6} {'dead s':>7} {'rise s':>7} "
+          f"{'slope':>6} {'over %':>7}")  # fmt: skip
+    for f in step_figures(test):
+        print(
+            f"{f.channel:8} {f.before:+.2f} -> {f.asked:+.2f} {f.speed:6.2f} {f.held:+7.3f} "
+            f"{f.delivery:6.3f} "
+            f"{f.dead_time:7.3f} {f.rise:7.3f} {f.slope:6.2f} {100 * f.overshoot:7.1f}"
+        )
+
+
+def _steps(models: Sequence[str], folder: Path) -> None:
+    for model in models:
+        for name, steps in _STEP_SETS.items():
+            if model == "rover" and name == "in-place":
+                continue
+            with sitl_vehicle(folder / f"{model}-{name}", model=model) as vehicle:
+                test = step_test(vehicle.url, steps, model=model)
+            if name == "speed":
+                print(f"\n{model} parameters: " + ", ".join(f"{k} {v:g}" for k, v in test.params.items()))
+            _print_steps(model, name, test)
+
+
+def _tune(vehicle: Path, trajectory: str, folder: Path, budget: int) -> Path:
+    """``agvfmu tune`` of ``trajectory`` (and the circle with it for the route) for a vehicle file."""
+    from ...paths import models_dir
+
+    scenario = str(models_dir() / f"{trajectory}.toml") if not trajectory.startswith("route") else None
+    out = folder / f"tuned-{vehicle.stem}"
+    args = [scenario or str(models_dir() / f"{ROUTE}.toml")]
+    if scenario and trajectory == ROUTE:
+        args += ["--also", CIRCLE]
+    done = subprocess.run(
+        [sys.executable, "-m", "agvfmu", "tune", *args, "--convergence-weight", "10", "--vehicle",
+         str(vehicle), "--predict", "--budget", str(budget), "--serial", "--out", str(out)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    if done.returncode != 0:
+        raise RuntimeError(f"agvfmu tune failed: {done.stderr.strip()[-500:]}")
+    (tuned,) = out.glob("*-tuned.toml")
+    return tuned
+
+
+def _identify(vehicle: Sitl, out: Path, proposed: bool, options: Sequence[str]) -> bool:
+    """A vehicle file for ``vehicle`` at ``out``: ``agvfmu identify`` as it is, or identify's fit on
+    :func:`proposed_excitation` driven here; either way with the vehicle's WP_SPEED and
+    ATC_STR_RAT_MAX as its caps (what the driver is to record). False when it failed."""
+    import dataclasses
+
+    from ...sim.identification import identify_response
+    from ...sim.vehiclefile import load_vehicle, write_vehicle
+
+    with Link(vehicle.url1, *_GCS) as link:
+        caps = read_params(link, ("WP_SPEED", "ATC_STR_RAT_MAX"))
+    speed_max, yaw_rate_max = caps.get("WP_SPEED", 0.0), math.radians(caps.get("ATC_STR_RAT_MAX", 0.0))
+    if proposed:
+        car = vehicle.model == "rover"
+        test = step_test(
+            vehicle.url, proposed_excitation(0.5, 1.0, car, yaw_rate_max), 40.0, 20.0, vehicle.model
+        )
+        recording = dataclasses.replace(test.recording, car_like=car, space=4.0)
+        _save(recording, out.with_suffix(".recording.json"))
+        found = identify_response(recording)
+        for row in found.table():
+            print("  ", *row)
+        print("  ", "; ".join(found.notes))
+        written = found.vehicle_file(
+            vehicle.model, "agvfmu.tools.bench.sitl: identify's fit, proposed excitation"
+        )
+    else:
+        done = run_identify(vehicle, out, options)
+        print(done.stdout[-2500:])
+        if done.returncode != 0:
+            print(done.stderr[-1500:])
+            return False
+        written = load_vehicle(out)
+    response = dataclasses.replace(written.response, speed_max=speed_max, yaw_rate_max=yaw_rate_max)
+    write_vehicle(out, dataclasses.replace(written, response=response))
+    return True
+
+
+def _save(recording: Recording, path: Path) -> None:
+    """The recording as JSON (setpoints, poses, clock offset), to fit again later."""
+    import json
+
+    data = {
+        "setpoints": [[s.time, s.v, s.omega] for s in recording.setpoints],
+        "poses": [[p.arrival, p.stamp_ms, p.x, p.y, p.theta, p.v, p.omega] for p in recording.poses],
+        "clock_offset": recording.clock_offset,
+        "clock_uncertainty": recording.clock_uncertainty,
+        "car_like": recording.car_like,
+    }
+    path.write_text(json.dumps(data))
+
+
+def _trusted(vehicle_file: Path) -> bool:
+    """The vehicle file's fit says nothing of the vehicle's clock falling behind."""
+    from ...sim.vehiclefile import load_vehicle
+
+    vehicle = load_vehicle(vehicle_file)
+    notes = vehicle.fit.get("notes", [])
+    # on loopback a pose is a few ms old: more is SITL's clock behind ours since TIMESYNC
+    return not any("clock fell" in str(note) for note in notes) and vehicle.response.pose_delay < 0.05
+
+
+def _field(
+    models: Sequence[str],
+    folder: Path,
+    budget: int,
+    proposed: bool,
+    options: Sequence[str],
+    given: Sequence[Path] = (),
+) -> None:
+    for i, model in enumerate(models):
+        with sitl_vehicle(folder / f"field-{model}", model=model) as vehicle:
+            out = folder / f"{model}-identified.toml"
+            if i < len(given):
+                out = given[i]
+            else:
+                for attempt in range(3):  # SITL on a loaded machine can fall behind real time: again
+                    if _identify(vehicle, out, proposed, options) and _trusted(out):
+                        break
+                    print(f"identify attempt {attempt + 1} not to be trusted (SITL fell behind real time)")
+                else:
+                    continue
+            tuned = _tune(out, ROUTE, folder, budget)
+            if model == "rover":
+                trajectories = [(CAR_ROUTE, 30.0, 8.0), (ROUTE, 34.0, 8.0)]
+            else:
+                trajectories = [(ROUTE, 34.0, 8.0), (CIRCLE, 26.0, 15.0)]
+            for trajectory, duration, settle in trajectories:
+                for gains, gateway in (
+                    ("default", ()),
+                    ("identify + prediction", ("--vehicle", str(out))),
+                    ("identify + tune + prediction", ("--vehicle", str(out), "--gains", str(tuned))),
+                ):
+                    log = folder / f"{model}-{abs(hash((trajectory, gains))) % 10**6}.csv"
+                    for _ in range(3):  # a run SITL fell behind in says nothing of the tracking: again
+                        run = run_gateway(vehicle, trajectory, duration, settle, log, gateway, gains)
+                        if not run.disturbed:
+                            break
+                        print(f"  (disturbed: pose age {run.pose_age_max:.2f} s, {run.pauses} paused ticks)")
+                    print(f"{model:10} {trajectory[:34]:34} {gains:30} max {100 * run.max_error:6.2f} cm "
+                          f"rms {100 * run.rms_error:6.2f} cm  {run.reason or run.returncode}  "
+                          f"(load {os.getloadavg()[0]:.1f})", flush=True)  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m agvfmu.tools.bench.sitl steps|field [--model M]... [--keep DIR]``: print the figures."""
+    import argparse
+    import tempfile
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("steps", "field"))
+    parser.add_argument("--model", action="append", choices=("rover-skid", "rover"), help="default: both")
+    parser.add_argument("--keep", type=Path, help="keep the SITL folders, logs and vehicle files here")
+    parser.add_argument("--budget", type=int, default=160, help="agvfmu tune's budget (field)")
+    parser.add_argument("--identify", default="", help="more agvfmu identify options (field), one string")
+    parser.add_argument(
+        "--vehicle",
+        action="append",
+        type=Path,
+        default=[],
+        help="a vehicle file per --model: no identify (field)",
+    )
+    parser.add_argument(
+        "--proposed",
+        action="store_true",
+        help="identify's fit on the proposed excitation, driven here (field)",
+    )
+    args = parser.parse_args(argv)
+    if sitl_folder() is None:
+        print(SKIP_REASON)
+        return 2
+    models = args.model or ["rover-skid", "rover"]
+    with tempfile.TemporaryDirectory(prefix="agvfmu-sitl-") as scratch:
+        folder = args.keep or Path(scratch)
+        folder.mkdir(parents=True, exist_ok=True)
+        if args.what == "steps":
+            _steps(models, folder)
+        else:
+            _field(models, folder, args.budget, args.proposed, args.identify.split(), args.vehicle)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -60,6 +60,8 @@ __all__ = [
     "TuningResult",
     "family_poses",
     "family_members",
+    "member_models",
+    "MISMATCH",
     "tuning_legs",
     "family_cost",
     "MemberErrors",
@@ -145,6 +147,11 @@ class TuningOptions:
     converged_after : float
         The per-member errors of the report are measured from this time on, s; so is the
         convergence term of the cost.
+    mismatch : bool
+        Tuning one measured vehicle with prediction (a response, no ``[[family]]``): its family
+        also holds the vehicle as it may differ from what was measured, the tracker's model the
+        measured one (:data:`MISMATCH`: what ArduPilot Rover SITL's estimator does to the pose
+        the tracker sees), so the gains do not rest on a perfect model.
     convergence_weight : float
         Weight of the convergence term of the cost, 1/(m s): the integral of the position
         error from ``converged_after`` on (m s), so that an error that is still there then
@@ -170,6 +177,7 @@ class TuningOptions:
     predict: bool | None = None
     converged_after: float = 10.0
     convergence_weight: float = 0.0
+    mismatch: bool = True
 
     def __post_init__(self) -> None:
         checks = (
@@ -210,11 +218,51 @@ class TuningOptions:
         return scenario.predict if self.predict is None else self.predict
 
 
-def family_members(scenario: Scenario) -> tuple[tuple[str, Response | None], ...]:
-    """The vehicle responses of the family by name: the ``[[family]]`` list, else the scenario's own."""
+MISMATCH = (
+    ("delivering 5 % more speed", {"speed_gain": 1.05}),
+    ("delivering 5 % less speed", {"speed_gain": 0.95}),
+    ("its heading 1.7 deg off (left)", {"heading_offset": 0.03}),
+    ("its heading 1.7 deg off (right)", {"heading_offset": -0.03}),
+)
+"""How a measured vehicle may differ from its vehicle file while the tracker's model stays the file's:
+the vehicle's speed by 5 % (ArduPilot's EKF velocity carries a bias of 2-3 cm/s in the world frame,
+which its speed controller drives out, so the pose moves up to 6 % faster or slower than asked at
+0.5 m/s, by the direction), its reported heading by 0.03 rad (SITL's EKF yaw steps by about 2 degrees
+when the vehicle starts to move and settles over minutes). Speed factors multiply the gain."""
+
+
+def _mismatched(scenario: Scenario, options: TuningOptions | None) -> bool:
+    return (
+        options is not None and options.mismatch and not scenario.family
+        and scenario.response is not None and options.predict_for(scenario)
+    )  # fmt: skip
+
+
+def family_members(
+    scenario: Scenario, options: TuningOptions | None = None
+) -> tuple[tuple[str, Response | None], ...]:
+    """The vehicle responses of the family by name: the ``[[family]]`` list, else the scenario's own
+    (and with ``options`` that ask for it, the scenario's own as :data:`MISMATCH` changes it)."""
     if scenario.family:
         return tuple((m.name, m.response) for m in scenario.family)
-    return ((scenario.name, scenario.response),)
+    own = ((scenario.name, scenario.response),)
+    if not _mismatched(scenario, options):
+        return own
+    r = scenario.response
+    assert r is not None
+    variants = []
+    for label, change in MISMATCH:
+        values = {k: (getattr(r, k) * v if k == "speed_gain" else v) for k, v in change.items()}
+        variants.append((f"{scenario.name}, {label}", dataclasses.replace(r, **values)))
+    return own + tuple(variants)
+
+
+def member_models(scenario: Scenario, options: TuningOptions | None = None) -> tuple[Response | None, ...]:
+    """The tracker's model of each member of :func:`family_members` (None: the member's response)."""
+    members = family_members(scenario, options)
+    if not _mismatched(scenario, options):
+        return (None,) * len(members)
+    return (scenario.response,) * len(members)
 
 
 def tuning_legs(scenario: Scenario, others: Sequence[Scenario]) -> tuple[Scenario, ...]:
@@ -241,15 +289,22 @@ def tuning_legs(scenario: Scenario, others: Sequence[Scenario]) -> tuple[Scenari
 def _family_runs(scenario: Scenario, options: TuningOptions) -> tuple[np.ndarray, list[Response | None]]:
     """Each run of one candidate: member-major, the poses of :func:`family_poses` for each member."""
     poses = family_poses(scenario, options)
-    members = family_members(scenario)
+    members = family_members(scenario, options)
     responses = [response for _, response in members for _ in range(poses.shape[0])]
     return np.tile(poses, (len(members), 1)), responses
+
+
+def _family_models(scenario: Scenario, options: TuningOptions) -> list[Response | None]:
+    """The tracker's model in each run of :func:`_family_runs`."""
+    count = family_poses(scenario, options).shape[0]
+    return [model for model in member_models(scenario, options) for _ in range(count)]
 
 
 def family_cost(costs: np.ndarray, diverged: np.ndarray, options: TuningOptions, scenario: Scenario) -> float:
     """A candidate's family cost: the mean run cost, plus ``diverged_cost`` per diverged run
     when the scenario lists a response family (so any member's divergence dominates)."""
-    extra = options.diverged_cost * int(np.count_nonzero(diverged)) if scenario.family else 0.0
+    several = bool(scenario.family) or _mismatched(scenario, options)
+    extra = options.diverged_cost * int(np.count_nonzero(diverged)) if several else 0.0
     return float(np.mean(costs)) + extra
 
 
@@ -314,12 +369,14 @@ def simulate_family(
     limit: float | None = None,
     keep_trajectories: bool = False,
     responses: Sequence[Response | None] | None = None,
+    models: Sequence[Response | None] | None = None,
 ) -> BatchResult:
     """Runs of the scenario: run i with gains[i] (shape (N, 4)) from poses[i] (shape (N, 3)).
 
     The tracker's wheel-speed limit is ``limit`` (rad/s, 0 = none) in every run, by default
     the tuning's (:meth:`TuningOptions.limit_for`); the time grid is the options'. Run i's
-    vehicle is ``responses[i]`` (all None: the scenario's plant; default: the scenario's).
+    vehicle is ``responses[i]`` (all None: the scenario's plant; default: the scenario's), its
+    tracker's model of it ``models[i]`` (None: the vehicle's response).
     """
     given = None if responses is None or all(r is None for r in responses) else list(responses)
     if given is not None and any(r is None for r in given):
@@ -330,6 +387,7 @@ def simulate_family(
         pose0=poses,
         responses=given,
         predict=options.predict_for(scenario),  # type: ignore[arg-type]
+        models=_models(given, models),
     )
     wheel_limit = options.limit_for(scenario) if limit is None else limit
     tracker = runs.tracker._replace(wheel_speed_max=np.full(runs.size, wheel_limit))
@@ -342,11 +400,19 @@ def simulate_family(
     )
 
 
+def _models(
+    responses: Sequence[Response] | None, models: Sequence[Response | None] | None
+) -> list[Response] | None:
+    if responses is None or models is None or all(m is None for m in models):
+        return None
+    return [r if m is None else m for r, m in zip(responses, models, strict=True)]
+
+
 def nominal_run(scenario: Scenario, gains: Sequence[float], options: TuningOptions) -> SimulationResult:
     """The scenario's own start with one gain set and the tuning's limit, with its rows."""
     start = family_poses(scenario, options)[:1]
     gain_rows = np.array([gains], dtype=float)
-    first = [family_members(scenario)[0][1]]
+    first = [family_members(scenario, options)[0][1]]
     return simulate_family(scenario, gain_rows, start, options, keep_trajectories=True, responses=first).run(
         0
     )
@@ -358,10 +424,11 @@ def _evaluate_batch(
     poses: np.ndarray,
     options: TuningOptions,
     responses: Sequence[Response | None] | None = None,
+    models: Sequence[Response | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Costs and divergence flags of one batch of runs: row i has gains[i] from poses[i] with
-    responses[i]. Runs on a Dask worker."""
-    result = simulate_family(scenario, gains, poses, options, responses=responses)
+    responses[i] (its tracker's model models[i]). Runs on a Dask worker."""
+    result = simulate_family(scenario, gains, poses, options, responses=responses, models=models)
     return run_costs(result, options), stopped(result, options)
 
 
@@ -415,11 +482,13 @@ def evaluate_gains(
         all_gains = np.repeat(gains, family, axis=0)
         all_poses = np.tile(poses, (gains.shape[0], 1))
         all_responses = responses * gains.shape[0]
+        all_models = _family_models(leg, options) * gains.shape[0]
         first = len(batches)
         batches += [
-            (leg, all_gains[i : i + size], all_poses[i : i + size], options, all_responses[i : i + size])
+            (leg, all_gains[i : i + size], all_poses[i : i + size], options, all_responses[i : i + size],
+             all_models[i : i + size])
             for i in range(0, all_gains.shape[0], size)
-        ]
+        ]  # fmt: skip
         spans.append((first, len(batches) - first, family))
     runs_per_candidate = sum(family for _, _, family in spans)
 
@@ -473,12 +542,12 @@ def member_errors(
     scenario: Scenario, gains: Sequence[float], options: TuningOptions
 ) -> tuple[MemberErrors, ...]:
     """Each family member's errors after convergence with one gain set, from the scenario's start."""
-    members = family_members(scenario)
+    members = family_members(scenario, options)
     start = family_poses(scenario, options)[:1]
     rows = np.tile(np.asarray(gains, dtype=float), (len(members), 1))
     result = simulate_family(
         scenario, rows, np.tile(start, (len(members), 1)), options, keep_trajectories=True,
-        responses=[r for _, r in members],
+        responses=[r for _, r in members], models=member_models(scenario, options),
     )  # fmt: skip
     found = []
     for i, (name, _) in enumerate(members):
@@ -622,11 +691,14 @@ def gain_report(
     results, unlimited = [], []
     for leg in (scenario, *legs):
         poses, responses = _family_runs(leg, options)
+        models = _family_models(leg, options)
         rows = np.tile(np.asarray(gains, dtype=float), (poses.shape[0], 1))
-        results.append(simulate_family(leg, rows, poses, options, responses=responses))
+        results.append(simulate_family(leg, rows, poses, options, responses=responses, models=models))
         # the same family with the scenario's own tracker limit (0 = none) instead of the tuning's
         own = float(leg.tracker["wheel_speed_max"])
-        unlimited.append(simulate_family(leg, rows, poses, options, limit=own, responses=responses))
+        unlimited.append(
+            simulate_family(leg, rows, poses, options, limit=own, responses=responses, models=models)
+        )
 
     def joined(name: str) -> np.ndarray:
         return np.concatenate([getattr(r, name) for r in results])
@@ -636,7 +708,7 @@ def gain_report(
     pinned = np.concatenate([stopped(r, options) & ~r.diverged for r in results])
     nominal = results[0]
     members = member_errors(scenario, gains, options)
-    names = [name for name, _ in family_members(scenario)]
+    names = [name for name, _ in family_members(scenario, options)]
     for leg in legs:
         members += tuple(
             dataclasses.replace(found, name=f"{name} on {leg.name}")
