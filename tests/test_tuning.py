@@ -297,3 +297,61 @@ def test_tune_command_writes_the_three_files(tmp_path):
     # the family's start spread is the one asked for (kills: --position-spread not passed on)
     report = (tmp_path / "paper-circle-tuning.md").read_text(encoding="utf-8")
     assert "0.3 m in x and y and 0.4 rad in theta" in report
+
+
+# -- a measured vehicle as it may differ from its file; the gateway's pinned-commands stop --------
+
+
+def _measured_vehicle_scenario(**response):
+    from agvfmu.core import Response
+
+    values = {
+        "speed_dead_time": 0.13, "speed_lag": 0.18, "accel_max": 0.9, "speed_trim_time": 3.6,
+        "yaw_accel_max": 2.1, "yaw_rate_max": 2.094, "internal_step": 0.01,
+    }  # fmt: skip
+    vehicle = Response(**{**values, **response})
+    return dataclasses.replace(load_scenario("warehouse-route"), response=vehicle, predict=True)
+
+
+def test_a_measured_vehicle_is_tuned_over_how_it_may_differ_with_the_measured_model():
+    # kills: the mismatch members not made, their model taken as their own response (then a
+    # heading offset is predicted away and a speed factor mapped away), the option ignored
+    from agvfmu.tools.tuning.search import MISMATCH, family_members, member_models, simulate_family
+
+    scenario = _measured_vehicle_scenario()
+    options = TuningOptions(family_size=1, stop_time=12.0)
+    members = family_members(scenario, options)
+    assert len(members) == 1 + len(MISMATCH)
+    assert [m.speed_gain for _, m in members[1:3]] == [1.05, 0.95]
+    assert [m.heading_offset for _, m in members[3:]] == [0.03, -0.03]
+    assert set(member_models(scenario, options)) == {scenario.response}
+    assert len(family_members(scenario, dataclasses.replace(options, mismatch=False))) == 1
+    assert len(family_members(dataclasses.replace(scenario, predict=False), options)) == 1
+    gains = np.tile([0.5, 1.0, 4.0, 3.0], (len(members), 1))
+    start = np.tile([scenario.plant[k] for k in ("x0", "y0", "theta0")], (len(members), 1))
+    responses = [r for _, r in members]
+    told = simulate_family(scenario, gains, start, options, keep_trajectories=True, responses=responses,
+                           models=member_models(scenario, options))  # fmt: skip
+    known = simulate_family(scenario, gains, start, options, keep_trajectories=True, responses=responses)
+    # the vehicle as measured runs alike; a speed factor the tracker does not know is not mapped
+    # away (a heading offset no tracker knows), and every variant runs other than the vehicle
+    assert told.trajectories is not None and known.trajectories is not None
+    assert np.array_equal(told.trajectories[0], known.trajectories[0])
+    for i in (1, 2):
+        assert np.max(np.abs(told.trajectories[i] - known.trajectories[i])) > 1e-3, members[i][0]
+    for i in range(1, len(members)):
+        assert np.max(np.abs(told.trajectories[i][:, 6:9] - told.trajectories[0][:, 6:9])) > 1e-3
+
+
+def test_commands_held_at_the_vehicles_cap_past_the_pinned_time_cost_a_divergence():
+    # kills: the batch not scaling to the caps (nothing pinned), run_costs ignoring pinned_time
+    from agvfmu.tools.tuning.search import run_costs, simulate_family, stopped
+
+    scenario = _measured_vehicle_scenario(yaw_rate_max=0.3)  # the route's 1 m arcs need 0.5 rad/s
+    options = TuningOptions(family_size=1, stop_time=20.0, mismatch=False)
+    start = np.array([[scenario.plant[k] for k in ("x0", "y0", "theta0")]])
+    result = simulate_family(scenario, np.array([[0.5, 1.0, 4.0, 3.0]]), start, options)
+    assert result.pinned_time[0] > 1.0 and stopped(result, options)[0]
+    assert run_costs(result, options)[0] == options.diverged_cost
+    relaxed = dataclasses.replace(options, pinned_time=math.inf)
+    assert not stopped(result, relaxed)[0] and run_costs(result, relaxed)[0] < options.diverged_cost
