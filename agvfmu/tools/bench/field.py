@@ -31,7 +31,6 @@ from pathlib import Path
 import numpy as np
 
 from ...core import Response
-from ...mavlink.simrover import ACKERMANN, SKID_STEER
 from ...paths import models_dir
 from ...sim.vehiclefile import VehicleFile, write_vehicle
 
@@ -222,8 +221,13 @@ def run_cases(cases: Sequence[FieldCase], workdir: Path | None = None, jobs: int
 
 
 _R = Response
+S8 = _R(speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03)
+"""DESIGN section 8's skid steer (models/vehicles/skid-steer-s8.toml): the simrover's SKID_STEER
+until it took SITL's measured response (issue 17); the field family keeps it."""
+CAR_S8 = replace(S8, yaw_full_speed=1.0, turn_radius_min=0.5)
+"""The car-like frame the field family was measured with (models/vehicles/car-like-s8.toml)."""
 FAMILY: dict[str, Response] = {
-    "skid (DESIGN §8)": SKID_STEER,
+    "skid (DESIGN §8)": S8,
     "ideal": _R(),
     "slow 0.35 s, lag 0.3 s": _R(speed_dead_time=0.35, yaw_dead_time=0.35, speed_lag=0.3, yaw_lag=0.3),
     "0.35 s, 0.5 m/s^2": _R(speed_dead_time=0.35, yaw_dead_time=0.2, accel_max=0.5),
@@ -231,11 +235,12 @@ FAMILY: dict[str, Response] = {
         speed_dead_time=0.1, yaw_dead_time=0.05, speed_lag=0.3, yaw_lag=0.2, accel_max=2.0
     ),
     "yaw slower than speed": _R(speed_dead_time=0.1, yaw_dead_time=0.3, yaw_lag=0.1),
-    "0.9 speed, 0.8 yaw": replace(SKID_STEER, speed_gain=0.9, yaw_gain=0.8),
-    "ackermann": ACKERMANN,
+    "0.9 speed, 0.8 yaw": replace(S8, speed_gain=0.9, yaw_gain=0.8),
+    "ackermann": CAR_S8,
 }
 """The field family: vehicle responses within dead times 0-0.35 s, lags 0-0.3 s and 0.5-2 m/s^2,
-with unequal channels, under-delivery and the car-like frame among them."""
+with unequal channels, under-delivery and the car-like frame among them (fixed here: the
+simrover's own frames are SITL's since issue 17, measured by :mod:`.sitl`)."""
 
 
 def vehicle_file(response: Response, folder: Path, name: str) -> Path:
