@@ -76,8 +76,9 @@ def run_e2e(tmp_path, trajectory, duration):
 
 @pytest.mark.parametrize(
     "trajectory, duration, settle, bound",
-    # bounds: 10 % above the errors measured in simulated time, 1.92 cm and 2.34 cm
-    [("paper-circle", 18.0, 10.0, 0.021), ("warehouse-route", 24.0, 8.0, 0.026)],
+    # bounds: 10 % above the errors measured in simulated time on the simrover's skid steer (SITL's
+    # as measured), 2.00 cm and 2.67 cm
+    [("paper-circle", 18.0, 10.0, 0.022), ("warehouse-route", 24.0, 8.0, 0.029)],
 )
 def test_gateway_drives_the_simulated_rover_along_the_reference(
     tmp_path, caplog, trajectory, duration, settle, bound

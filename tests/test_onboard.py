@@ -553,12 +553,25 @@ def test_the_log_reads_back_into_the_gateways_columns_and_pairs_each_pose_with_i
     for row, record in zip(tracking, twin.ticks, strict=True):
         assert float(row["time"]) == record.t_law and float(row["lead"]) == record.lead
         assert record.lead == pytest.approx(plan.lead, abs=1e-12) and plan.lead > 0.0
-        assert float(row["pose_time"]) == pytest.approx(float(row["time"]) - record.lead, abs=1e-12)
+        assert float(row["time_pose"]) == pytest.approx(float(row["time"]) - record.lead, abs=1e-12)
         assert (float(row["x_law"]), float(row["x"])) == (record.law_pose.x, record.pose.x)
         assert float(row["x_e_pose"]) == record.error_at_pose[0]
+        # the gateway log's meaning of the pose-instant columns: the distance, and theta - theta_ref
+        x, y, x_ref, y_ref = (float(row[c]) for c in ("x", "y", "x_ref_pose", "y_ref_pose"))
+        assert float(row["error_pose"]) == pytest.approx(math.hypot(x - x_ref, y - y_ref), abs=1e-9)
+        heading = float(row["theta"]) - float(row["theta_ref_pose"])
+        assert float(row["theta_error_pose"]) == pytest.approx(
+            math.atan2(math.sin(heading), math.cos(heading)), abs=1e-9
+        )
     error = run_errors(run, 8.0)
     expected = max(math.hypot(*r.error_at_pose[:2]) for r in twin.ticks if r.pose_time >= 8.0)
     assert error["max"] == expected
+    # agvfmu plot reads it as the gateway's log it is (its tracking rows, its stop)
+    from agvfmu.tools.plotting import GATEWAY, read_run_csv
+
+    back = read_run_csv(path)
+    assert back.kind == GATEWAY and len(back.result.data) == len(twin.ticks)
+    assert len(back.stops) == 1
 
 
 # -- the command line ---------------------------------------------------------------------------

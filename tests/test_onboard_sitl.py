@@ -105,7 +105,7 @@ def _report(name: str, run: OnboardRun, after: float, until: float = math.inf) -
     errors = run_errors(run, after)
     ticks = _tick_ms(run)
     cut = [
-        math.hypot(r["x_e_pose"], r["y_e_pose"]) for r in run.tracking if after <= r["pose_time"] <= until
+        math.hypot(r["x_e_pose"], r["y_e_pose"]) for r in run.tracking if after <= r["time_pose"] <= until
     ]  # fmt: skip
     print(
         f"\n{name}: after {after:g} s max {errors['max'] * 100:.2f} cm, rms {errors['rms'] * 100:.2f} cm"

@@ -36,6 +36,10 @@ __all__ = [
     "DelayPredictor",
     "ChannelAlignment",
     "delivered_yaw_rate",
+    "speed_trim",
+    "limit_command",
+    "limit_factor",
+    "clip_setpoint",
     "command_for",
     "command_equations",
     "compose_pose",
@@ -43,6 +47,7 @@ __all__ = [
 ]
 
 _GAINS = ("speed_gain", "yaw_gain")
+_SIGNED = ("heading_offset",)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,12 +66,26 @@ class Response:
         Limit on the yaw acceleration, rad/s^2 (0 = none).
     speed_gain, yaw_gain : float
         Steady-state delivery: speed (yaw rate) reached per unit asked, > 0.
+    speed_trim_time : float
+        Integral action of the vehicle's own speed controller, s (0 = none): the speed channel
+        follows ``speed_gain`` times the speed asked plus a trim, and the trim integrates what
+        the channel lacks of ``speed_gain`` times the asked speed over this time. The channel
+        still settles at ``speed_gain`` times the asked speed, but a ramp's lag winds the trim
+        up and the speed overshoots after it (ArduPilot Rover's ATC_SPEED_I: 5-30 % on SITL).
     yaw_full_speed : float
         Car-like delivery: below this speed (m/s) the yaw rate delivered falls in proportion
         to the speed, so at rest the vehicle cannot turn (0 = turns in place).
     turn_radius_min : float
         Tightest turn the vehicle can drive, m: |yaw rate| <= |speed| / turn_radius_min
         (0 = none).
+    speed_max, yaw_rate_max : float
+        The vehicle's own caps on the speed and the yaw rate asked, m/s and rad/s (0 = none):
+        a setpoint beyond is clipped to them (ArduPilot Rover: WP_SPEED, ATC_STR_RAT_MAX). A
+        gateway bounds its commands by them too (:func:`limit_command`).
+    heading_offset : float
+        Error of the heading the vehicle reports, rad (an estimator's yaw error: ArduPilot's
+        EKF on SITL, about 1.5-2 degrees while driving); the model itself ignores it, a plant
+        reports its pose with it. May be negative.
     pose_delay : float
         Age of a pose when it arrives (its transport delay), s.
     pose_rate : float
@@ -79,12 +98,16 @@ class Response:
     speed_lag: float = 0.0
     accel_max: float = 0.0
     speed_gain: float = 1.0
+    speed_trim_time: float = 0.0
     yaw_dead_time: float = 0.0
     yaw_lag: float = 0.0
     yaw_accel_max: float = 0.0
     yaw_gain: float = 1.0
     yaw_full_speed: float = 0.0
     turn_radius_min: float = 0.0
+    speed_max: float = 0.0
+    yaw_rate_max: float = 0.0
+    heading_offset: float = 0.0
     pose_delay: float = 0.0
     pose_rate: float = 0.0
     internal_step: float = 1e-3
@@ -93,7 +116,7 @@ class Response:
         for f in fields(self):
             value = check_finite("Response", f.name, getattr(self, f.name))
             object.__setattr__(self, f.name, value)
-            if value < 0.0:
+            if value < 0.0 and f.name not in _SIGNED:
                 raise ValueError(f"Response.{f.name} must be >= 0, got {value!r}")
         for name in (*_GAINS, "internal_step"):
             if getattr(self, name) <= 0.0:
@@ -197,6 +220,92 @@ def delivered_yaw_rate(
         bound = absolute(speed) / select(radius > 0.0, radius, 1.0)
         omega = select((radius > 0.0) & (absolute(omega) > bound), copysign(bound, omega), omega)
     return omega
+
+
+def limit_factor(
+    v: Any,
+    omega: Any,
+    speed_max: Any,
+    yaw_rate_max: Any,
+    absolute: Callable[[Any], Any],
+    minimum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> Any:
+    """The one factor in (0, 1] that brings a command (v m/s, omega rad/s) within a vehicle's caps.
+
+    It brings the larger excess to its cap (``speed_max``, ``yaw_rate_max``; 0 = none); applied to
+    both, it keeps the command's curvature. Written over the operations it is handed (floats:
+    ``abs``, ``min``, a scalar select; arrays: ``np.abs``, ``np.minimum``, ``np.where``).
+    """
+    one = 1.0 + 0.0 * v
+    speed_scale = select(
+        (speed_max > 0.0) & (absolute(v) > speed_max),
+        speed_max / select(absolute(v) > 0.0, absolute(v), 1.0),
+        one,
+    )
+    yaw_scale = select(
+        (yaw_rate_max > 0.0) & (absolute(omega) > yaw_rate_max),
+        yaw_rate_max / select(absolute(omega) > 0.0, absolute(omega), 1.0),
+        one,
+    )
+    return minimum(speed_scale, yaw_scale)
+
+
+def limit_command(
+    v: Any,
+    omega: Any,
+    speed_max: Any,
+    yaw_rate_max: Any,
+    absolute: Callable[[Any], Any],
+    minimum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> tuple[Any, Any, Any]:
+    """A command (v m/s, omega rad/s) within a vehicle's caps, its curvature kept: (v, omega, limited).
+
+    Both are scaled by :func:`limit_factor`, as a gateway bounds the law's command before it is
+    sent; ``limited`` is true where that factor is below 1 (the command is held at a limit).
+    """
+    scale = limit_factor(v, omega, speed_max, yaw_rate_max, absolute, minimum, select)
+    return v * scale, omega * scale, scale < 1.0
+
+
+def clip_setpoint(
+    v: Any,
+    omega: Any,
+    response: Any,
+    minimum: Callable[[Any, Any], Any],
+    maximum: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+) -> tuple[Any, Any]:
+    """The setpoint as the vehicle takes it: each value clipped to its cap (``speed_max``,
+    ``yaw_rate_max``; 0 = none), channel by channel, as Rover clips its desired speed and turn rate."""
+    cap_v, cap_w = response.speed_max, response.yaw_rate_max
+    v = select(cap_v > 0.0, minimum(maximum(v, -cap_v), cap_v), v)
+    omega = select(cap_w > 0.0, minimum(maximum(omega, -cap_w), cap_w), omega)
+    return v, omega
+
+
+def speed_trim(
+    trim: Any,
+    asked: Any,
+    speed: Any,
+    dt: Any,
+    response: Any,
+    select: Callable[[Any, Any, Any], Any],
+    some_trim: bool = True,
+) -> Any:
+    """The speed channel's trim (m/s) after ``dt`` s: :attr:`Response.speed_trim_time`'s integral.
+
+    It integrates ``speed_gain * asked - speed`` (``speed`` the channel's mean over ``dt``)
+    over ``speed_trim_time``; 0 where there is no trim. Written over ``select`` (floats:
+    a scalar select; arrays of runs: ``np.where``) like the channel equations; ``some_trim``
+    false says no run has a trim.
+    """
+    if not some_trim:
+        return 0.0 * trim
+    time = response.speed_trim_time
+    has = time > 0.0
+    return select(has, trim + (response.speed_gain * asked - speed) * dt / select(has, time, 1.0), 0.0 * trim)
 
 
 def command_for(
@@ -366,7 +475,8 @@ class RoverModel:
         self.t = check_finite("RoverModel", "t0", t0)
         self.v = check_finite("RoverModel", "v0", v0)
         self.w = check_finite("RoverModel", "omega0", omega0)
-        self._targets = [self.v, self.w]  # speed, yaw channel
+        self._targets = [self.v / self.response.speed_gain, self.w]  # speed asked, yaw channel
+        self._trim = 0.0  # the speed channel's trim (Response.speed_trim_time), m/s
         self._queues: tuple[deque[tuple[float, float]], deque[tuple[float, float]]] = (deque(), deque())
         self._keep = record
         self._history: deque[_Segment] = deque()
@@ -386,13 +496,19 @@ class RoverModel:
         v, omega = self.velocity
         return RoverPose(self.x, self.y, self.theta, v, omega)
 
+    def release(self) -> None:
+        """The vehicle's speed controller released (ArduPilot's HOLD, disarmed): its trim is reset,
+        as Rover resets its speed controller's integrator when it is not run."""
+        self._trim = 0.0
+
     def command(self, t: float, v: float, omega: float) -> None:
         """Give the setpoint (v m/s, omega rad/s CCW) at time t, after advancing the model to t."""
         check_finite("RoverModel.command", "v", v)
         check_finite("RoverModel.command", "omega", omega)
         self.advance(t)
         r = self.response
-        self._queues[0].append((t + r.speed_dead_time, r.speed_gain * v))
+        v, omega = clip_setpoint(v, omega, r, min, max, select_scalar)
+        self._queues[0].append((t + r.speed_dead_time, v))
         self._queues[1].append((t + r.yaw_dead_time, omega))
 
     def step(self, t: float, h: float, v: float, omega: float) -> None:
@@ -445,21 +561,25 @@ class RoverModel:
 
     def _advance(self, dt: float, moving: bool = True) -> None:
         r = self.response
-        vt, wt = self._targets
+        asked, wt = self._targets
         if not r.has_dynamics:
+            vt = r.speed_gain * asked
             self.v, self.w = vt, wt
             self._move(self._segment_start, vt, self._deliver(wt, vt), dt)
             self._segment_start += dt
             return
         n = max(1, math.ceil(dt / r.internal_step - 1e-9))
         sub = dt / n
-        v, w = self.v, self.w
+        v, w, trim = self.v, self.w, self._trim
+        trimmed = r.speed_trim_time > 0.0
         for i in range(n):
-            v_new, v_mean = _channel(v, vt, sub, r.speed_lag, r.accel_max)
+            v_new, v_mean = _channel(v, r.speed_gain * asked + trim, sub, r.speed_lag, r.accel_max)
             w_new, w_mean = _channel(w, wt, sub, r.yaw_lag, r.yaw_accel_max)
             self._move(self._segment_start + i * sub, v_mean, self._deliver(w_mean, v_mean), sub)
+            if trimmed:
+                trim = float(speed_trim(trim, asked, v_mean, sub, r, select_scalar))
             v, w = v_new, w_new
-        self.v, self.w = v, w
+        self.v, self.w, self._trim = v, w, trim
         self._segment_start += dt
 
     def _move(self, t: float, v: float, omega: float, dt: float) -> None:

@@ -13,6 +13,8 @@ from pathlib import Path
 from typing import Protocol
 
 from ..core import ReferenceSample, TrackerOutput, Vehicle, body_velocity, track
+from ..core.kinematics import select_scalar
+from ..core.response import limit_factor
 from ..fmi.instance import FMICallException, FMUInstance
 from ..fmi.interface import TRACKER
 from ..sim.scenarios import Scenario
@@ -131,11 +133,8 @@ def body_setpoint(output: TrackerOutput, vehicle: Vehicle, limits: Limits) -> tu
 def limit_command(v: float, omega: float, limits: Limits) -> tuple[float, float, float]:
     """(v, omega) scaled by one factor in (0, 1] so neither limit is exceeded; returns (v, omega, factor).
 
-    A limit of 0 is none. One factor on both keeps the curvature omega / v of the command.
+    A limit of 0 is none. One factor on both keeps the curvature omega / v of the command: the
+    core's :func:`~agvfmu.core.response.limit_factor`, on floats.
     """
-    scale = 1.0
-    if limits.speed_max > 0.0 and abs(v) > limits.speed_max:
-        scale = limits.speed_max / abs(v)
-    if limits.yaw_rate_max > 0.0 and abs(omega) * scale > limits.yaw_rate_max:
-        scale = limits.yaw_rate_max / abs(omega)
+    scale = limit_factor(v, omega, limits.speed_max, limits.yaw_rate_max, abs, min, select_scalar)
     return v * scale, omega * scale, scale

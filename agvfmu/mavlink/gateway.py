@@ -337,6 +337,7 @@ class Gateway:
         output: TrackerOutput | None = None
         setpoint: Setpoint | None = None
         pose: Pose | None = None
+        pose_reference: ReferenceSample | None = None
         lead = 0.0
         if decision.action is Action.TRACK:
             assert latest is not None and session.limits is not None  # no cause: all known and fresh
@@ -349,6 +350,8 @@ class Gateway:
             law_input = self.pipeline.law_input(latest.pose, latest.arrival, now)
             pose, lead = law_input.pose, law_input.lead
             sample = self._reference_sample(latest.arrival, lead)
+            if lead != 0.0:  # the log pairs the measured pose with the reference at its own instant too
+                pose_reference = self._reference.sample(self._sample_time - lead)  # type: ignore[union-attr]
             output = self.law(sample, pose)
             setpoint, fault = self._command(now, output, sample)
             if fault is not None:
@@ -374,7 +377,7 @@ class Gateway:
         self._update_status(now)
         self._log.write(
             now, self._state, latest.pose if latest else None, session.poses.age(now),
-            self._sample_time, sample, output, setpoint, pose, lead,
+            self._sample_time, sample, output, setpoint, pose, lead, pose_reference,
         )  # fmt: skip
 
     def _command(

@@ -61,10 +61,13 @@ from ..core.kinematics import arc_displacement, body_velocity
 from ..core.plant import follow_dead_time, wheel_response
 from ..core.response import (
     ChannelAlignment,
+    clip_setpoint,
     command_equations,
     compose_pose,
     delivered_yaw_rate,
+    limit_command,
     relative_pose,
+    speed_trim,
 )
 from ..core.trajectory import Reference
 from .scenarios import Scenario
@@ -134,6 +137,11 @@ class BatchRuns:
         wheel plant :class:`BatchPlant` for every run.
     predict : numpy.ndarray of bool, shape (N,), or None
         The runs whose tracker predicts over the delay (None: none does).
+    models : tuple of Response, or None
+        Each run's tracker's model of its vehicle (the predictor's and the command mapping's)
+        where it differs from the vehicle's true response (a tuning family's mismatch: the
+        identified vehicle against a vehicle that delivers other than identified); None: the
+        responses themselves.
     """
 
     references: tuple[Reference, ...]
@@ -145,6 +153,7 @@ class BatchRuns:
     options: dict[str, np.ndarray]
     responses: tuple[Response, ...] | None = None
     predict: np.ndarray | None = None
+    models: tuple[Response, ...] | None = None
 
     def __post_init__(self) -> None:
         n = self.size
@@ -172,9 +181,13 @@ class BatchRuns:
             raise ValueError("responses must hold one Response per run")
         if self.predict is not None and self.predict.shape != (n,):
             raise ValueError("predict must have shape (N,)")
+        if self.models is not None and (self.responses is None or len(self.models) != n):
+            raise ValueError("models must hold one Response per run, beside the responses")
 
     def predictor_responses(self) -> tuple[Response, ...]:
-        """Each run's predictor model: its response, else the response of its plant options."""
+        """Each run's predictor model: its model, else its response, else its plant options' response."""
+        if self.models is not None:
+            return self.models
         if self.responses is not None:
             return self.responses
         return tuple(
@@ -226,6 +239,7 @@ class BatchRuns:
         n: int | None = None,
         responses: Sequence[Response] | None = None,
         predict: bool | None = None,
+        models: Sequence[Response] | None = None,
     ) -> BatchRuns:
         """Runs of one scenario, with per-run gains (N, 4), initial poses (N, 3), responses (N).
 
@@ -264,6 +278,7 @@ class BatchRuns:
                 else None
             ),
             predict=np.full(size, True) if (scenario.predict if predict is None else predict) else None,
+            models=None if models is None else tuple(models),
         )
 
 
@@ -508,8 +523,10 @@ class BatchRover:
         self.x, self.y, self.theta = (pose0[:, i].copy() for i in range(3))
         self.pose0 = pose0.copy()
         self.v, self.w = np.array(v0, dtype=float), np.array(omega0, dtype=float)
-        self.initial = np.stack([self.v, self.w])
+        self.initial = np.stack([self.v / r.speed_gain, self.w])  # the speed asked, the yaw channel
         self.targets = self.initial.copy()
+        self.trim = np.zeros(self.n)  # the speed channel's trim (Response.speed_trim_time), m/s
+        self.some_trim = bool(np.any(r.speed_trim_time > 0.0))
         self.dead = np.stack([r.speed_dead_time, r.yaw_dead_time])
         self.ring_size = int(np.max(np.ceil(self.dead / h))) + 3
         self.ring = np.zeros((2, self.ring_size, self.n))
@@ -558,7 +575,8 @@ class BatchRover:
         """Give the setpoints (m/s, rad/s, shape (N,)) at t_k and advance to t_k + h."""
         t = self.t0 + k * self.h
         slot = k % self.ring_size
-        self.ring[0, slot] = self.response.speed_gain * v
+        v, omega = clip_setpoint(v, omega, self.response, np.minimum, np.maximum, np.where)
+        self.ring[0, slot] = v
         self.ring[1, slot] = omega
         self._given, self._due = k, None
         follow_dead_time(
@@ -610,15 +628,19 @@ class BatchRover:
             substeps = np.where(mask, substeps, 0.0)
         sub = dt / np.maximum(substeps, 1.0)
         every_run = int(np.min(substeps))
-        v, w = self.v, self.w
+        v, w, trim = self.v, self.w, self.trim
+        asked = self.targets[0]
         (speed_lag, yaw_lag), (speed_accel, yaw_accel) = self.lags, self.accels
         (some_speed_lag, some_yaw_lag), (some_speed_accel, some_yaw_accel) = zip(*self.some, strict=True)
         for i in range(int(np.max(substeps))):
             acting = None if i < every_run else substeps > i
             v_new, v_mean = wheel_response(
-                v, self.targets[0], sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
+                v, r.speed_gain * asked + trim, sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
                 some_speed_lag, some_speed_accel,
             )  # fmt: skip
+            if self.some_trim:
+                trimmed = speed_trim(trim, asked, v_mean, sub, r, np.where)
+                trim = trimmed if acting is None else np.where(acting, trimmed, trim)
             w_new, w_mean = wheel_response(
                 w, self.targets[1], sub, yaw_lag, yaw_accel, np.exp, np.copysign, np.where,
                 some_yaw_lag, some_yaw_accel,
@@ -626,7 +648,7 @@ class BatchRover:
             self._move(v_mean, self._deliver(w_mean, v_mean), sub, acting)
             v = v_new if acting is None else np.where(acting, v_new, v)
             w = w_new if acting is None else np.where(acting, w_new, w)
-        self.v, self.w = v, w
+        self.v, self.w, self.trim = v, w, trim
 
     def _move(self, v: np.ndarray, omega: np.ndarray, dt: np.ndarray, mask: np.ndarray | None) -> None:
         if self.first is None:
@@ -663,12 +685,16 @@ class BatchRoverPlant:
             runs.responses, runs.pose0, o["v0"], o["omega0"], t0, h, int(np.max(self.delay_steps)) + 1
         )
         self.noise = _PoseNoise(o, rng)
+        offset = np.array([r.heading_offset for r in runs.responses])
+        self.offset = offset if np.any(offset != 0.0) else None
 
     def measured(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose that arrives at t_k (the pose pose_delay earlier, with noise), m, m, rad."""
         rover = self.rover
         tau = (rover.t0 + k * self.h) - self.pose_delay
         x, y, theta = rover.pose_back(k, self.delay_steps, tau) if np.any(self.delay_steps) else rover.pose
+        if self.offset is not None:
+            theta = theta + self.offset
         if not self.noise.noisy:
             return x, y, theta
         return x + self.noise.values[0], y + self.noise.values[1], theta + self.noise.values[2]
@@ -701,8 +727,9 @@ class BatchPrediction:
     the plant is sent: the alignment's delay line is a ring of past body commands, the held
     channel read ``holds`` steps back (the initial velocity before the first is old enough).
     Before that, a run's command is mapped through its vehicle's delivery as
-    :meth:`~agvfmu.sim.rover.TrackerPrediction.applied` maps it (the same equations, no yaw-rate
-    bound), and the lead model is fed the mapped command. Runs without ``predict`` see the
+    :meth:`~agvfmu.sim.rover.TrackerPrediction.applied` maps it (the same equations, the mapped
+    yaw rate bounded by the response's ``yaw_rate_max``), and the lead model is fed the mapped
+    command. Runs without ``predict`` see the
     measured pose (and ``lead`` 0) and are sent their own commands, unmapped.
     """
 
@@ -760,7 +787,8 @@ class BatchPrediction:
         v, omega = body_velocity(omega_left, omega_right, self.vehicle)
         if np.any(self.mapped):
             v_ask, omega_ask = command_equations(
-                self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float), 0.0, 0.1,
+                self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float),
+                self.delivery.yaw_rate_max, 0.1,
                 np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
                 np.asarray(reference.dv, dtype=float), np.asarray(reference.domega, dtype=float),
             )  # fmt: skip
@@ -804,6 +832,11 @@ class BatchResult:
     saturation_time : numpy.ndarray
         Time during which the tracker's wheel-speed limit scaled the applied command, s
         (h for every step whose command was saturated).
+    pinned_time : numpy.ndarray
+        The longest unbroken time the command was held at a limit, s: the tracker's wheel-speed
+        limit, or the vehicle's speed or yaw-rate cap (``Response.speed_max``, ``yaw_rate_max``:
+        the command is then scaled to it as the gateway scales it). The gateway stops a run
+        whose commands stay at their limits longer than its ``--pinned-time``.
     final_x_e, final_y_e, final_theta_e : numpy.ndarray
         Errors at the last communication point.
     diverged : numpy.ndarray of bool
@@ -829,6 +862,7 @@ class BatchResult:
     peak_omega: np.ndarray
     peak_wheel: np.ndarray
     saturation_time: np.ndarray
+    pinned_time: np.ndarray
     final_x_e: np.ndarray
     final_y_e: np.ndarray
     final_theta_e: np.ndarray
@@ -861,6 +895,15 @@ def _settling(last_outside: np.ndarray, time: np.ndarray) -> np.ndarray:
     n = time.size - 1
     after = np.minimum(last_outside + 1, n)
     return np.where(last_outside < 0, time[0], np.where(last_outside >= n, math.inf, time[after]))
+
+
+def _caps(runs: BatchRuns) -> tuple[np.ndarray, np.ndarray] | None:
+    """The vehicles' speed and yaw-rate caps (m/s, rad/s, 0 = none), None when no run has one."""
+    if runs.responses is None:
+        return None
+    speed = np.array([r.speed_max for r in runs.responses])
+    yaw = np.array([r.yaw_rate_max for r in runs.responses])
+    return (speed, yaw) if np.any(speed > 0.0) or np.any(yaw > 0.0) else None
 
 
 def simulate_batch(
@@ -907,6 +950,9 @@ def simulate_batch(
     late_start = int(np.searchsorted(time, late_after - 1e-9 * h)) if math.isfinite(late_after) else n + 1
     peak_v, peak_omega, peak_wheel = np.zeros(size), np.zeros(size), np.zeros(size)
     saturated_steps = np.zeros(size)
+    pinned_steps = np.zeros(size, dtype=np.int64)
+    longest_pinned = np.zeros(size, dtype=np.int64)
+    caps = _caps(runs)
     diverged = np.zeros(size, dtype=bool)
     rows = np.empty((size, n + 1, len(COLUMNS))) if keep_trajectories else None
     flags = np.empty((size, n + 1), dtype=bool) if keep_trajectories else None
@@ -948,6 +994,16 @@ def simulate_batch(
                 saturated_steps += out.saturated
                 left = np.where(diverged, 0.0, out.omega_left)
                 right = np.where(diverged, 0.0, out.omega_right)
+                at_limits = np.asarray(out.saturated, dtype=bool)
+                if caps is not None:
+                    v_law, omega_law = body_velocity(left, right, vehicle)
+                    v_cap, omega_cap, limited = limit_command(
+                        v_law, omega_law, caps[0], caps[1], np.abs, np.minimum, np.where
+                    )
+                    left, right = wheel_speeds(v_cap, omega_cap, vehicle)
+                    at_limits = at_limits | limited
+                pinned_steps = np.where(at_limits & ~diverged, pinned_steps + 1, 0)
+                longest_pinned = np.maximum(longest_pinned, pinned_steps)
                 if prediction is not None:
                     left, right = prediction.applied(k, left, right, ref)
                     left, right = np.where(diverged, 0.0, left), np.where(diverged, 0.0, right)
@@ -966,6 +1022,7 @@ def simulate_batch(
         peak_omega=peak_omega,
         peak_wheel=peak_wheel,
         saturation_time=saturated_steps * h,
+        pinned_time=longest_pinned * h,
         final_x_e=final[0].copy(),
         final_y_e=final[1].copy(),
         final_theta_e=final[2].copy(),

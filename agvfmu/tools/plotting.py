@@ -609,7 +609,8 @@ def _log_columns() -> tuple[str, ...]:
 
 
 def csv_kind(path: Path) -> str:
-    """:data:`SIMULATE` or :data:`GATEWAY`, from the CSV's header.
+    """:data:`SIMULATE` or :data:`GATEWAY`, from the CSV's header (``agvfmu onboard log``'s CSV
+    is a gateway log: its columns, then columns of its own).
 
     Raises
     ------
@@ -636,8 +637,8 @@ def csv_kind(path: Path) -> str:
     if columns == COLUMNS:
         return SIMULATE
     log_columns = _log_columns()
-    if columns == log_columns:
-        return GATEWAY
+    if columns[: len(log_columns)] == log_columns:
+        return GATEWAY  # a gateway's log, or the onboard log's (the same columns, then its own)
     closest = log_columns if len(set(columns) & set(log_columns)) > len(COLUMNS) else COLUMNS
     missing = [c for c in closest if c not in columns]
     what = "a gateway --log CSV" if closest is log_columns else "a simulate CSV"
@@ -716,10 +717,10 @@ def _read_gateway_log(path: Path) -> CsvRun:
     x_at, y_at = COLUMNS.index("x"), COLUMNS.index("y")
     with path.open(encoding="utf-8", newline="") as stream:
         reader = csv.reader(stream)
-        next(reader)
+        width = len(next(reader))  # the log's columns, and any an onboard log adds after them
         for line, fields in enumerate(reader, start=2):
-            if len(fields) != len(log_columns):
-                raise AgvfmuError(f"{path}: line {line} has {len(fields)} fields, not {len(log_columns)}")
+            if len(fields) != width:
+                raise AgvfmuError(f"{path}: line {line} has {len(fields)} fields, not {width}")
             try:
                 values = {i: float(fields[i]) for i in numbers}
             except ValueError as error:
