@@ -9,6 +9,7 @@ the acceleration limit within 10 %, gains within 3 %. The command itself over lo
 README workflow's test (tests/test_mavlink_realtime.py).
 """
 
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -66,7 +67,8 @@ def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, nam
         assert getattr(r, field) == pytest.approx(getattr(truth, field) + extra, abs=0.020), field
     assert r.accel_max == pytest.approx(truth.accel_max, rel=0.10)
     assert r.yaw_accel_max == pytest.approx(truth.yaw_accel_max, rel=0.05)
-    assert r.speed_trim_time == pytest.approx(truth.speed_trim_time, rel=0.20)
+    # the trim (about 5 s on the skid steer) shows over 1.2 s steps only by its start: noise costs it
+    assert r.speed_trim_time == pytest.approx(truth.speed_trim_time, rel=0.25 if setting.noisy else 0.20)
     # a first-order lag behind an acceleration limit shows only over the last accel * lag of a
     # step: checked where that is a fifth of the speed (a sixth of the yaw rate) asked or more
     for field, accel, share in (
@@ -78,9 +80,16 @@ def test_identify_finds_each_channels_dead_time_lag_limit_and_gain(outcomes, nam
     for field in ("speed_gain", "yaw_gain"):
         assert getattr(r, field) == pytest.approx(getattr(truth, field), rel=0.03), field
     assert r.pose_rate == pytest.approx(40.0, rel=0.05)  # the highest rate the simrover grants
+    # the vehicle's own caps (its WP_SPEED and ATC_STR_RAT_MAX), not the excitation's
+    rover = SimRoverOptions()
+    assert r.speed_max == pytest.approx(rover.wp_speed) and r.yaw_rate_max == pytest.approx(
+        math.radians(rover.turn_rate_max)
+    )
     assert outcome.vehicle.fit["car_like"] is truth.car_like is outcome.car_like
     if truth.car_like:
         assert r.yaw_full_speed == pytest.approx(truth.yaw_full_speed, rel=0.10)
+        # the turning-radius probe (the vehicle's ATC_STR_RAT_MAX held while driving) reaches it
+        assert r.turn_radius_min == pytest.approx(truth.turn_radius_min, rel=0.05)
     else:
         assert r.yaw_full_speed == 0.0 and r.turn_radius_min == 0.0
 
@@ -130,7 +139,8 @@ def test_the_excitation_fits_its_square_and_returns_towards_the_start():
         segments = excitation(CONFIG.speed, CONFIG.yaw_rate, car_like)
         assert excitation_extent(segments) <= SPACE_MARGIN * 0.5 * CONFIG.space
         assert max(abs(s.v) for s in segments) == CONFIG.speed
-        assert max(abs(s.omega) for s in segments) == CONFIG.yaw_rate
+        # a car is also asked more than it can turn at full speed: its turning radius shows
+        assert max(abs(s.omega) for s in segments) == (2.0 if car_like else 1.0) * CONFIG.yaw_rate
         assert sum(s.v * s.duration for s in segments) == pytest.approx(0.0, abs=1e-9)  # as far back
         speeds = {abs(s.v) for s in segments if s.omega != 0.0 and s.v != 0.0}
         assert len(speeds) >= 2  # yaw steps at two speeds at least

@@ -137,9 +137,11 @@ class IdentifyConfig:
         self.session()
 
     def session(self) -> SessionConfig:
-        """The vehicle session's part: the excitation's speed and yaw rate are its limits."""
+        """The vehicle session's part: the excitation's speed and yaw rate are its limits (the
+        yaw rate the car's turning-radius probe may ask, :data:`TURN_PROBE` times it)."""
         return SessionConfig(
-            arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed, yaw_rate_max=self.yaw_rate,
+            arm=self.arm, allow_boat=self.allow_boat, speed_max=self.speed,
+            yaw_rate_max=TURN_PROBE * self.yaw_rate,
             pose_rate=self.pose_rate, pose_stale=self.pose_stale, heartbeat_timeout=self.heartbeat_timeout,
             connect_timeout=self.connect_timeout, arm_timeout=self.arm_timeout,
             target_system=self.target_system,
@@ -150,33 +152,50 @@ class IdentifyConfig:
 # -- the excitation ------------------------------------------------------------------------
 
 
+TURN_PROBE = 2.0
+"""The car's turning-radius probe asks at most this times the excitation's yaw rate (a car at the
+excitation's speed delivers about speed / yaw_full_speed of the rate asked: at 0.5 m/s and 1 rad/s
+asked, a 1 m radius, wider than many cars' tightest; twice that reaches it)."""
+
+
 def probe_segments(speed: float, yaw_rate: float) -> tuple[Segment, ...]:
     """At rest, then a yaw-rate step in place: whether the vehicle turns says how it steers."""
     return Segment(0.5, 0.0, 0.0), Segment(1.0, 0.0, yaw_rate)
 
 
-def main_segments(speed: float, yaw_rate: float, car_like: bool) -> tuple[Segment, ...]:
+def main_segments(
+    speed: float, yaw_rate: float, car_like: bool, turn_probe: float = 0.0
+) -> tuple[Segment, ...]:
     """The excitation after the probe (a car-like vehicle is not turned in place again).
 
     The yaw step's reversal in place; speed steps forward, back twice as long, forward again
     and a stop (the reversals' delays cancel, so it ends where it began); yaw steps and
-    reversals at half and at full speed, a stop, the same path in reverse (every speed and yaw
-    rate negated, in reverse order) and a stop.
+    reversals at half and at full speed, for a car-like vehicle after ``turn_probe`` rad/s
+    (more than it can turn at ``speed``: its vehicle's ATC_STR_RAT_MAX, up to twice
+    ``yaw_rate``) held 1.5 s at full speed, so that its tightest turn shows (identify's fit finds
+    the turning radius there); a stop, the same path in reverse (every speed and yaw rate negated, in reverse order) and
+    a stop.
     """
     v, w = speed, yaw_rate
     in_place = ((Segment(1.0, 0.0, -w),) if not car_like else ()) + (Segment(0.8, 0.0, 0.0),)
     steps = (Segment(1.2, v, 0.0), Segment(2.4, -v, 0.0), Segment(1.2, v, 0.0), Segment(0.8, 0.0, 0.0))
-    forward = (
+    forward: tuple[Segment, ...] = (
         Segment(0.5, 0.5 * v, 0.0), Segment(0.7, 0.5 * v, w), Segment(0.7, 0.5 * v, -w),
         Segment(0.4, v, 0.0), Segment(0.6, v, w), Segment(0.6, v, -w),
     )  # fmt: skip
+    if car_like and turn_probe > 0.0:  # first: it keeps the path nearest the start
+        forward = (Segment(1.5, v, turn_probe), *forward)
     back = tuple(Segment(s.duration, -s.v, -s.omega) for s in reversed(forward))
     return (*in_place, *steps, *forward, Segment(0.8, 0.0, 0.0), *back, Segment(1.0, 0.0, 0.0))
 
 
-def excitation(speed: float, yaw_rate: float, car_like: bool) -> tuple[Segment, ...]:
-    """The whole excitation: :func:`probe_segments` then :func:`main_segments`."""
-    return probe_segments(speed, yaw_rate) + main_segments(speed, yaw_rate, car_like)
+def excitation(
+    speed: float, yaw_rate: float, car_like: bool, turn_probe: float | None = None
+) -> tuple[Segment, ...]:
+    """The whole excitation: :func:`probe_segments` then :func:`main_segments` (``turn_probe``
+    by default the most it may be, twice ``yaw_rate``)."""
+    probe = TURN_PROBE * yaw_rate if turn_probe is None else turn_probe
+    return probe_segments(speed, yaw_rate) + main_segments(speed, yaw_rate, car_like, probe)
 
 
 def excitation_extent(segments: Sequence[Segment], step: float = 0.02) -> float:
@@ -237,6 +256,7 @@ class Identifier:
         self.clock = link.clock
         self.speed = c.speed
         self.yaw_rate = c.yaw_rate
+        self.turn_probe = TURN_PROBE * c.yaw_rate
         self.pose_rate: float | None = None
         self.setpoints: list[SetpointSample] = []
         self.pose_samples: list[PoseSample] = []
@@ -274,12 +294,19 @@ class Identifier:
             self._drive()
         finally:
             self._finish()
+        vehicle = self.vehicle  # its own caps (WP_SPEED, ATC_STR_RAT_MAX), for the vehicle file
+        speed_max = (
+            vehicle.wp_speed if vehicle.wp_speed is not None and math.isfinite(vehicle.wp_speed) else 0.0
+        )
+        turn = vehicle.turn_rate_max if vehicle.turn_rate_max is not None else math.nan
         return Recording(
             self.setpoints,
             self.pose_samples,
             *self.clock_offset(),
             car_like=self.car_like,
             space=self.config.space,
+            speed_max=max(speed_max, 0.0),
+            yaw_rate_max=math.radians(turn) if math.isfinite(turn) and turn > 0.0 else 0.0,
         )
 
     def clock_offset(self) -> tuple[float | None, float]:
@@ -315,6 +342,7 @@ class Identifier:
                 self.yaw_rate, math.degrees(limits.yaw_rate_max),
             )  # fmt: skip
             self.yaw_rate = limits.yaw_rate_max
+        self.turn_probe = limits.yaw_rate_max  # ATC_STR_RAT_MAX, at most TURN_PROBE * yaw_rate
         if not session.timesync.samples:
             log.warning("the vehicle answered no TIMESYNC: the pose delay cannot be measured")
 
@@ -364,7 +392,7 @@ class Identifier:
                     log.info(
                         "no yaw rate from the in-place turn: a car-like vehicle, yaw steps while driving"
                     )
-                plan += main_segments(v, w, self.car_like)
+                plan += main_segments(v, w, self.car_like, self.turn_probe)
         log.info(
             "excitation done in %.1f s",
             self.clock.monotonic() - (self.setpoints[0].time if self.setpoints else 0.0),
