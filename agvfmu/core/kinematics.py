@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from .params import Vehicle
+from .params import VehicleLike
 
 __all__ = [
     "wheel_speeds",
@@ -26,13 +26,13 @@ __all__ = [
 _SERIES_BELOW = 1e-4  # |x| below which sin(x)/x is taken from its series (error < 1e-28)
 
 
-def wheel_speeds(v: Any, omega: Any, vehicle: Vehicle) -> tuple[Any, Any]:
+def wheel_speeds(v: Any, omega: Any, vehicle: VehicleLike) -> tuple[Any, Any]:
     """Wheel speeds (omega_left, omega_right) in rad/s for body speed v m/s and yaw rate omega rad/s."""
     half_turn = 0.5 * omega * vehicle.track_width
     return (v - half_turn) / vehicle.wheel_radius, (v + half_turn) / vehicle.wheel_radius
 
 
-def body_velocity(omega_left: Any, omega_right: Any, vehicle: Vehicle) -> tuple[Any, Any]:
+def body_velocity(omega_left: Any, omega_right: Any, vehicle: VehicleLike) -> tuple[Any, Any]:
     """Body speed v in m/s and yaw rate omega in rad/s from the wheel speeds in rad/s."""
     r = vehicle.wheel_radius
     return 0.5 * r * (omega_right + omega_left), r * (omega_right - omega_left) / vehicle.track_width

@@ -14,7 +14,7 @@ from typing import Any, NamedTuple
 
 from .angles import wrap_angle
 from .kinematics import saturate_wheel_speeds, wheel_speeds
-from .params import Gains, Vehicle
+from .params import GainsLike, VehicleLike
 
 __all__ = [
     "TrackingError",
@@ -171,7 +171,7 @@ def law_equations(
     return v, omega, xbar_e
 
 
-def backstepping_command(error: TrackingError, reference: ReferenceSample, gains: Gains) -> Command:
+def backstepping_command(error: TrackingError, reference: ReferenceSample, gains: GainsLike) -> Command:
     """Velocity command of the backstepping law for one error (or a batch of them).
 
     Parameters
@@ -200,7 +200,7 @@ def backstepping_command(error: TrackingError, reference: ReferenceSample, gains
     return Command(v, omega)
 
 
-def lyapunov(error: TrackingError, omega: Any, gains: Gains) -> Any:
+def lyapunov(error: TrackingError, omega: Any, gains: GainsLike) -> Any:
     """Lyapunov function of the closed loop (paper eq. 8, "ybar" read as y_e).
 
     ``V = xbar_e^2/2 + y_e^2/2 + (2/k3) (1 - cos(theta_e/2))`` with
@@ -212,7 +212,7 @@ def lyapunov(error: TrackingError, omega: Any, gains: Gains) -> Any:
     return 0.5 * xbar_e**2 + 0.5 * y_e**2 + 2.0 / gains.k3 * (1.0 - cos(0.5 * theta_e))
 
 
-def lyapunov_rate(error: TrackingError, omega: Any, gains: Gains) -> Any:
+def lyapunov_rate(error: TrackingError, omega: Any, gains: GainsLike) -> Any:
     """dV/dt along the closed loop with the kinematic model (paper eq. 8, corrected), <= 0.
 
     ``-k2 xbar_e^2 - k1 omega s(omega) y_e^2 - (k4/k3) sin^2(theta_e/2)``.
@@ -229,7 +229,7 @@ def lyapunov_rate(error: TrackingError, omega: Any, gains: Gains) -> Any:
 
 
 def track(
-    reference: ReferenceSample, x: Any, y: Any, theta: Any, gains: Gains, vehicle: Vehicle
+    reference: ReferenceSample, x: Any, y: Any, theta: Any, gains: GainsLike, vehicle: VehicleLike
 ) -> TrackerOutput:
     """One evaluation of the tracker: error, law, wheel speeds and the wheel-speed limit.
 

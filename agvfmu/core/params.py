@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from typing import Any, Protocol
 
 __all__ = [
     "Gains", "Vehicle", "PAPER_LINEAR_GAINS", "PAPER_CIRCLE_GAINS", "DEFAULT_GAINS", "FIELD_GAINS",
-    "check_finite",
+    "check_finite", "GainsLike", "VehicleLike",
 ]  # fmt: skip
 
 
@@ -86,6 +87,31 @@ class Vehicle:
             )
         for f in fields(self):
             object.__setattr__(self, f.name, float(getattr(self, f.name)))
+
+
+class GainsLike(Protocol):
+    """What the law reads of a :class:`Gains`: k1..k4, floats, or arrays of runs (the batch's gains)."""
+
+    @property
+    def k1(self) -> Any: ...
+    @property
+    def k2(self) -> Any: ...
+    @property
+    def k3(self) -> Any: ...
+    @property
+    def k4(self) -> Any: ...
+
+
+class VehicleLike(Protocol):
+    """What the kinematics and the tracker read of a :class:`Vehicle`: floats, or arrays of runs
+    (the batch's vehicles)."""
+
+    @property
+    def wheel_radius(self) -> Any: ...
+    @property
+    def track_width(self) -> Any: ...
+    @property
+    def wheel_speed_max(self) -> Any: ...
 
 
 PAPER_LINEAR_GAINS = Gains(k1=3.0, k2=3.0, k3=10.0, k4=4.0)

@@ -23,7 +23,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from .kinematics import arc_displacement, select_scalar
 from .params import check_finite
@@ -31,6 +31,7 @@ from .plant import PlantOptions, follow_dead_time, wheel_response
 
 __all__ = [
     "Response",
+    "ResponseLike",
     "RoverModel",
     "RoverPose",
     "DelayPredictor",
@@ -192,10 +193,35 @@ class Response:
         )
 
 
+class ResponseLike(Protocol):
+    """The fields of a :class:`Response` that the equation functions read (:func:`delivered_yaw_rate`,
+    :func:`clip_setpoint`, :func:`speed_trim`, :func:`command_equations`): floats, or arrays of runs
+    (the batch's responses)."""
+
+    @property
+    def speed_lag(self) -> Any: ...
+    @property
+    def speed_gain(self) -> Any: ...
+    @property
+    def speed_trim_time(self) -> Any: ...
+    @property
+    def yaw_lag(self) -> Any: ...
+    @property
+    def yaw_gain(self) -> Any: ...
+    @property
+    def yaw_full_speed(self) -> Any: ...
+    @property
+    def turn_radius_min(self) -> Any: ...
+    @property
+    def speed_max(self) -> Any: ...
+    @property
+    def yaw_rate_max(self) -> Any: ...
+
+
 def delivered_yaw_rate(
     channel: Any,
     speed: Any,
-    response: Response,
+    response: ResponseLike,
     absolute: Callable[[Any], Any],
     minimum: Callable[[Any, Any], Any],
     copysign: Callable[[Any, Any], Any],
@@ -272,7 +298,7 @@ def limit_command(
 def clip_setpoint(
     v: Any,
     omega: Any,
-    response: Any,
+    response: ResponseLike,
     minimum: Callable[[Any, Any], Any],
     maximum: Callable[[Any, Any], Any],
     select: Callable[[Any, Any, Any], Any],
@@ -290,7 +316,7 @@ def speed_trim(
     asked: Any,
     speed: Any,
     dt: Any,
-    response: Any,
+    response: ResponseLike,
     select: Callable[[Any, Any, Any], Any],
     some_trim: bool = True,
 ) -> Any:
@@ -342,7 +368,7 @@ def command_for(
 
 
 def command_equations(
-    response: Any,
+    response: ResponseLike,
     v: Any,
     omega: Any,
     speed_now: Any,

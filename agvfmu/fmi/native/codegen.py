@@ -247,11 +247,11 @@ def _plant_kernels() -> tuple[Kernel, ...]:
         ),
         trace_kernel(
             "agv_wheel_speeds", "agvfmu.core.kinematics.wheel_speeds", ("v", "omega") + geometry,
-            ("left_out", "right_out"), lambda v: wheel_speeds(v["v"], v["omega"], vehicle(v)),  # type: ignore[arg-type]
+            ("left_out", "right_out"), lambda v: wheel_speeds(v["v"], v["omega"], vehicle(v)),
         ),
         trace_kernel(
             "agv_body_velocity", "agvfmu.core.kinematics.body_velocity", ("left", "right") + geometry,
-            ("v_out", "omega_out"), lambda v: body_velocity(v["left"], v["right"], vehicle(v)),  # type: ignore[arg-type]
+            ("v_out", "omega_out"), lambda v: body_velocity(v["left"], v["right"], vehicle(v)),
         ),
     )  # fmt: skip
 
