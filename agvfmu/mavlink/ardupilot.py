@@ -23,7 +23,7 @@ __all__ = [
 MANUAL = mavlink.ROVER_MODE_MANUAL
 HOLD = mavlink.ROVER_MODE_HOLD
 GUIDED = mavlink.ROVER_MODE_GUIDED
-MODE_NAMES = {
+MODE_NAMES: dict[int, str] = {
     value: name[len("ROVER_MODE_") :]
     for name, value in vars(mavlink).items()
     if name.startswith("ROVER_MODE_") and name != "ROVER_MODE_ENUM_END"

@@ -255,7 +255,9 @@ class SimRover:
         start = pose_from_ned(o.north, o.east, o.yaw)
         self.model = RoverModel(start.x, start.y, start.theta, o.response)
         self._rng = random.Random(o.noise_seed)
-        self._outbox: deque[tuple[float, list[int], int, tuple[float, ...]]] = deque()  # delayed poses
+        # delayed poses: when each is due, the streams it goes out on, its time_boot_ms, and the
+        # pose and velocity measured (x, y, theta, speed, yaw rate)
+        self._outbox: deque[tuple[float, list[int], int, tuple[float, float, float, float, float]]] = deque()
         self.mode = MANUAL
         self.armed = False
         self.setpoints: list[SetpointRecord] = []

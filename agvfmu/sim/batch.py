@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from ..core import ConstantCurvature, PlantOptions, ReferenceSample, Response, track, wheel_speeds
 from ..core.kinematics import arc_displacement, body_velocity
@@ -191,12 +192,15 @@ class BatchRuns:
         if self.responses is not None:
             return self.responses
         return tuple(
-            Response.from_plant(
-                PlantOptions(**{k: float(self.options[k][i]) for k in _OPTION_KEYS}),
-                float(self.plant_geometry[i, 0]),
-            )
+            Response.from_plant(PlantOptions(**self._plant_options(i)), float(self.plant_geometry[i, 0]))
             for i in range(self.size)
         )
+
+    def _plant_options(self, i: int) -> dict[str, Any]:
+        """Run i's PlantOptions as keywords: floats all, noise_seed too (a whole number, which
+        PlantOptions checks); str -> Any because mypy checks a ** mapping's value type against every
+        field, and noise_seed is declared an int."""
+        return {k: float(self.options[k][i]) for k in _OPTION_KEYS}
 
     @property
     def size(self) -> int:
@@ -213,9 +217,12 @@ class BatchRuns:
             raise ValueError("a batch's runs must all have a vehicle response or none")
         distinct: dict[Reference, int] = {}
         index = [distinct.setdefault(s.make_reference(), len(distinct)) for s in scenarios]
-        table = lambda section, keys: np.array(  # noqa: E731
-            [[float(getattr(s, section)[k]) for k in keys] for s in scenarios], dtype=float
-        ).reshape(len(scenarios), len(keys))
+
+        def table(section: str, keys: Sequence[str]) -> npt.NDArray[np.float64]:
+            return np.array(
+                [[float(getattr(s, section)[k]) for k in keys] for s in scenarios], dtype=float
+            ).reshape(len(scenarios), len(keys))
+
         tracker = table("tracker", ("wheel_radius", "track_width", "wheel_speed_max"))
         options = table("plant", _OPTION_KEYS)
         return cls(
@@ -381,8 +388,9 @@ class BatchPlant:
             return self.x, self.y, self.theta
         return self.x + self.noise.values[0], self.y + self.noise.values[1], self.theta + self.noise.values[2]
 
-    def _acts_at(self, j: np.ndarray) -> np.ndarray:
-        return (self.t0 + j * self.h) + self.dead_time
+    def _acts_at(self, j: np.ndarray) -> npt.NDArray[np.float64]:
+        acts: npt.NDArray[np.float64] = (self.t0 + j * self.h) + self.dead_time  # s
+        return acts
 
     def _target(self) -> tuple[np.ndarray, np.ndarray]:
         slot = self.active % self.ring_size
@@ -458,6 +466,25 @@ class BatchPlant:
 class _ResponseArrays:
     """The fields of N :class:`~agvfmu.core.response.Response` objects as arrays of shape (N,)."""
 
+    # one per Response field (set by __init__ from the field names)
+    speed_dead_time: npt.NDArray[np.float64]
+    speed_lag: npt.NDArray[np.float64]
+    accel_max: npt.NDArray[np.float64]
+    speed_gain: npt.NDArray[np.float64]
+    speed_trim_time: npt.NDArray[np.float64]
+    yaw_dead_time: npt.NDArray[np.float64]
+    yaw_lag: npt.NDArray[np.float64]
+    yaw_accel_max: npt.NDArray[np.float64]
+    yaw_gain: npt.NDArray[np.float64]
+    yaw_full_speed: npt.NDArray[np.float64]
+    turn_radius_min: npt.NDArray[np.float64]
+    speed_max: npt.NDArray[np.float64]
+    yaw_rate_max: npt.NDArray[np.float64]
+    heading_offset: npt.NDArray[np.float64]
+    pose_delay: npt.NDArray[np.float64]
+    pose_rate: npt.NDArray[np.float64]
+    internal_step: npt.NDArray[np.float64]
+
     def __init__(self, responses: Sequence[Response]) -> None:
         for key in _RESPONSE_KEYS:
             setattr(self, key, np.array([getattr(r, key) for r in responses], dtype=float))
@@ -482,7 +509,7 @@ class _PoseNoise:
             self.values = self.rng.standard_normal(self.std.shape) * self.std
 
 
-def _whole_steps(seconds: np.ndarray, h: float, what: str) -> np.ndarray:
+def _whole_steps(seconds: npt.NDArray[np.float64], h: float, what: str) -> npt.NDArray[np.int64]:
     """``seconds`` (shape (N,)) as whole numbers of steps h; a ValueError naming ``what`` otherwise."""
     steps = np.rint(seconds / h)
     if np.any(np.abs(steps * h - seconds) > 1e-9 * h):
@@ -492,6 +519,12 @@ def _whole_steps(seconds: np.ndarray, h: float, what: str) -> np.ndarray:
             "poses and commands on the grid only (use the per-run simulation, or a step that divides it)"
         )
     return steps.astype(np.int64)
+
+
+def _pose_rows(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows x (m), y (m), theta (rad) of poses of shape (3, N)."""
+    x, y, theta = poses
+    return x, y, theta
 
 
 class BatchRover:
@@ -560,7 +593,7 @@ class BatchRover:
     def _deliver(self, channel: np.ndarray, speed: np.ndarray) -> np.ndarray:
         if not self.car_like and np.all(self.response.yaw_gain == 1.0):
             return channel
-        return delivered_yaw_rate(
+        delivered: np.ndarray = delivered_yaw_rate(
             channel,
             speed,
             self.response,
@@ -568,8 +601,9 @@ class BatchRover:
             np.minimum,
             np.copysign,
             np.where,
-            np.any,  # type: ignore[arg-type]
+            np.any,
         )
+        return delivered
 
     def step(self, k: int, v: np.ndarray, omega: np.ndarray) -> None:
         """Give the setpoints (m/s, rad/s, shape (N,)) at t_k and advance to t_k + h."""
@@ -585,27 +619,30 @@ class BatchRover:
         self.k = k + 1
         self.poses[:, self.k % self.history] = self.x, self.y, self.theta
 
-    def pose_back(self, k: int, steps: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, ...]:
+    def pose_back(
+        self, k: int, steps: np.ndarray, tau: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose at grid point k - steps (shape (N,)); before the start, the model's pose
         extended back from its first sub-step to the time ``tau`` (s), as RoverModel.pose_at does."""
         index = k - steps
         stored = self.poses[:, np.maximum(index, 0) % self.history, self.columns]
         if np.all(index >= 0):
-            return tuple(stored)
+            return _pose_rows(stored)
         if k == 0 or self.first is None:  # nothing moved yet: the model's pose
-            return tuple(np.where(index >= 0, stored, self.pose0.T))
+            return _pose_rows(np.where(index >= 0, stored, self.pose0.T))
         v, omega = self.first
         dt = tau - self.t0
         x0, y0, theta0 = self.pose0.T
         dx, dy = arc_displacement(theta0, v * dt, omega * dt)
         back = np.stack([x0 + dx, y0 + dy, theta0 + omega * dt])
-        return tuple(np.where(index >= 0, stored, back))
+        return _pose_rows(np.where(index >= 0, stored, back))
 
     def _next_due(self) -> np.ndarray:
         if self._due is None:
             following = self.active + 1
             self._due = np.where(following <= self._given, (self.t0 + following * self.h) + self.dead, np.inf)
-        return np.minimum(self._due[0], self._due[1])
+        due: npt.NDArray[np.float64] = np.minimum(self._due[0], self._due[1])  # the earlier channel's, s
+        return due
 
     def _promote(self, due: np.ndarray) -> None:
         assert self._due is not None
@@ -764,14 +801,17 @@ class BatchPrediction:
         origin = np.zeros((runs.size, 3))
         self.model = BatchRover(models, origin, o["v0"], o["omega0"], t0, h, int(np.max(self.steps)) + 1)
 
-    def predict(self, k: int, measured: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    def predict(
+        self, k: int, measured: tuple[np.ndarray, np.ndarray, np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The pose at t_k + lead from the pose that arrived at t_k."""
         model = self.model
         tau = ((self.t0 + k * self.h) - self.pose_delay) - self.lead
         then = model.pose_back(k, self.steps, tau)
         motion = relative_pose(then, model.pose, np.cos, np.sin)
-        predicted = compose_pose(tuple(measured), motion, np.cos, np.sin)
-        return tuple(np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
+        predicted = compose_pose(measured, motion, np.cos, np.sin)
+        x, y, theta = (np.where(self.on, p, m) for p, m in zip(predicted, measured, strict=True))
+        return x, y, theta
 
     def applied(
         self, k: int, omega_left: np.ndarray, omega_right: np.ndarray, reference: ReferenceSample
@@ -789,7 +829,7 @@ class BatchPrediction:
             v_ask, omega_ask = command_equations(
                 self.delivery, v, omega, self.model.v, np.asarray(reference.v, dtype=float),
                 self.delivery.yaw_rate_max, 0.1,
-                np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,  # type: ignore[arg-type]
+                np.abs, np.minimum, np.maximum, np.copysign, np.where, np.any,
                 np.asarray(reference.dv, dtype=float), np.asarray(reference.domega, dtype=float),
             )  # fmt: skip
             v, omega = np.where(self.mapped, v_ask, v), np.where(self.mapped, omega_ask, omega)
@@ -878,7 +918,10 @@ class BatchResult:
     @property
     def settling(self) -> np.ndarray:
         """Time after which all three errors stay in their band, s."""
-        return np.maximum(np.maximum(self.settling_x, self.settling_y), self.settling_theta)
+        settling: npt.NDArray[np.float64] = np.maximum(
+            np.maximum(self.settling_x, self.settling_y), self.settling_theta
+        )
+        return settling
 
     def metrics(self, i: int) -> Metrics:
         """Run i's metrics in the per-run simulation's form."""

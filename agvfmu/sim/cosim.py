@@ -140,7 +140,7 @@ def plant_parameters(scenario: Scenario, nearest_wheel_model: bool = False) -> t
     return plant, note
 
 
-def _fmu_paths(fmu_dir: Path | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
+def _fmu_paths(fmu_dir: Path | str | None, fmus: Mapping[str, Path] | None) -> dict[str, Path]:
     folder = Path(fmu_dir) if fmu_dir is not None else default_build_dir()
     paths = {name: folder / f"{name}.fmu" for name in FMU_NAMES}
     paths.update({k: Path(v) for k, v in (fmus or {}).items()})
@@ -207,12 +207,14 @@ class ClosedLoop:
             saturated.append(flag)
             return True
 
-        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, keep, self.prediction)
+        ref, tracker, plant = self.instances
+        self.k = _run(ref, tracker, plant, self.t0, self.h, self.k, k_stop, keep, self.prediction)
         return rows, saturated
 
     def record(self, k_stop: int, recorder: Recorder) -> None:
         """Hand the rows of grid points k .. k_stop to ``recorder``; stop early where it says."""
-        self.k = _run(*self.instances, self.t0, self.h, self.k, k_stop, recorder.add, self.prediction)
+        ref, tracker, plant = self.instances
+        self.k = _run(ref, tracker, plant, self.t0, self.h, self.k, k_stop, recorder.add, self.prediction)
 
     # A state is the three FMU states, then (with prediction) a copy of the predictor, then k.
 
@@ -334,11 +336,11 @@ def _run(
             current = plant
             pose = get_pose(pose_out)
             current = tracker
-            seen = pose[:3] if prediction is None else list(prediction.predict(tuple(pose[:3]), t))
+            x, y, theta, v, omega = pose
+            seen = pose[:3] if prediction is None else list(prediction.predict((x, y, theta), t))
             set_tracker(tracker_in, r + seen)
             x_e, y_e, theta_e, v_cmd, omega_cmd, left, right = get_tracker(tracker_out)
             flag = bool(get_saturated(saturated_ref)[0])
-            x, y, theta, v, omega = pose
             row = (
                 t,
                 *r[:5],

@@ -28,6 +28,7 @@ from __future__ import annotations
 import importlib.metadata
 import shutil
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,7 +61,7 @@ class CrossCheckModel:
     platform: str
 
 
-def _rows(header: tuple[str, ...], rows: list[tuple[float, ...]]) -> str:
+def _rows(header: tuple[str, ...], rows: Sequence[tuple[float, ...]]) -> str:
     lines = [",".join(header)]
     lines += [",".join(repr(float(v)) for v in row) for row in rows]
     return "\n".join(lines) + "\n"
@@ -90,7 +91,8 @@ def _tracker_files() -> tuple[str, str]:
         pose = tuple(float(loop[name][k]) for name in TRACKER.inputs[7:])
         values = (*trajectory.sample(t), *pose)
         inputs.append((t, *values))
-        result = track(ReferenceSample(*values[:7]), *values[7:], gains, vehicle)
+        x, y, theta = values[7:]
+        result = track(ReferenceSample(*values[:7]), x, y, theta, gains, vehicle)
         outputs.append((t, *(getattr(result, name) for name in names)))
     return _rows(("time", *TRACKER.inputs), inputs), _rows(("time", *names), outputs)
 

@@ -163,7 +163,8 @@ class Scenario:
         return Gains(*(self.tracker[k] for k in _GAIN_KEYS))
 
     def tracker_vehicle(self) -> Vehicle:
-        return Vehicle(*(self.tracker[k] for k in _GEOMETRY_KEYS), self.tracker["wheel_speed_max"])
+        wheel_radius, track_width = (self.tracker[k] for k in _GEOMETRY_KEYS)
+        return Vehicle(wheel_radius, track_width, self.tracker["wheel_speed_max"])
 
     def plant_vehicle(self) -> Vehicle:
         """The plant's wheel radius and track width."""
@@ -174,10 +175,10 @@ class Scenario:
 
     def make_plant(self) -> DiffDrivePlant | RoverPlant:
         """The in-process plant: AGVPlant's wheel model, or the channel model with a response."""
-        pose = [self.plant[k] for k in _PLANT_POSE_KEYS]
+        x0, y0, theta0 = (self.plant[k] for k in _PLANT_POSE_KEYS)
         if self.response is not None:
-            return RoverPlant(*pose, self.plant_vehicle(), self.plant_options(), self.response)
-        return DiffDrivePlant(*pose, self.plant_vehicle(), self.plant_options())
+            return RoverPlant(x0, y0, theta0, self.plant_vehicle(), self.plant_options(), self.response)
+        return DiffDrivePlant(x0, y0, theta0, self.plant_vehicle(), self.plant_options())
 
     def predictor_response(self) -> Response:
         """The predictor's model of the vehicle: the response, else the plant options' own."""
@@ -376,10 +377,10 @@ def scenario_from_dict(
     given = [k for k in _GAIN_KEYS if k in sections["tracker"]]
     if given and len(given) < len(_GAIN_KEYS):
         missing = [k for k in _GAIN_KEYS if k not in given]
-        defaults = ", ".join(f"{k} = {defaults['tracker'][k]:g}" for k in _GAIN_KEYS)
+        default_gains = ", ".join(f"{k} = {defaults['tracker'][k]:g}" for k in _GAIN_KEYS)
         raise ScenarioError(
             f"{source}: [tracker] gives {', '.join(given)} but not {', '.join(missing)}: give all four "
-            f"gains, or none for the defaults ({defaults})"
+            f"gains, or none for the defaults ({default_gains})"
         )
     return scenario
 

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from ..core import Vehicle, track
 from ..core.kinematics import body_velocity, select_scalar, wheel_speeds
@@ -104,7 +105,7 @@ def divergence_bounds(data: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         width = np.fmax.accumulate(xs) - np.fmin.accumulate(xs)
         height = np.fmax.accumulate(ys) - np.fmin.accumulate(ys)
-    extent = np.nan_to_num(np.hypot(width, height)[1:], nan=0.0)
+    extent: npt.NDArray[np.float64] = np.nan_to_num(np.hypot(width, height)[1:], nan=0.0)
     return np.minimum(DIVERGENCE_BOUND, np.maximum(DIVERGENCE_FLOOR, DIVERGENCE_FACTOR * extent))
 
 

@@ -375,6 +375,12 @@ def read_ssp_scenario(ssp: Path, name: str, unzip_to: Path) -> tuple[Scenario, d
     stop = float(experiment.get("stopTime", default)) if experiment is not None else default
     experiment_of_set = {"stop_time": stop, "step": DEFAULT_EXPERIMENT.step_size, **annotated}
     experiment_of_set["title"] = f"{experiment_of_set.get('title') or name} (from {ssp.name})"
-    scenario = Scenario(name=name, **experiment_of_set, **sections)
+    scenario = Scenario(
+        name=name,
+        **experiment_of_set,
+        reference=sections["reference"],
+        tracker=sections["tracker"],
+        plant=sections["plant"],
+    )
     scenario.validate()
     return scenario, fmus

@@ -80,7 +80,10 @@ class VehicleFile:
         return cls(response, plant, **extra)
 
     def plant_options(self) -> PlantOptions:
-        return PlantOptions(**dict(self.plant))
+        # a str -> Any mapping: mypy checks a ** mapping's values against every field, and
+        # PlantOptions.noise_seed is an int; the keys are PLANT_KEYS, float fields all
+        options: dict[str, Any] = dict(self.plant)
+        return PlantOptions(**options)
 
 
 def load_vehicle(path: Path | str) -> VehicleFile:
