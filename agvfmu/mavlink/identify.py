@@ -173,8 +173,8 @@ def main_segments(
     reversals at half and at full speed, for a car-like vehicle after ``turn_probe`` rad/s
     (more than it can turn at ``speed``: its vehicle's ATC_STR_RAT_MAX, up to twice
     ``yaw_rate``) held 1.5 s at full speed, so that its tightest turn shows (identify's fit finds
-    the turning radius there); a stop, the same path in reverse (every speed and yaw rate negated, in reverse order) and
-    a stop.
+    the turning radius there); a stop, the same path in reverse (every speed and yaw rate
+    negated, in reverse order) and a stop.
     """
     v, w = speed, yaw_rate
     in_place = ((Segment(1.0, 0.0, -w),) if not car_like else ()) + (Segment(0.8, 0.0, 0.0),)
