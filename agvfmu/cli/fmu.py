@@ -278,12 +278,17 @@ def _bound_parameter_set(package: Path) -> str:
     with zipfile.ZipFile(package) as archive:
         ssd = ET.fromstring(archive.read("SystemStructure.ssd"))
         sets = sorted(n[len("resources/") : -4] for n in archive.namelist() if n.endswith(".ssv"))
-    bound = [
-        element.get("source", "")
-        for element in ssd.iter()
-        if element.tag.endswith("}ParameterBinding") and element.get("source", "").endswith(".ssv")
-    ]
-    names = [Path(source).stem for source in bound if Path(source).stem in sets]
+    bound: set[str] = set()
+    for element in ssd.iter():
+        if not element.tag.endswith("}ParameterBinding"):
+            continue
+        source = element.get("source", "")
+        if source.endswith(".ssv"):  # a set bound by reference
+            bound.add(Path(source).stem)
+        for inline in element.iter():  # a set bound inline (each component its own part of it)
+            if inline.tag.endswith("}ParameterSet") and inline.get("name"):
+                bound.add(str(inline.get("name")))
+    names = sorted(name for name in bound if name in sets)
     if len(names) == 1 or len(sets) == 1:
         return names[0] if len(names) == 1 else sets[0]
     raise AgvfmuError(

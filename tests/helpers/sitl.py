@@ -59,9 +59,12 @@ class Relay:
     rover_port: int
     port: int = field(default_factory=lambda: free_port(socket.SOCK_STREAM))
     rewrite: Rewrite | None = None
+    uplink_delay: float = 0.0
+    """s each byte from the gateway is held before it goes to the rover (a telemetry link's latency)."""
     forwarded: list[tuple[float, str]] = field(default_factory=list)
     """(monotonic s, message type) of each message forwarded to the gateway."""
     _queue: list[tuple[float, int, bytes]] = field(default_factory=list)
+    _uplink: list[tuple[float, bytes]] = field(default_factory=list)
     _count: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _stop: threading.Event = field(default_factory=threading.Event)
@@ -93,7 +96,9 @@ class Relay:
                     data = gateway.recv(4096)
                     if not data:
                         break
-                    rover.sendall(data)
+                    self._uplink.append((time.monotonic() + self.uplink_delay, data))  # in order
+                while self._uplink and self._uplink[0][0] <= time.monotonic():
+                    rover.sendall(self._uplink.pop(0)[1])
                 if rover in readable:
                     data = rover.recv(4096)
                     if not data:
@@ -118,9 +123,11 @@ class Relay:
 
 
 @contextmanager
-def relay_thread(rover_port: int, rewrite: Rewrite | None = None) -> Iterator[Relay]:
+def relay_thread(
+    rover_port: int, rewrite: Rewrite | None = None, uplink_delay: float = 0.0
+) -> Iterator[Relay]:
     """A :class:`Relay` to SITL's SERIAL0 on ``rover_port``, in a daemon thread, stopped on exit."""
-    relay = Relay(rover_port, rewrite=rewrite)
+    relay = Relay(rover_port, rewrite=rewrite, uplink_delay=uplink_delay)
     thread = threading.Thread(target=relay.run, name="relay", daemon=True)
     thread.start()
     try:

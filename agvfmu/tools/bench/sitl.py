@@ -679,7 +679,7 @@ def _steps(models: Sequence[str], folder: Path) -> None:
             _print_steps(model, name, test)
 
 
-def _tune(vehicle: Path, trajectory: str, folder: Path, budget: int) -> Path:
+def tune_for(vehicle: Path, trajectory: str, folder: Path, budget: int) -> Path:
     """``agvfmu tune`` of ``trajectory`` (and the circle with it for the route) for a vehicle file."""
     from ...paths import models_dir
 
@@ -781,7 +781,7 @@ def _field(
                     print(f"identify attempt {attempt + 1} not to be trusted (SITL fell behind real time)")
                 else:
                     continue
-            tuned = _tune(out, ROUTE, folder, budget)
+            tuned = tune_for(out, ROUTE, folder, budget)
             if model == "rover":
                 trajectories = [(CAR_ROUTE, 30.0, 8.0), (ROUTE, 34.0, 8.0)]
             else:
