@@ -116,20 +116,29 @@ def _report(name: str, run: OnboardRun, after: float, until: float = math.inf) -
     return errors
 
 
-def _start(session: OnboardSession) -> None:
-    """AGV_STALE set from the ground station (as a user tunes a parameter), then a run started."""
+def _start(session: OnboardSession, pin_time: float | None = None) -> None:
+    """AGV_STALE (and AGV_PIN_TIME) set from the ground station (as a user tunes a parameter),
+    then a run started."""
     session.set_param("AGV_STALE", STALE)
+    if pin_time is not None:
+        session.set_param("AGV_PIN_TIME", pin_time)
     session.start(arm=True)
 
 
 def _track(
-    tmp_path: Path, spec: str, model: str, response: Response, duration: float, predict: bool | None = None
+    tmp_path: Path,
+    spec: str,
+    model: str,
+    response: Response,
+    duration: float,
+    predict: bool | None = None,
+    pin_time: float | None = None,
 ) -> OnboardRun:
     vehicle, params = _files(tmp_path, response)
     script = _script(tmp_path, spec, vehicle, duration, predict)
     with sitl_vehicle(tmp_path / "sitl", model, SPEEDUP, params=[params], scripts=[script]) as sitl:
         with open_session(sitl.url, 15.0) as session:
-            _start(session)
+            _start(session, pin_time)
             assert _wait_for_stop(session, duration).endswith(f"stop: tracked {duration:g} s")
         return _last_run(sitl)
 
@@ -151,7 +160,10 @@ def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound)
 
 
 def test_skid_steer_tracks_the_paper_circle_onboard(tmp_path):
-    run = _track(tmp_path, "paper-circle", "rover-skid", SKID, 30.0)
+    # the circle's gains hold the law's yaw rate beyond ATC_STR_RAT_MAX for about 1 s while it
+    # converges from 0.58 m and 30 degrees off (the pinned rule's default, 1 s, stopped it at
+    # 1.01 s): AGV_PIN_TIME 2 s, as a user sets it for an aggressive start
+    run = _track(tmp_path, "paper-circle", "rover-skid", SKID, 30.0, pin_time=2.0)
     errors = _report("skid steer, paper circle, onboard", run, 15.0)
     # measured: 2.2 cm (15-20 s), rms 1.4 cm; the issue's target is 2 cm
     assert errors["max"] < 0.04 and errors["rms"] < 0.025

@@ -176,7 +176,7 @@ def _parameters(
         Parameter("YAW_MAX", yaw_rate_max, "yaw-rate limit, rad/s (0 = ATC_STR_RAT_MAX, else 2)"),
         Parameter("MAX_ERR", limits.max_error, "fault: position error above the smallest, m"),
         Parameter("HDG_MAX", limits.heading_error_max, "fault: heading error after convergence, rad"),
-        Parameter("PIN_TIME", limits.pinned_time, "fault: speed pinned at its limit for, s"),
+        Parameter("PIN_TIME", limits.pinned_time, "fault: commands pinned at a limit for, s"),
         Parameter("JUMP", limits.jump_margin, "fault: a pose jump beyond the speed limit's, m"),
         Parameter("STALE", UPDATE_STALE, "stop: updates further apart than this, s"),
         Parameter("LOG", 1.0, "1 logs every tick (logger:write AGVT, AGVC, AGVE, AGVM)"),

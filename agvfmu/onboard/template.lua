@@ -260,7 +260,7 @@ local function pose_fault(ms, x, y, theta)
   return nil
 end
 
--- FaultWatch.tracking: diverging, the heading lost after convergence, the speed pinned
+-- FaultWatch.tracking: diverging, the heading lost after convergence, the commands pinned
 local function tracking_fault(now, x_e, y_e, theta_e, at_limits)
   local e = sqrt(x_e * x_e + y_e * y_e)
   F.smallest = min(F.smallest, e)
