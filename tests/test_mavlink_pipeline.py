@@ -1,7 +1,8 @@
 """The field workflow end to end: identify the vehicle, tune for it, drive it with prediction.
 
 The simulated rover (DESIGN §8's skid steer: 0.25 s speed dead time, the yaw rate at 90 % in
-0.17 s, 1 m/s^2; and the car-like frame) is identified by ``agvfmu identify --arm`` and driven by
+0.17 s, 1 m/s^2; and the car-like frame of the same section, the README's tables: the simrover's
+own frames are SITL's since issue 17, measured on SITL itself in test_sitl_gateway.py) is identified by ``agvfmu identify --arm`` and driven by
 ``agvfmu gateway --arm`` as the command line configures them, in simulated time
 (:mod:`tests.helpers.simulated`: the real programs over in-memory MAVLink 2); ``agvfmu tune`` is
 the command itself. With the identified vehicle file, gains tuned for it and the prediction on,
@@ -20,9 +21,11 @@ from pathlib import Path
 
 import pytest
 
-from agvfmu.mavlink.simrover import ACKERMANN, SKID_STEER, SimRoverOptions
+from agvfmu.mavlink.simrover import SimRoverOptions
 from agvfmu.paths import models_dir
 from agvfmu.sim.vehiclefile import load_vehicle
+from agvfmu.tools.bench.field import CAR_S8 as ACKERMANN
+from agvfmu.tools.bench.field import S8 as SKID_STEER
 from agvfmu.tools.bench.field import true_errors
 from tests.helpers.simulated import SimCase, SimOutcome, identify_vehicle, run_cases
 
@@ -31,7 +34,7 @@ BOUNDS = {"warehouse-route": 0.05, "paper-circle": 0.02}
 # 30 degrees off and its tuned gains, kept clear of the speed limit, converge with a time constant
 # of about 3 s (measured: 55 cm at 0 s, 6.5 cm at 8 s, 1.9 cm at 10 s, 0.8 cm at 14 s)
 RUNS = {"paper-circle": (26.0, 14.0), "warehouse-route": (34.0, 8.0)}
-ROVER = SimRoverOptions(ready_delay=0.5)  # agvfmu simrover --ready-delay 0.5
+ROVER = SimRoverOptions(ready_delay=0.5, response=SKID_STEER)  # agvfmu simrover --vehicle skid-steer-s8
 
 
 def _agvfmu(*args: str, timeout: float) -> subprocess.CompletedProcess[str]:

@@ -309,3 +309,63 @@ def test_a_forged_packet_with_a_later_timestamp_changes_nothing(tmp_path):
 def test_a_link_key_must_be_32_bytes():
     with pytest.raises(LinkError):
         Link("udpin:127.0.0.1:0", 1, 191, signing_key=b"short")
+
+
+# -- a telemetry link slower than the one the vehicle was identified over ---------------------------------
+
+
+def _route_error(log_path, settle: float = 8.0, unlogged_delay: float = 0.0) -> float:
+    """The largest distance (m) from a measured pose to the reference at its own instant, after
+    ``settle`` s: the log's ``error_pose``, or, for a gateway that did not know ``unlogged_delay``
+    s of the pose's delivery, the reference that much earlier (interpolated from the log's)."""
+    import csv
+
+    import numpy as np
+
+    with log_path.open() as stream:
+        rows = [r for r in csv.DictReader(stream) if r["state"] == "tracking"]
+    column = {
+        k: np.array([float(r[k]) for r in rows])
+        for k in ("time", "time_pose", "x_ref", "y_ref", "x", "y", "error_pose")
+    }
+    if unlogged_delay == 0.0:
+        return float(np.max(column["error_pose"][column["time_pose"] > settle]))
+    when = column["time_pose"] - unlogged_delay
+    x_ref = np.interp(when, column["time"], column["x_ref"])
+    y_ref = np.interp(when, column["time"], column["y_ref"])
+    error = np.hypot(column["x"] - x_ref, column["y"] - y_ref)
+    return float(np.max(error[when > settle]))
+
+
+def test_a_slower_link_than_the_vehicle_files_is_measured_and_predicted_over(tmp_path, caplog):
+    """200 ms each way between gateway and rover (a radio), the vehicle file identified over a
+    link without it: the gateway measures the poses' delivery on the vehicle's clock (TIMESYNC)
+    and predicts over the difference, each way; told nothing (the file's delays only) it tracks
+    several times worse."""
+    import logging
+
+    caplog.set_level(logging.INFO, logger="agvfmu")
+    response = Response(speed_dead_time=0.1, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.05, yaw_lag=0.05)
+    rover = replace(ROVER, response=response)
+    config = GatewayConfig(arm=True, duration=24.0, response=response, predict=True)
+
+    def late(data: bytes, now: float) -> list[tuple[float, bytes]]:
+        return [(0.2, data)]
+
+    def run(name, delayed, told=True):
+        log_path = tmp_path / f"{name}.csv"
+        hook = None if told else (lambda gateway: setattr(gateway, "_link_delay", lambda: 0.0))
+        wires = {"uplink": late, "downlink": late} if delayed else {}
+        done = simulate_gateway(ROUTE, config, rover, log_path=log_path, on_gateway=hook, until=80.0, **wires)
+        assert done.error is None and done.result.fault is None, (done.error, done.result)
+        return _route_error(log_path, unlogged_delay=0.0 if told or not delayed else 0.2)
+
+    direct = run("direct", False)
+    measured = run("measured", True)
+    said = [r.getMessage() for r in caplog.records if "the link delivers poses" in r.getMessage()]
+    assert len(said) == 1 and "predicting over 200 ms more each way" in said[0], said
+    unknown = run("unknown", True, told=False)
+    assert measured < 0.5 * unknown  # the link's delay predicted over
+    assert measured < 2.0 * direct + 0.01  # close to the run without the radio
+    print(f"route: direct {100 * direct:.2f} cm, 200 ms each way {100 * measured:.2f} cm "
+          f"(told nothing: {100 * unknown:.2f} cm)")  # fmt: skip

@@ -17,7 +17,7 @@ as it is.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..core import DelayPredictor, ReferenceSample, Response
 from ..core.response import ChannelAlignment, command_for
@@ -73,6 +73,7 @@ class Compensator:
         self.predict = predict
         self._predictor: DelayPredictor | None = None
         self._alignment: ChannelAlignment | None = None
+        self._live = response  # the response the prediction runs (the link's delay added at start)
 
     @property
     def active(self) -> bool:
@@ -80,14 +81,31 @@ class Compensator:
         return self.response is not None
 
     @property
+    def pose_delay(self) -> float:
+        """s from a pose's measurement to its arrival, as the prediction takes it (the vehicle
+        file's, plus what the link adds once started; 0 when nothing is known of the vehicle)."""
+        return self._live.pose_delay if self._live is not None else 0.0
+
+    @property
     def lead(self) -> float:
         """s past ``now`` that the predicted pose stands for (0 without prediction)."""
         return self._predictor.lead if self._predictor is not None else 0.0
 
-    def start(self, now: float, v0: float = 0.0, omega0: float = 0.0) -> None:
-        """Begin at ``now`` (monotonic s), the vehicle moving at (v0 m/s, omega0 rad/s)."""
+    def start(self, now: float, v0: float = 0.0, omega0: float = 0.0, link_delay: float = 0.0) -> None:
+        """Begin at ``now`` (monotonic s), the vehicle moving at (v0 m/s, omega0 rad/s).
+
+        ``link_delay`` (s, >= 0) is what the link adds, each way, to the delays the vehicle file
+        was identified over: the poses arrive that much later and the setpoints act that much
+        later, so the prediction runs over the pose delay and both dead times plus it.
+        """
         if self.predict and self.response is not None:
-            self._alignment = ChannelAlignment(self.response, v0, omega0)
+            r = self.response
+            extra = max(0.0, link_delay)
+            self._live = replace(
+                r, pose_delay=r.pose_delay + extra, speed_dead_time=r.speed_dead_time + extra,
+                yaw_dead_time=r.yaw_dead_time + extra,
+            ) if extra > 0.0 else r  # fmt: skip
+            self._alignment = ChannelAlignment(self._live, v0, omega0)
             self._predictor = DelayPredictor(self._alignment.response, now, v0, omega0)
 
     def law_input(self, measured: Pose, arrival: float, now: float) -> LawInput:
@@ -95,8 +113,8 @@ class Compensator:
         predictor = self._predictor
         if predictor is None:
             return LawInput(measured, 0.0)
-        assert self.response is not None
-        measured_at = arrival - self.response.pose_delay
+        assert self._live is not None
+        measured_at = arrival - self._live.pose_delay
         return LawInput(Pose(*predictor.predict(measured, measured_at, now)), now + predictor.lead - arrival)
 
     def map(
@@ -128,6 +146,6 @@ class Compensator:
 
     def stopped(self, now: float) -> None:
         """Zeros went out at ``now`` (on both channels at once): the model is told, the delay line emptied."""
-        if self._predictor is not None and self.response is not None:
+        if self._predictor is not None and self._live is not None:
             self._predictor.command(now, 0.0, 0.0)
-            self._alignment = ChannelAlignment(self.response)
+            self._alignment = ChannelAlignment(self._live)

@@ -56,6 +56,9 @@ __all__ = [
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
+
+_LINK_DELAY_FLOOR = 0.01
+"""s: a link adding less than this to the vehicle file's pose delay is the file's own link."""
 log.addHandler(logging.NullHandler())
 
 
@@ -350,7 +353,11 @@ class Gateway:
             law_input = self.pipeline.law_input(latest.pose, latest.arrival, now)
             pose, lead = law_input.pose, law_input.lead
             sample = self._reference_sample(latest.arrival, lead)
-            if lead != 0.0:  # the log pairs the measured pose with the reference at its own instant too
+            # the log's lead runs from the measured pose's own instant (its arrival less the pose
+            # delay) to the instant the law's pose and reference stand for; the log pairs the
+            # measured pose with the reference there too
+            lead += self.pipeline.compensator.pose_delay
+            if lead != 0.0:
                 pose_reference = self._reference.sample(self._sample_time - lead)  # type: ignore[union-attr]
             output = self.law(sample, pose)
             setpoint, fault = self._command(now, output, sample)
@@ -406,6 +413,23 @@ class Gateway:
         self._sample_time = self.reference_clock.track(pose_time) + lead
         return self._reference.sample(self._sample_time)
 
+    def _link_delay(self) -> float:
+        """s the link adds each way to the delays the vehicle file was identified over (0 when not
+        measured, without prediction, or under 10 ms: the file's own link), said in one line."""
+        compensator = self.pipeline.compensator
+        delay = self.session.link_delay()
+        if not compensator.predict or compensator.response is None or delay is None:
+            return 0.0
+        extra = delay - compensator.response.pose_delay
+        if extra < _LINK_DELAY_FLOOR:
+            return 0.0
+        log.info(
+            "the link delivers poses %.0f ms later than the vehicle file's %.0f ms (TIMESYNC): "
+            "predicting over %.0f ms more each way", 1e3 * delay, 1e3 * compensator.response.pose_delay,
+            1e3 * extra,
+        )  # fmt: skip
+        return extra
+
     def _engage(self, pose: Pose, pose_time: float, now: float) -> None:
         reference = self.plan.reference()
         if not self.config.absolute:
@@ -413,7 +437,7 @@ class Gateway:
         self._reference = reference
         self._result.engaged = True
         self.control.align(pose_time, now)  # poses land mid-slot
-        self.pipeline.start(now)
+        self.pipeline.start(now, self._link_delay())
         log.info(
             "engaged at x=%.3f m, y=%.3f m, theta=%.3f rad (%s)",
             pose.x, pose.y, pose.theta, "absolute" if self.config.absolute else "relative",

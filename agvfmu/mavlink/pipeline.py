@@ -103,9 +103,10 @@ class CommandPipeline:
         self.vehicle = vehicle
         self.compensator = Compensator(response, predict)
 
-    def start(self, now: float) -> None:
-        """The run engages at ``now`` (s), the vehicle at rest."""
-        self.compensator.start(now)
+    def start(self, now: float, link_delay: float = 0.0) -> None:
+        """The run engages at ``now`` (s), the vehicle at rest; ``link_delay`` s the link adds each
+        way to the vehicle file's delays (see :meth:`.compensate.Compensator.start`)."""
+        self.compensator.start(now, link_delay=link_delay)
 
     def law_input(self, measured: Pose, arrival: float, now: float) -> LawInput:
         """The pose the law is given at ``now`` for a pose that arrived at ``arrival`` (s)."""

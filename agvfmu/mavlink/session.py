@@ -33,6 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import statistics
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -55,6 +56,8 @@ _HEARTBEAT_PERIOD = 1.0  # s, our own HEARTBEAT
 _EXIT_WAIT = 1.5  # s for the vehicle to confirm the exit mode (the command repeated every 0.5 s)
 _EXIT_RETRY = 0.5
 _RATE_WINDOW = 1.0  # s of poses over which an unanswered stream's rate is measured
+_DELAY_WINDOW = 50
+"""Poses over which the link's delay is taken (their median): two seconds at 25 Hz."""
 
 
 @dataclass(frozen=True)
@@ -239,6 +242,7 @@ class VehicleSession:
         self._limits: Limits | None = None
         self._rate_done_at: float | None = None  # when the rate negotiation ended
         self._delivery = math.inf  # the smallest arrival - stamp seen, s (the vehicle clock without TIMESYNC)
+        self._deliveries: deque[float] = deque(maxlen=_DELAY_WINDOW)  # arrival - stamp of recent poses, s
         self._on_pose = on_pose
         self._refusal: GatewayError | None = None  # once refused, always refused
 
@@ -367,6 +371,7 @@ class VehicleSession:
         latest = self.poses.latest
         assert latest is not None
         self._delivery = min(self._delivery, latest.arrival - latest.stamp_ms * 1e-3)
+        self._deliveries.append(latest.arrival - latest.stamp_ms * 1e-3)
         limits = self._limits
         fault = self._faults.pose(latest, limits.speed_max if limits is not None else None)
         if fault is not None and self.fault is None:
@@ -449,6 +454,16 @@ class VehicleSession:
         if math.isfinite(self._delivery):
             return now - self._delivery
         return None
+
+    def link_delay(self) -> float | None:
+        """s from a pose's measurement to its arrival here, over the recent poses (their median), on
+        the vehicle's clock as TIMESYNC gives it; None without TIMESYNC or poses. It is what a
+        vehicle file's ``pose_delay`` measures (identify takes it the same way), so the difference
+        is what this link adds to the delays the file was identified over."""
+        offset, _ = self.timesync.offset()
+        if offset is None or not self._deliveries:
+            return None
+        return statistics.median(self._deliveries) - offset
 
     def pose_age(self, now: float) -> float:
         """s since the latest pose: the larger of its arrival's age and its age on the vehicle's clock."""
