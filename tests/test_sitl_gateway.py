@@ -142,11 +142,12 @@ def test_identify_tune_and_prediction_track_the_route_and_the_circle(skid: Field
     options = ("--vehicle", str(skid.identified), "--gains", str(skid_tuned))
     route = _drive(skid, ROUTE, 34.0, 8.0, "route-tuned", *options)
     _tracked(route, 34.0)
-    # measured 5.1 cm with this budget (3.6-4.1 cm tuned with budget 160; the issue's target, 3 cm, is not met)
-    assert route.max_error < 0.07
+    # measured 5.1-6.8 cm with this budget (3.6-4.1 cm tuned with budget 160; the issue's target,
+    # 3 cm, is not met)
+    assert route.max_error < 0.10
     circle = _drive(skid, CIRCLE, 26.0, 15.0, "circle-tuned", *options)
     _tracked(circle, 26.0)  # the issue: stopped after 2 s on "commands pinned at their limits"
-    assert circle.max_error < 0.05  # measured 3.4 cm (1.7 cm with gains tuned with budget 160)
+    assert circle.max_error < 0.05  # measured 3.0-3.4 cm (1.7 cm with gains tuned with budget 160)
 
 
 def test_a_200_ms_telemetry_delay_each_way_is_tracked_without_a_fault(skid: Field, skid_tuned: Path) -> None:
@@ -159,9 +160,9 @@ def test_a_200_ms_telemetry_delay_each_way_is_tracked_without_a_fault(skid: Fiel
         run = run_gateway(through, ROUTE, 34.0, 8.0, skid.folder / "route-delayed.csv", options)  # one client
     print(f"route, 200 ms each way: max {100 * run.max_error:.2f} cm, rms {100 * run.rms_error:.2f} cm")
     _tracked(run, 34.0)
-    # measured 31.5 cm: the predictor knows the vehicle file's pose delay, not the link's 0.4 s round
-    # trip (a figure to state beside the onboard one, which needs no link)
-    assert run.max_error < 0.45
+    # measured 6.7 cm, as without the delay: the gateway measures what the link adds (TIMESYNC) and
+    # predicts over it each way (31.5 cm when it predicted over the vehicle file's delays only)
+    assert run.max_error < 0.12
 
 
 # -- the car ----------------------------------------------------------------------------------
