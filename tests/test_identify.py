@@ -263,6 +263,7 @@ SITL_LIKE = {
 }  # fmt: skip
 
 
+@pytest.mark.slow  # the fit of a whole recording: 25-60 s
 @pytest.mark.parametrize("name", list(SITL_LIKE))
 def test_the_fit_finds_the_yaw_ramp_the_speed_trim_and_the_turning_radius(name):
     # kills: yaw_accel_max left out of the fit (the issue: always 0, so a 0.7 s "lag" and a gain
@@ -285,6 +286,7 @@ def test_the_fit_finds_the_yaw_ramp_the_speed_trim_and_the_turning_radius(name):
     assert found.fit_section()["yaw_rate_report_lag"] == found.yaw_rate_report_lag
 
 
+@pytest.mark.slow  # a fit: about 20 s
 def test_a_clock_that_falls_behind_is_said_in_the_notes():
     from dataclasses import replace as copy
 
