@@ -149,6 +149,7 @@ def test_the_tracker_in_lua_is_the_python_law_bit_for_bit():
         _equal(got, tuple(expected))
 
 
+@pytest.mark.slow
 def test_every_kernel_in_lua_is_its_python_function_bit_for_bit(vehicle_files):
     plan = make_onboard_plan(CAR_ROUTE, vehicle_files["car"])
     constant = _kernel_module(make_onboard_plan("arc v=0.3 radius=1.5"))
@@ -350,23 +351,36 @@ def test_diverging_is_a_fault():
     assert autopilot.commands[-1] == _ZERO
 
 
-def test_the_speed_pinned_at_its_limit_is_a_fault_the_turn_rate_at_its_limit_is_not():
+def test_the_laws_command_pinned_at_a_limit_is_a_fault_a_car_asked_its_full_steering_is_not(vehicle_files):
     plan = make_onboard_plan("arc v=0.4 radius=1.5", duration=6.0)
     slow = VehicleState(params={"WP_SPEED": 0.2, "ATC_STR_RAT_MAX": 120.0})
     autopilot = LuaAutopilot(generate_script(plan), slow)
     twin = OnboardTwin(plan)
     closed_loop(autopilot, SKID, 6.0, twin)
-    assert _stop_text(autopilot).startswith("AGV: run 1 stop: speed pinned 1.")
+    assert _stop_text(autopilot).startswith("AGV: run 1 stop: commands pinned 1.")
     assert autopilot.commands == twin.commands
-    # a turn-rate limit of 10 deg/s (0.17 rad/s) where the arc needs 0.27 rad/s
+    # a turn-rate limit of 10 deg/s (0.17 rad/s) where the arc needs 0.27 rad/s: the law itself asks
+    # more than the vehicle may turn, the arc cannot be followed; pinned, as in the gateway
     steering = VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 10.0})
     autopilot = LuaAutopilot(generate_script(plan), steering)
     twin = OnboardTwin(plan)
     closed_loop(autopilot, SKID, 4.0, twin)
+    assert _stop_text(autopilot).startswith("AGV: run 1 stop: commands pinned 1.")
+    assert autopilot.commands == twin.commands
+    # the car through the same arc: its mapping asks the full turn-rate limit for long stretches (it
+    # turns at a fraction of the rate asked at 0.4 m/s), the law's own command stays within: no fault
+    car_plan = make_onboard_plan("arc v=0.4 radius=1.5", vehicle_files["car"], duration=6.0, predict=False)
+    limit = VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 36.0})
+    autopilot = LuaAutopilot(generate_script(car_plan), limit)
+    twin = OnboardTwin(car_plan)
+    closed_loop(autopilot, CAR, 6.0, twin)
     rows = autopilot.rows("AGVC")
-    at_limit = [abs(r["YS"]) >= math.radians(10.0) * (1 - 1e-9) for r in rows]
-    assert sum(at_limit) > 0.5 * len(rows)  # held at the turn-rate limit over a second at a time
-    assert not any("stop" in t for t in autopilot.texts) and autopilot.commands == twin.commands
+    at_limit = [abs(r["YS"]) >= math.radians(36.0) * (1 - 1e-6) for r in rows]
+    longest = max(len(run) for run in "".join("x" if a else " " for a in at_limit).split())
+    assert longest > 1.2 * plan.rate, longest  # at the limit longer than the pinned time, without a stop
+    assert (
+        not any("stop: commands pinned" in t for t in autopilot.texts) and autopilot.commands == twin.commands
+    )
 
 
 def test_updates_too_far_apart_stop_the_run():
@@ -387,7 +401,18 @@ def test_updates_too_far_apart_stop_the_run():
         (VehicleState(healthy=False), {}, "EKF unhealthy"),
         (VehicleState(ned=None), {}, "no EKF position"),
         (VehicleState(), {"AGV_K3": 0.0}, "AGV_K1..K4 must be > 0"),
-        (VehicleState(params={"ATC_STR_RAT_MAX": 120.0}), {}, "no speed limit (WP_SPEED)"),
+        (VehicleState(params={"ATC_STR_RAT_MAX": 120.0}), {}, "no speed limit: set AGV_SPD_MAX"),
+        (
+            VehicleState(params={"WP_SPEED": 0.0, "ATC_STR_RAT_MAX": 120.0}),
+            {},
+            "no speed limit: set AGV_SPD_MAX",
+        ),
+        (
+            VehicleState(params={"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 0.0}),
+            {},
+            "no turn limit: set AGV_YAW_MAX",
+        ),
+        (VehicleState(params={"WP_SPEED": 2.0}), {}, "no turn limit: set AGV_YAW_MAX"),
     ],
 )
 def test_a_run_starts_only_on_a_vehicle_armed_in_guided_and_says_why_not(state, params, text):
@@ -528,12 +553,25 @@ def test_the_log_reads_back_into_the_gateways_columns_and_pairs_each_pose_with_i
     for row, record in zip(tracking, twin.ticks, strict=True):
         assert float(row["time"]) == record.t_law and float(row["lead"]) == record.lead
         assert record.lead == pytest.approx(plan.lead, abs=1e-12) and plan.lead > 0.0
-        assert float(row["pose_time"]) == pytest.approx(float(row["time"]) - record.lead, abs=1e-12)
+        assert float(row["time_pose"]) == pytest.approx(float(row["time"]) - record.lead, abs=1e-12)
         assert (float(row["x_law"]), float(row["x"])) == (record.law_pose.x, record.pose.x)
         assert float(row["x_e_pose"]) == record.error_at_pose[0]
+        # the gateway log's meaning of the pose-instant columns: the distance, and theta - theta_ref
+        x, y, x_ref, y_ref = (float(row[c]) for c in ("x", "y", "x_ref_pose", "y_ref_pose"))
+        assert float(row["error_pose"]) == pytest.approx(math.hypot(x - x_ref, y - y_ref), abs=1e-9)
+        heading = float(row["theta"]) - float(row["theta_ref_pose"])
+        assert float(row["theta_error_pose"]) == pytest.approx(
+            math.atan2(math.sin(heading), math.cos(heading)), abs=1e-9
+        )
     error = run_errors(run, 8.0)
     expected = max(math.hypot(*r.error_at_pose[:2]) for r in twin.ticks if r.pose_time >= 8.0)
     assert error["max"] == expected
+    # agvfmu plot reads it as the gateway's log it is (its tracking rows, its stop)
+    from agvfmu.tools.plotting import GATEWAY, read_run_csv
+
+    back = read_run_csv(path)
+    assert back.kind == GATEWAY and len(back.result.data) == len(twin.ticks)
+    assert len(back.stops) == 1
 
 
 # -- the command line ---------------------------------------------------------------------------
@@ -586,6 +624,7 @@ def test_the_shipped_route_is_refused_for_the_car_with_its_reason(vehicle_files)
     make_onboard_plan(CAR_ROUTE, vehicle_files["car"])  # 1.5 m arcs: driven
 
 
+@pytest.mark.slow
 def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
     from typer.testing import CliRunner
 
@@ -609,6 +648,7 @@ def test_the_mavlink_commands_say_plainly_when_there_is_no_vehicle(tmp_path):
 # -- single precision ---------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_traced_graph_in_double_is_the_python_law_and_in_single_precision_stays_close():
     plan = make_onboard_plan(ROUTE)
     tracker = plan.kernels().tracker

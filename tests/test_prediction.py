@@ -27,6 +27,13 @@ CAR = Response(
     yaw_full_speed=1.0, turn_radius_min=0.5,
 )  # fmt: skip
 GAINS = {"k1": 1.0, "k2": 1.0, "k3": 4.0, "k4": 2.0, "wheel_speed_max": 15.0}
+CAR_05 = Response(
+    speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03, yaw_full_speed=1.0,
+    turn_radius_min=0.5,
+)  # fmt: skip
+"""A car-like vehicle that can drive the paper circle's convergence (the simrover's earlier
+ACKERMANN; SITL's car, the simrover's now, turns no tighter than 0.9 m, and the circle's 1 m from a
+0.58 m start needs tighter)."""
 
 
 def _scenario(name: str, response: Response | None, predict: bool, stop: float = 12.0):
@@ -34,6 +41,7 @@ def _scenario(name: str, response: Response | None, predict: bool, stop: float =
     return dataclasses.replace(base, response=response, predict=predict, stop_time=stop)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("predict", [False, True])
 def test_batch_equals_the_per_run_loop_with_responses_and_prediction(predict: bool) -> None:
     # kills: BatchRover.step without speed_gain; BatchPrediction.predict with lead 0 or the
@@ -51,6 +59,7 @@ def test_batch_equals_the_per_run_loop_with_responses_and_prediction(predict: bo
         assert np.max(np.abs(batch.trajectories[i] - alone.data)) < 1e-9
 
 
+@pytest.mark.slow
 def test_batch_maps_car_like_commands_as_the_per_run_loop() -> None:
     # kills: BatchPrediction.applied not mapping, mapping at the law's speed instead of the lead
     # model's, mapping the runs that do not predict, the reference speed not passed
@@ -94,9 +103,9 @@ def test_the_mapping_tracks_the_ackermann_rover_on_the_paper_circle() -> None:
     # vehicle file runs it: 0.41 m (0.40 m through the gateway over loopback)
     gains = {"k1": 0.5, "k2": 1.0, "k3": 4.0, "k4": 3.0}
     scenario = dataclasses.replace(
-        load_scenario("paper-circle").replace(tracker=gains), response=ACKERMANN, stop_time=20.0
+        load_scenario("paper-circle").replace(tracker=gains), response=CAR_05, stop_time=20.0
     )
-    assert ACKERMANN.pose_delay == 0.0  # the measured pose is the pose now
+    assert CAR_05.pose_delay == 0.0  # the measured pose is the pose now
     mapped = _true_error_after(scenario, simulate(scenario, predict=True), 10.0)
     unknown = _true_error_after(scenario, simulate(scenario, predict=False), 10.0)
     skid = _KnowsTheSkidSteer(**{f.name: getattr(scenario, f.name) for f in dataclasses.fields(scenario)})
@@ -142,7 +151,7 @@ def test_cosim_with_a_response_runs_the_nearest_wheel_model_and_says_so(fmu_dir)
     # kills: AGVPlant given the scenario's own wheel options instead of the response's nearest
     scenario = _scenario("paper-circle", SKID, False, stop=3.0)
     fmus = {name: fmu_dir / f"{name}.fmu" for name in ("AGVReference", "AGVTracker", "AGVPlant")}
-    co = cosimulate(scenario, fmus=fmus)
+    co = cosimulate(scenario, fmus=fmus, nearest_wheel_model=True)
     assert len(co.notes) == 1 and "nearest wheel model" in co.notes[0]
     options = SKID.plant_options(0.1)
     wheel = dataclasses.replace(
@@ -204,6 +213,7 @@ def _cli(*args, cwd):
     )
 
 
+@pytest.mark.slow
 def test_simulate_with_a_vehicle_file(tmp_path) -> None:
     # kills: --vehicle ignored (the run equals the scenario's own)
     vehicle = write_vehicle(tmp_path / "rover.toml", VehicleFile.from_response(SKID))

@@ -2,7 +2,7 @@
 
 For tests, demos and users without a vehicle. The vehicle is the core's
 :class:`~agvfmu.core.RoverModel`: the speed and yaw-rate channels answer a setpoint each with
-its own dead time, lag and limit (:data:`SKID_STEER`: the response §8 measured on Rover's
+its own dead time, lag and limits (:data:`SKID_STEER`: ArduPilot Rover SITL's measured
 skid-steer model; :data:`ACKERMANN`: the car-like default frame, which cannot turn in place and
 delivers only part of the yaw rate at low speed), the yaw rate capped at ATC_STR_RAT_MAX. Poses
 go out in NED through :mod:`.frames`, the same module the gateway converts them back with,
@@ -27,15 +27,16 @@ import logging
 import math
 import random
 import threading
-import time
 from collections import deque
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from ..core import Response, RoverModel, Vehicle
 from .ardupilot import ACCEL_IGNORE, GUIDED, MANUAL, MODE_NAMES, mode_name
+from .clock import WALL, Clock
 from .frames import ned_from_pose, ned_velocity, omega_from_yaw_rate, pose_from_ned, yawspeed_from_omega
 from .link import Link, mavlink
+from .transport import Transport
 
 _VEHICLE = Vehicle()  # the geometry every part of agvfmu defaults to
 
@@ -55,13 +56,31 @@ log.addHandler(logging.NullHandler())
 _STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE)
 _NOT_READY = "EKF3 waiting for GPS config data"
 
-SKID_STEER = Response(speed_dead_time=0.25, speed_lag=0.1, accel_max=1.0, yaw_dead_time=0.1, yaw_lag=0.03)
-"""Rover's skid-steer model as §8 measured it: 0.25 s dead time on speed, 90 % of a 0.5 m/s step
-in about 0.7 s (1 m/s^2 and a 0.1 s lag), the yaw rate at 90 % in about 0.17 s (0.1 s + 0.03 s lag)."""
+SKID_STEER = Response(
+    speed_dead_time=0.16, speed_lag=0.16, accel_max=1.0, speed_trim_time=4.9,
+    yaw_dead_time=0.02, yaw_lag=0.03, yaw_accel_max=2.1,
+)  # fmt: skip
+"""ArduPilot Rover SITL's skid steer (``--model rover-skid``, ArduRover 4.7.0-dev) as step tests and
+identify's fit measured it against the pose (``agvfmu.tools.bench.sitl``): speed 0.16 s dead time,
+ATC_ACCEL_MAX 1 m/s^2 and a 0.16 s lag, ATC_SPEED_I's trim (5-8 % overshoot after a step, settled
+at the speed asked over about 5 s); the yaw rate answers within about 0.02 s and ramps at
+ATC_STR_ACC_MAX (120 deg/s^2, 2.1 rad/s^2) to the rate asked (a first-order lag fitted to it
+found 0.73 s). What the double does not do as SITL does: its reported speed and yaw rate are the
+pose's own (SITL's EKF velocity lags the pose by 0.02 s and carries a bias of 2-3 cm/s in the world
+frame; its gyro yaw rate lags by 0.06 s), and its heading has no estimator error (SITL's EKF yaw
+steps by about 2 degrees when the vehicle starts to move and takes minutes to settle)."""
 
-ACKERMANN = replace(SKID_STEER, yaw_full_speed=1.0, turn_radius_min=0.5)
-"""The car-like frame (ArduPilot's default ``rover``): the skid steer's channels, but no turning in
-place, half the yaw rate at 0.5 m/s (full from 1 m/s) and no turn tighter than 0.5 m."""
+ACKERMANN = Response(
+    speed_dead_time=0.25, speed_lag=0.47, accel_max=1.0, speed_trim_time=0.93,
+    yaw_dead_time=0.02, yaw_lag=0.05, yaw_accel_max=2.1, yaw_full_speed=1.0, turn_radius_min=0.9,
+)  # fmt: skip
+"""ArduPilot Rover SITL's car (``--model rover``, its default frame), measured alike: no turning in
+place; the yaw rate falls in proportion to the speed below 1 m/s (its steering rate controller's
+I term is held at low speed, so FF + P deliver about the speed in m/s times the rate asked) and no
+turn is tighter than 0.9 m (SITL's turning circle of 1.8 m); the speed answers slowly (0.25 s, a
+0.47 s lag) and overshoots by 15-30 % after a step (its cruise throttle feeds 1.2 times the speed
+forward, ATC_SPEED_I trims it back over about 1 s). The double's yaw delivery is linear in the speed
+up to 1 m/s; SITL's is not quite (1.08 times the speed at 0.2 m/s, 0.91 at 1 m/s)."""
 
 FRAMES = {"skid": SKID_STEER, "ackermann": ACKERMANN}
 _SETPOINT_FRAMES = (
@@ -90,7 +109,8 @@ class SimRoverOptions:
         Hz; a SET_MESSAGE_INTERVAL asking for more is DENIED (ArduPilot: 50 Hz is denied,
         40 Hz accepted).
     wp_speed : float
-        WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ.
+        WP_SPEED, m/s: the speed cap, answered to PARAM_REQUEST_READ (0: none; Rover then uses its
+        CRUISE_SPEED, which is not simulated).
     setpoint_timeout : float
         s without a setpoint after which the rover brakes and says so.
     response : Response
@@ -110,6 +130,12 @@ class SimRoverOptions:
         m.
     system_id, component_id : int
         The rover's MAVLink ids.
+    stream_rate : float
+        Hz of LOCAL_POSITION_NED and ATTITUDE before any SET_MESSAGE_INTERVAL (ArduPilot's SRn_
+        defaults: about 1 Hz).
+    mav_type, autopilot : int
+        What its HEARTBEAT says it is (MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_ARDUPILOTMEGA); tests
+        make it another vehicle this way.
     """
 
     ready_delay: float = 5.0
@@ -131,6 +157,9 @@ class SimRoverOptions:
     track_width: float = _VEHICLE.track_width
     system_id: int = 1
     component_id: int = 1
+    stream_rate: float = 1.0
+    mav_type: int = mavlink.MAV_TYPE_GROUND_ROVER
+    autopilot: int = mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
 
     def __post_init__(self) -> None:
         if not isinstance(self.response, Response):
@@ -140,7 +169,7 @@ class SimRoverOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be >= 0, got {value!r}")
-        for name in ("max_message_rate", "physics_rate"):
+        for name in ("max_message_rate", "physics_rate", "stream_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be > 0, got {value!r}")
@@ -195,10 +224,15 @@ class SimRover:
     signing_key : bytes, optional
         With a key, outgoing messages are signed and (``require_signing``) unsigned or wrongly
         signed incoming ones ignored.
+    transport : Transport, optional
+        The transport to use instead of opening ``url`` (an in-memory one, :mod:`.simtime`).
+    clock : Clock
+        The rover's time: the wall clock (real time), or a :class:`~.simtime.SimClock`.
 
     Notes
     -----
-    :meth:`run` owns the link; the other public methods may be called from other threads.
+    :meth:`run` owns the link; on the wall clock the other public methods may be called from
+    other threads (on a SimClock, from the clock's callbacks).
     """
 
     def __init__(
@@ -207,15 +241,23 @@ class SimRover:
         options: SimRoverOptions | None = None,
         signing_key: bytes | None = None,
         require_signing: bool = True,
+        *,
+        transport: Transport | None = None,
+        clock: Clock = WALL,
     ) -> None:
         self.options = options or SimRoverOptions()
         o = self.options
-        self.link = Link(url, o.system_id, o.component_id, signing_key, require_signing)
+        self.clock = clock
+        self.link = Link(
+            url, o.system_id, o.component_id, signing_key, require_signing, transport=transport, clock=clock
+        )
         self.vehicle = Vehicle(o.wheel_radius, o.track_width)
         start = pose_from_ned(o.north, o.east, o.yaw)
         self.model = RoverModel(start.x, start.y, start.theta, o.response)
         self._rng = random.Random(o.noise_seed)
-        self._outbox: deque[tuple[float, list[int], int, tuple[float, ...]]] = deque()  # delayed poses
+        # delayed poses: when each is due, the streams it goes out on, its time_boot_ms, and the
+        # pose and velocity measured (x, y, theta, speed, yaw rate)
+        self._outbox: deque[tuple[float, list[int], int, tuple[float, float, float, float, float]]] = deque()
         self.mode = MANUAL
         self.armed = False
         self.setpoints: list[SetpointRecord] = []
@@ -227,11 +269,11 @@ class SimRover:
         self._acting = (0.0, 0.0)  # what this physics tick acts on: the target when it began
         self._last_setpoint: float | None = None
         self._timed_out = False
-        self._streams = {msg_id: _Stream(1.0) for msg_id in _STREAMED}
+        self._streams = {msg_id: _Stream(1.0 / o.stream_rate) for msg_id in _STREAMED}
         self._faults = _Faults()
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        self._boot = time.monotonic()
+        self._boot = clock.monotonic()
 
     # -- controls for tests and demos (thread-safe) ---------------------------------------
 
@@ -254,7 +296,7 @@ class SimRover:
 
     @property
     def ready(self) -> bool:
-        return time.monotonic() - self._boot >= self.options.ready_delay
+        return self.clock.monotonic() - self._boot >= self.options.ready_delay
 
     @property
     def state(self) -> tuple[int, bool]:
@@ -264,9 +306,9 @@ class SimRover:
     # -- the loop -------------------------------------------------------------------------
 
     def run(self, duration: float | None = None) -> None:
-        """Simulate in real time until :meth:`stop` or for ``duration`` s; closes the link."""
+        """Simulate (in the clock's time) until :meth:`stop` or for ``duration`` s; closes the link."""
         h = 1.0 / self.options.physics_rate
-        start = time.monotonic()
+        start = self.clock.monotonic()
         k = 0
         try:
             while not self._stop.is_set():
@@ -277,7 +319,7 @@ class SimRover:
                 with self._lock:
                     self._tick(t, h, k)
                 k += 1
-                behind = int((time.monotonic() - start) / h) - k
+                behind = int((self.clock.monotonic() - start) / h) - k
                 if behind > 10:  # a stall (debugger, overloaded host): skip, do not race
                     log.warning("simrover fell %d ticks behind; skipping them", behind)
                     k += behind
@@ -286,7 +328,7 @@ class SimRover:
 
     def _receive_until(self, deadline: float) -> None:
         while True:
-            remaining = deadline - time.monotonic()
+            remaining = deadline - self.clock.monotonic()
             if remaining <= 0.0:
                 return
             if not self.link.wait(remaining):
@@ -296,7 +338,7 @@ class SimRover:
                 for item in received:
                     self._handle(item.message)
             if self.link.peer_gone:  # nothing more will come: wait out the tick
-                time.sleep(max(0.0, deadline - time.monotonic()))
+                self.clock.sleep(deadline - self.clock.monotonic())
                 return
 
     def _tick(self, t: float, h: float, k: int) -> None:
@@ -307,7 +349,10 @@ class SimRover:
                 self._target = self._acting = (0.0, 0.0)
                 self._statustext(mavlink.MAV_SEVERITY_WARNING, "target not received last 3secs, stopping")
         # a setpoint that arrived during this tick acts from the next one, as in Rover's loop
-        v, omega = self._acting if (self.mode == GUIDED and self.armed) else (0.0, 0.0)
+        driven = self.mode == GUIDED and self.armed
+        v, omega = self._acting if driven else (0.0, 0.0)
+        if not driven:
+            self.model.release()  # HOLD / disarmed: throttle 0, the speed integrator reset (no reverse)
         self.model.step(t - self._boot, h, v, omega)
         self._acting = self._target
         x, y, theta = self.model.pose
@@ -344,7 +389,7 @@ class SimRover:
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
         self.link.send(
             self.link.mav.heartbeat_encode(
-                mavlink.MAV_TYPE_GROUND_ROVER, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status
+                self.options.mav_type, self.options.autopilot, base, self.mode, status
             )
         )
 
@@ -353,7 +398,7 @@ class SimRover:
     ) -> None:
         ned = ned_from_pose(x, y, theta)
         mav = self.link.mav
-        self.pose_sent.append(time.monotonic())
+        self.pose_sent.append(self.clock.monotonic())
         o, g = self.options, self._rng.gauss
         if mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED in due:
             vn, ve = ned_velocity(v, theta)
@@ -415,7 +460,7 @@ class SimRover:
                     )
                 )
         elif kind == "TIMESYNC" and msg.tc1 == 0:  # as ArduPilot's GCS_MAVLINK::handle_timesync
-            now_ns = int((time.monotonic() - self._boot) * 1e9)
+            now_ns = int((self.clock.monotonic() - self._boot) * 1e9)
             self.link.send(self.link.mav.timesync_encode(now_ns, msg.ts1))
 
     def _apply_mode(self, mode: int) -> None:
@@ -433,15 +478,15 @@ class SimRover:
             if msg_id not in self._streams:
                 self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
             elif interval_us < 0:
-                self._streams[msg_id].interval = 0.0
+                self._set_interval(msg_id, 0.0)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
             elif interval_us == 0:
-                self._streams[msg_id].interval = 1.0
+                self._set_interval(msg_id, 1.0)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
             elif 1e6 / interval_us > self.options.max_message_rate * (1.0 + 1e-9):
                 self._ack(cmd, mavlink.MAV_RESULT_DENIED, msg)
             else:
-                self._streams[msg_id].interval = interval_us * 1e-6
+                self._set_interval(msg_id, interval_us * 1e-6)
                 self._ack(cmd, mavlink.MAV_RESULT_ACCEPTED, msg)
         elif cmd == mavlink.MAV_CMD_DO_SET_MODE:
             mode = int(msg.param2)
@@ -466,6 +511,12 @@ class SimRover:
         else:
             self._ack(cmd, mavlink.MAV_RESULT_UNSUPPORTED, msg)
 
+    def _set_interval(self, msg_id: int, interval: float) -> None:
+        """A stream's new interval (s; 0 = off), counted from now: its slots are the new interval's."""
+        stream = self._streams[msg_id]
+        stream.interval = interval
+        stream.last_slot = _slot(self.clock.monotonic() - self._boot, interval) if interval > 0 else -1
+
     def _setpoint(self, msg: Any) -> None:
         """SET_POSITION_TARGET_LOCAL_NED as Rover's handler treats it (GCS_MAVLink_Rover.cpp).
 
@@ -475,7 +526,7 @@ class SimRover:
         rate) and turn rate alone are simulated; speed is the velocity's length, signed by vx
         and capped at WP_SPEED. Nothing is acknowledged. Disarmed, nothing moves.
         """
-        now = time.monotonic()
+        now = self.clock.monotonic()
         mask = msg.type_mask
         usable = self.mode == GUIDED and msg.coordinate_frame in _SETPOINT_FRAMES
         if usable and not mask & ACCEL_IGNORE:
@@ -492,7 +543,7 @@ class SimRover:
         self.setpoints.append(SetpointRecord(now, msg.vx, msg.yaw_rate, mask, acted, msg.coordinate_frame))
         if acted:
             speed = (
-                math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed), msg.vx)
+                math.copysign(min(math.hypot(msg.vx, msg.vy), self.options.wp_speed or math.inf), msg.vx)
                 if velocity
                 else 0.0
             )

@@ -12,9 +12,10 @@ How a row pairs up (as in the gateway's log): ``time`` is the reference time the
 (s since the run started, the prediction's ``lead`` included), ``x_ref .. domega_ref`` the
 reference at that instant, ``x, y, theta`` the pose measured at ``time - lead``, ``x_law,
 y_law, theta_law`` the pose the law was given (predicted to ``time``), ``x_e, y_e, theta_e``
-the law's errors (between those two); ``pose_time`` is the measured pose's own instant and
-``x_ref_pose .. theta_e_pose`` the reference there and the measured pose's error against it:
-the error the vehicle really has. ``wall_time`` is the autopilot's clock (s since boot),
+the law's errors (between those two); ``time_pose`` is the measured pose's own instant and
+``x_ref_pose .. theta_error_pose`` the reference there and the measured pose's error against it
+(the error the vehicle really has), as in the gateway's log; ``x_e_pose .. theta_e_pose`` that
+error in the law's own transform. ``wall_time`` is the autopilot's clock (s since boot),
 ``pose_age`` 0 (the pose is read where it is estimated), ``v, omega`` not known (nan).
 """
 
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..core import wrap_angle
 from ..errors import AgvfmuError
 from ..mavlink.ardupilot import mode_name
 from ..mavlink.flightlog import LOG_COLUMNS
@@ -42,12 +44,16 @@ __all__ = [
 ]  # fmt: skip
 
 POSE_COLUMNS = (
-    "pose_time", "x_ref_pose", "y_ref_pose", "theta_ref_pose", "x_e_pose", "y_e_pose", "theta_e_pose",
+    "time_pose", "x_ref_pose", "y_ref_pose", "theta_ref_pose", "error_pose", "theta_error_pose",
+    "x_e_pose", "y_e_pose", "theta_e_pose",
 )  # fmt: skip
-"""The reference at the measured pose's own instant (s, m, m, rad) and that pose's error there."""
+"""The reference at the measured pose's own instant (s, m, m, rad) and that pose's error there:
+the gateway log's (distance m, heading error rad = theta - theta_ref_pose), then the law's own
+error transform of it (``x_e_pose, y_e_pose`` m in the reference's frame, ``theta_e_pose`` rad)."""
 
 ONBOARD_COLUMNS = LOG_COLUMNS + tuple(c for c in POSE_COLUMNS if c not in LOG_COLUMNS)
-"""The CSV of ``agvfmu onboard log``: the gateway's ``--log`` columns, then :data:`POSE_COLUMNS`."""
+"""The CSV of ``agvfmu onboard log``: the gateway's ``--log`` columns (the same names, the same
+meaning), then the law's error transform at the pose's instant (``x_e_pose .. theta_e_pose``)."""
 
 _NAMES = {m.name for m in MESSAGES}
 _NAN = math.nan
@@ -145,10 +151,17 @@ def _tracking_row(parts: dict[str, dict[str, Any]]) -> dict[str, Any]:
         "omega_right": c["WW"], "saturated": float(c["Sa"]), "v": _NAN, "omega": _NAN, "dv_ref": c["DV"],
         "domega_ref": c["DW"], "v_sp": c["VS"], "yaw_rate_sp": c["YS"], "pose_age": 0.0,
         "state": state_text(int(t["St"])), "wall_time": t["TimeUS"] * 1e-6, "x_law": e["XL"],
-        "y_law": e["YL"], "theta_law": e["HL"], "lead": e["Ld"], "pose_time": m["TM"], "x_ref_pose": m["XM"],
-        "y_ref_pose": m["YM"], "theta_ref_pose": m["HM"], "x_e_pose": m["EX"], "y_e_pose": m["EY"],
+        "y_law": e["YL"], "theta_law": e["HL"], "lead": e["Ld"], "time_pose": m["TM"], "x_ref_pose": m["XM"],
+        "y_ref_pose": m["YM"], "theta_ref_pose": m["HM"], "error_pose": math.hypot(m["EX"], m["EY"]),
+        "theta_error_pose": _heading_error(t["H"], m["HM"]), "x_e_pose": m["EX"], "y_e_pose": m["EY"],
         "theta_e_pose": m["EH"],
     }  # fmt: skip
+
+
+def _heading_error(theta: float, theta_ref: float) -> float:
+    """theta - theta_ref wrapped to (-pi, pi], as the gateway's log writes it (nan if not finite)."""
+    difference = theta - theta_ref
+    return wrap_angle(difference) if math.isfinite(difference) else _NAN
 
 
 def _stop_row(s: dict[str, Any]) -> dict[str, Any]:
@@ -200,7 +213,7 @@ def write_csv(run: OnboardRun, path: Path) -> Path:
 
 def run_errors(run: OnboardRun, after: float) -> dict[str, float]:
     """The position error at each measured pose's own instant after ``after`` s of the run: max, RMS (m)."""
-    errors = [math.hypot(r["x_e_pose"], r["y_e_pose"]) for r in run.tracking if r["pose_time"] >= after]
+    errors = [math.hypot(r["x_e_pose"], r["y_e_pose"]) for r in run.tracking if r["time_pose"] >= after]
     if not errors:
         return {"max": _NAN, "rms": _NAN, "samples": 0.0}
     return {

@@ -214,20 +214,28 @@ def _legs_text(result: TuningResult) -> str:
 def report_markdown(result: TuningResult, files: dict[str, str]) -> str:
     """The tuning report (Markdown): the comparison, the figure, what was tuned for, cost, search.
 
-    ``files`` names the ``"plot"`` (relative to the report) and the tuned ``"toml"``.
+    ``files`` names the ``"plot"`` (relative to the report; absent: no figure) and the tuned ``"toml"``.
     """
     o = result.options
     tuned, base = result.tuned, result.baseline
     name = result.scenario.name
     limit = (
-        "The tuned gains stay within the wheel-speed limit on every run of the family "
-        f"(peak {tuned.peak_wheel:.2f} rad/s, never saturated)."
+        "The tuned gains stay within the wheel-speed limit and the vehicle's speed and yaw-rate "
+        f"caps on every run of the family (peak {tuned.peak_wheel:.2f} rad/s, never saturated)."
         if tuned.within_limit
-        else f"The tuned gains reach the wheel-speed limit for up to {tuned.saturation_time:.2f} s."
+        else f"The tuned gains reach the wheel-speed limit for up to {tuned.saturation_time:.2f} s; "
+        f"their commands stay at a limit (the wheel speeds or the vehicle's caps) for up to "
+        f"{tuned.pinned_time:.2f} s at a time, and the gateway's pinned-commands rule "
+        f"(--pinned-time {o.pinned_time:g} s) stops {tuned.pinned} run(s) of the family."
     )
     r = result.scenario.reference
     p = result.scenario.plant
     own_limit = result.scenario.tracker["wheel_speed_max"]
+    figure = (
+        f"![{name} tuning]({files['plot']})"
+        if "plot" in files
+        else "(No figure: matplotlib, agvfmu's [plot] extra, is not installed.)"
+    )
     return f"""# Gain tuning: {name}
 
 {headline(result)}
@@ -244,7 +252,7 @@ terms; the penalty is what those terms add to it in the family cost (n/a where a
 "Diverged runs with the scenario's own tracker limit" count the family's runs that diverge
 with `wheel_speed_max = {own_limit}` (0 = none) in place of {result.wheel_limit} rad/s.
 
-![{name} tuning]({files["plot"]})
+{figure}
 
 Tuned scenario: `{files["toml"]}` (run it with `agvfmu simulate {files["toml"]}`; its `[tracker]`
 table is what the FMUs and the gateway take).
