@@ -129,7 +129,8 @@ def test_tcp_client_tracks_and_sigint_stops_before_exit(tmp_path):
             out, err = gateway.communicate(timeout=20)
             exited = time.monotonic()
         time.sleep(1.5)  # the vehicle brakes on the final stop
-    assert gateway.returncode == 0, out + err
+    assert gateway.returncode == 130, out + err  # interrupted: 128 + SIGINT, after the stop (issue 19)
+    assert err.strip().splitlines()[-1] == "error: interrupted by SIGINT"
     summary = summary_of(out)
     assert summary["engaged"] and summary["reason"] == "SIGINT" and summary["left_in"] == "HOLD"
     assert summary["pose_rate"] == 25.0  # asked for at the control rate and accepted
@@ -210,8 +211,9 @@ def test_the_readme_workflow_identify_then_gateway_on_the_same_simrover(tmp_path
     assert summary["reason"] == "tracked 3 s" and summary["pose_rate"] == 25.0
     with log_path.open() as stream:
         rows = list(csv.DictReader(stream))
-    # --vehicle alone turns the prediction on (the skid steer's 0.25 s dead time and more)
-    assert min(float(r["lead"]) for r in rows if r["state"] == "tracking") > 0.2
+    # --vehicle alone turns the prediction on (the simrover's skid steer, SITL's: 0.16 s speed dead
+    # time plus the rover's loop, the prediction's lead)
+    assert min(float(r["lead"]) for r in rows if r["state"] == "tracking") > 0.15
     connected = float(rows[0]["wall_time"])  # the first tick, as the gateway starts on its link
     engaged = next(float(r["wall_time"]) for r in rows if r["state"] == "tracking")
     print(f"README workflow: the gateway engaged {engaged - connected:.2f} s after connecting")

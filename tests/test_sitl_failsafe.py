@@ -5,7 +5,7 @@ Each test boots a fresh SITL (tests/helpers/sitl.py; skipped, saying why, withou
 MAVLink client on SERIAL1 (its own HEARTBEAT mode and its LOCAL_POSITION_NED speed): what the
 autopilot did, not what the gateway believes it did.
 
-- SIGINT while tracking: zero setpoints, HOLD (the gateway set GUIDED and armed it), exit 0.
+- SIGINT while tracking: zero setpoints, HOLD (the gateway set GUIDED and armed it), exit 130 (128 + SIGINT).
 - The link lost (the relay between the two stops forwarding the vehicle's messages): the gateway
   says "pose stale" and sends zeros; the vehicle stops well before its own 3 s GUIDED timeout.
 - A pose jump (the relay moves one position 5 m): the run ends on the fault, the vehicle stops.
