@@ -264,17 +264,13 @@ def limit_factor(
     ``abs``, ``min``, a scalar select; arrays: ``np.abs``, ``np.minimum``, ``np.where``).
     """
     one = 1.0 + 0.0 * v
-    speed_scale = select(
-        (speed_max > 0.0) & (absolute(v) > speed_max),
-        speed_max / select(absolute(v) > 0.0, absolute(v), 1.0),
-        one,
-    )
-    yaw_scale = select(
-        (yaw_rate_max > 0.0) & (absolute(omega) > yaw_rate_max),
-        yaw_rate_max / select(absolute(omega) > 0.0, absolute(omega), 1.0),
-        one,
-    )
-    return minimum(speed_scale, yaw_scale)
+    speed_scale = _cap_factor(absolute(v), speed_max, one, select)
+    return minimum(speed_scale, _cap_factor(absolute(omega), yaw_rate_max, one, select))
+
+
+def _cap_factor(magnitude: Any, cap: Any, one: Any, select: Callable[[Any, Any, Any], Any]) -> Any:
+    """cap / magnitude where a cap (> 0) is exceeded, else ``one`` (the guard keeps arrays from 0 / 0)."""
+    return select((cap > 0.0) & (magnitude > cap), cap / select(magnitude > 0.0, magnitude, 1.0), one)
 
 
 def limit_command(

@@ -12,7 +12,7 @@ from ..sim.simulation import COLUMNS
 from .ardupilot import Setpoint
 from .frames import Pose
 
-__all__ = ["LOG_COLUMNS", "FlightLog"]
+__all__ = ["LOG_COLUMNS", "FlightLog", "heading_error"]
 
 LOG_COLUMNS = COLUMNS + (
     "dv_ref", "domega_ref", "v_sp", "yaw_rate_sp", "pose_age", "state", "wall_time",
@@ -31,6 +31,13 @@ _NAN = math.nan
 _NO_POSE = Pose(_NAN, _NAN, _NAN)
 _NO_SAMPLE = ReferenceSample(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN)
 _NO_OUTPUT = TrackerOutput(_NAN, _NAN, _NAN, _NAN, _NAN, _NAN, _NAN, False)
+
+
+def heading_error(theta: float, theta_ref: float) -> float:
+    """theta - theta_ref wrapped to (-pi, pi] (rad), nan when either is not finite: the log's
+    ``theta_error_pose`` (the onboard log's reader writes it the same way)."""
+    difference = theta - theta_ref
+    return wrap_angle(difference) if math.isfinite(difference) else _NAN
 
 
 class FlightLog:
@@ -98,7 +105,7 @@ class FlightLog:
         own = pose_reference if pose_reference is not None else (sample if lead == 0.0 else None)
         if own is not None and sample is not None:
             error = math.hypot(p.x - own.x, p.y - own.y)
-            heading = wrap_angle(p.theta - own.theta) if math.isfinite(p.theta - own.theta) else _NAN
+            heading = heading_error(p.theta, own.theta)
             at_pose = (t - lead, own.x, own.y, own.theta, error, heading)
         else:
             at_pose = (_NAN,) * 6

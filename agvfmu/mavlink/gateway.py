@@ -358,7 +358,8 @@ class Gateway:
             # measured pose with the reference there too
             lead += self.pipeline.compensator.pose_delay
             if lead != 0.0:
-                pose_reference = self._reference.sample(self._sample_time - lead)  # type: ignore[union-attr]
+                assert self._reference is not None  # engaged above
+                pose_reference = self._reference.sample(self._sample_time - lead)
             output = self.law(sample, pose)
             setpoint, fault = self._command(now, output, sample)
             if fault is not None:

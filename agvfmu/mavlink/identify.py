@@ -158,6 +158,11 @@ excitation's speed delivers about speed / yaw_full_speed of the rate asked: at 0
 asked, a 1 m radius, wider than many cars' tightest; twice that reaches it)."""
 
 
+def _cap(value: float | None) -> float:
+    """A vehicle's limit parameter as a vehicle file's cap: the value when finite and > 0, else 0 (none)."""
+    return value if value is not None and math.isfinite(value) and value > 0.0 else 0.0
+
+
 def probe_segments(speed: float, yaw_rate: float) -> tuple[Segment, ...]:
     """At rest, then a yaw-rate step in place: whether the vehicle turns says how it steers."""
     return Segment(0.5, 0.0, 0.0), Segment(1.0, 0.0, yaw_rate)
@@ -295,18 +300,14 @@ class Identifier:
         finally:
             self._finish()
         vehicle = self.vehicle  # its own caps (WP_SPEED, ATC_STR_RAT_MAX), for the vehicle file
-        speed_max = (
-            vehicle.wp_speed if vehicle.wp_speed is not None and math.isfinite(vehicle.wp_speed) else 0.0
-        )
-        turn = vehicle.turn_rate_max if vehicle.turn_rate_max is not None else math.nan
         return Recording(
             self.setpoints,
             self.pose_samples,
             *self.clock_offset(),
             car_like=self.car_like,
             space=self.config.space,
-            speed_max=max(speed_max, 0.0),
-            yaw_rate_max=math.radians(turn) if math.isfinite(turn) and turn > 0.0 else 0.0,
+            speed_max=_cap(vehicle.wp_speed),
+            yaw_rate_max=math.radians(_cap(vehicle.turn_rate_max)),
         )
 
     def clock_offset(self) -> tuple[float | None, float]:

@@ -32,10 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..core import wrap_angle
 from ..errors import AgvfmuError
 from ..mavlink.ardupilot import mode_name
-from ..mavlink.flightlog import LOG_COLUMNS
+from ..mavlink.flightlog import LOG_COLUMNS, heading_error
 from .script import CAUSES, MESSAGES, TRACKING
 
 __all__ = [
@@ -153,15 +152,9 @@ def _tracking_row(parts: dict[str, dict[str, Any]]) -> dict[str, Any]:
         "state": state_text(int(t["St"])), "wall_time": t["TimeUS"] * 1e-6, "x_law": e["XL"],
         "y_law": e["YL"], "theta_law": e["HL"], "lead": e["Ld"], "time_pose": m["TM"], "x_ref_pose": m["XM"],
         "y_ref_pose": m["YM"], "theta_ref_pose": m["HM"], "error_pose": math.hypot(m["EX"], m["EY"]),
-        "theta_error_pose": _heading_error(t["H"], m["HM"]), "x_e_pose": m["EX"], "y_e_pose": m["EY"],
+        "theta_error_pose": heading_error(t["H"], m["HM"]), "x_e_pose": m["EX"], "y_e_pose": m["EY"],
         "theta_e_pose": m["EH"],
     }  # fmt: skip
-
-
-def _heading_error(theta: float, theta_ref: float) -> float:
-    """theta - theta_ref wrapped to (-pi, pi], as the gateway's log writes it (nan if not finite)."""
-    difference = theta - theta_ref
-    return wrap_angle(difference) if math.isfinite(difference) else _NAN
 
 
 def _stop_row(s: dict[str, Any]) -> dict[str, Any]:
