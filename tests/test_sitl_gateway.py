@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from agvfmu.mavlink.link import Link
 from agvfmu.sim.vehiclefile import load_vehicle
 from agvfmu.tools.bench.sitl import (
     CAR_ROUTE,
@@ -29,6 +30,7 @@ from agvfmu.tools.bench.sitl import (
     ROUTE,
     GatewayRun,
     Sitl,
+    read_params,
     run_gateway,
     run_identify,
     sitl_vehicle,
@@ -105,10 +107,11 @@ def test_identify_finds_the_skid_steers_yaw_ramp_and_steady_gains(skid: Field) -
     assert r.yaw_lag < 0.15 and r.yaw_dead_time < 0.1
     assert r.yaw_gain == pytest.approx(1.0, abs=0.08) and r.speed_gain == pytest.approx(1.0, abs=0.06)
     assert 0.5 < r.accel_max < 1.5  # ATC_ACCEL_MAX 1 m/s^2
-    assert r.yaw_rate_max == pytest.approx(
-        math.radians(120.0), rel=1e-6
-    )  # ATC_STR_RAT_MAX, the vehicle's own
-    assert r.speed_max > 0.0
+    with Link(skid.sitl.url1, 245, 190) as link:  # what the vehicle itself says, asked beside identify
+        caps = read_params(link, ("WP_SPEED", "ATC_STR_RAT_MAX"))
+    # the vehicle's own caps, not identify's --speed 0.5 / --yaw-rate 1
+    assert r.yaw_rate_max == pytest.approx(math.radians(caps["ATC_STR_RAT_MAX"]), rel=1e-6)
+    assert r.speed_max == pytest.approx(caps["WP_SPEED"], rel=1e-6) and r.speed_max > 0.5
 
 
 def test_identify_finds_the_cars_turning_radius_and_its_yaw_delivery(car: Field) -> None:
