@@ -151,7 +151,13 @@ def test_what_is_sent_is_what_the_predictor_was_told_and_the_curvature_is_kept(t
 
     slow = Response(speed_gain=0.5, yaw_gain=1.0)
     config = GatewayConfig(
-        arm=True, duration=8.0, response=slow, predict=True, speed_max=0.45, pinned_time=10.0
+        arm=True,
+        duration=8.0,
+        response=slow,
+        predict=True,
+        speed_max=0.45,
+        pinned_time=10.0,
+        speed_bias=False,  # what is sent is what the predictor was told (less no bias)
     )
     rover = replace(ROVER, response=slow)
     log_path = tmp_path / "run.csv"
@@ -369,3 +375,31 @@ def test_a_slower_link_than_the_vehicle_files_is_measured_and_predicted_over(tmp
     assert measured < 2.0 * direct + 0.01  # close to the run without the radio
     print(f"route: direct {100 * direct:.2f} cm, 200 ms each way {100 * measured:.2f} cm "
           f"(told nothing: {100 * unknown:.2f} cm)")  # fmt: skip
+
+
+@pytest.mark.parametrize("bias", [0.03, -0.02])
+def test_a_rover_reporting_its_speed_off_its_poses_is_asked_the_bias_less(tmp_path, bias):
+    """Rover's speed loop closes on the velocity it reports, which on SITL runs -1 to +2.5 cm/s off
+    the pose's own (issue 17): the law alone then holds the along-track error the bias needs
+    (bias / k2, 7 cm at 3 cm/s with the field gains); the gateway learns the bias from the poses
+    and asks that much less."""
+    import csv
+
+    rover = replace(ROVER, velocity_bias=bias)
+    plan = make_plan("line v=0.5", None, FIELD_GAINS)
+    errors = {}
+    for on in (False, True):
+        log = tmp_path / f"bias-{on}.csv"
+        config = GatewayConfig(arm=True, duration=24.0, response=rover.response, predict=False, speed_bias=on)
+        run = simulate_gateway(plan, config, rover, log_path=log, until=60.0)
+        assert run.error is None and run.result.fault is None, (run.error, run.result)
+        with log.open() as stream:
+            rows = [
+                r for r in csv.DictReader(stream) if r["state"] == "tracking" and float(r["time"]) >= 20.0
+            ]
+        errors[on] = max(float(r["error_pose"]) for r in rows)
+        if on:
+            sent = [float(r["v_sp"]) for r in rows[-25:]]
+            assert sum(sent) / len(sent) == pytest.approx((0.5 - bias) / rover.response.speed_gain, abs=0.004)
+    assert errors[False] > 0.5 * abs(bias) / FIELD_GAINS.k2
+    assert errors[True] < 0.1 * errors[False]

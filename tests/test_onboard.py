@@ -233,6 +233,13 @@ _CASES = {
     "car arc, car file, no prediction": ("arc v=0.4 radius=1.5", "car", CAR, {"predict": False}),
     "route, absolute": (ROUTE, "skid", SKID, {"absolute": True}),
     "line at 25 Hz, skid file": ("line v=0.5", "skid", SKID, {"rate": 25.0}),
+    "route, skid file, velocity reported 3 cm/s slow": (ROUTE, "skid", SKID, {"velocity_bias": 0.03}),
+    "car route, no prediction, velocity 2 cm/s fast": (
+        CAR_ROUTE,
+        "car",
+        CAR,
+        {"predict": False, "velocity_bias": -0.02},
+    ),
 }
 
 
@@ -246,7 +253,17 @@ def test_the_script_sends_what_the_twin_sends_bit_for_bit(case, vehicle_files):
     autopilot, twin = LuaAutopilot(generate_script(plan)), OnboardTwin(plan)
     rng = random.Random(case)
     late = lambda delay: rng.choice([delay, delay, delay + 7, delay + 19, delay + 60, 400])  # noqa: E731
-    lua_vehicle, twin_vehicle = closed_loop(autopilot, response, 24.0, twin, 0.3, -0.2, 0.4, late=late)
+    lua_vehicle, twin_vehicle = closed_loop(
+        autopilot,
+        response,
+        24.0,
+        twin,
+        0.3,
+        -0.2,
+        0.4,
+        late=late,
+        velocity_bias=options.get("velocity_bias", 0.0),
+    )
     assert len(autopilot.commands) == len(twin.commands) > 150
     assert autopilot.commands == twin.commands
     assert lua_vehicle.pose == twin_vehicle.pose
@@ -338,6 +355,25 @@ def test_agv_enable_zero_stops_the_run():
     autopilot.params["AGV_ENABLE"] = 0.0
     autopilot.step(4000)
     assert _stop_text(autopilot) == "AGV: run 1 stop: AGV_ENABLE set to 0" and autopilot.commands[-1] == _ZERO
+
+
+@pytest.mark.parametrize("bias", [0.03, -0.03])
+def test_a_velocity_reported_off_the_poses_own_is_learnt_and_the_position_tracks(bias, vehicle_files):
+    """The vehicle reports its speed ``bias`` slower than its pose moves and its speed loop closes on
+    that (SITL's EKF, issue 17): AGV_VBIAS 1 learns the bias and asks that much less; 0 leaves the
+    law to hold the along-track error the bias needs (bias / k2)."""
+    plan = make_onboard_plan("line v=0.5", vehicle_files["skid"], predict=False, duration=16.0)
+    errors = {}
+    for on in (0.0, 1.0):
+        autopilot = LuaAutopilot(generate_script(plan))
+        closed_loop(autopilot, SKID, 16.0, params={"AGV_VBIAS": on}, velocity_bias=bias)
+        rows = [r for r in autopilot.rows("AGVM") if r["TM"] >= 10.0]
+        errors[on] = max(abs(r["EX"]) for r in rows)
+        sent = [r["VS"] for r in autopilot.rows("AGVC")][-50:]
+        if on:
+            assert abs(sum(sent) / len(sent) - (0.5 - bias)) < 0.004  # the bias taken off what is asked
+    assert errors[0.0] > 0.5 * abs(bias) / plan.gains.k2  # the law alone: about bias / k2 behind or ahead
+    assert errors[1.0] < 0.002 < 0.1 * errors[0.0]
 
 
 def test_diverging_is_a_fault():

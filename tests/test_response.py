@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds
+from agvfmu.core import DiffDrivePlant, PlantOptions, Vehicle, wheel_speeds, wrap_angle
 from agvfmu.core.response import DelayPredictor, Response, RoverModel, compose_pose, relative_pose
 
 FIELD = Response(
@@ -332,3 +332,55 @@ def test_the_batch_runs_the_sitl_responses_as_the_per_run_loop(predict: bool) ->
     assert batch.pinned_time[1] > 0.5  # held at 0.8 rad/s while it turns onto the circle
     omega = batch.trajectories[1][:, 18]
     assert np.max(np.abs(omega)) <= 0.8 + 1e-9  # the vehicle never turned faster than its cap
+
+
+# -- the reported speed's bias against the pose's (issue 17: Rover's speed loop closes on its EKF) --
+
+
+def _drive(bias: float, seconds: float, omega: float = 0.0, dt: float = 0.02, start: float = 0.0):
+    from agvfmu.core.response import SpeedBias
+
+    estimate, x, y, theta, v = SpeedBias(), 0.0, 0.0, 0.3, 0.5
+    for k in range(round(seconds / dt) + 1):
+        t = start + k * dt
+        estimate.update(t, x, y, theta, v - bias)  # the pose moves at v; the vehicle reports v - bias
+        x, y = (
+            x + v * dt * math.cos(theta + 0.5 * omega * dt),
+            y + v * dt * math.sin(theta + 0.5 * omega * dt),
+        )
+        theta = wrap_angle(theta + omega * dt)
+    return estimate
+
+
+@pytest.mark.parametrize("omega", [0.0, 0.6, -1.0])
+@pytest.mark.parametrize("bias", [0.025, -0.01, 0.0])
+def test_the_speed_bias_is_the_poses_speed_less_the_reported_on_lines_and_arcs(bias, omega):
+    assert _drive(bias, 3.0, omega).bias == pytest.approx(bias, abs=2e-4)
+
+
+def test_the_speed_bias_waits_for_its_window_forgets_and_is_bounded():
+    from agvfmu.core.response import SPEED_BIAS_LIMIT, SPEED_BIAS_WINDOW, SpeedBias
+
+    assert _drive(0.03, 0.9 * SPEED_BIAS_WINDOW).bias == 0.0  # not enough time in its sums yet
+    assert _drive(0.5, 3.0).bias == SPEED_BIAS_LIMIT and _drive(-0.5, 3.0).bias == -SPEED_BIAS_LIMIT
+    learnt = SpeedBias()
+    for k in range(401):  # 3 s reported 3 cm/s slow, then the truth: the old bias is forgotten
+        t = 0.02 * k
+        learnt.update(t, 0.5 * t, 0.0, 0.0, 0.47 if t <= 3.0 else 0.5)
+        if k == 150:
+            assert learnt.bias == pytest.approx(0.03, abs=1e-4)
+    assert abs(learnt.bias) < 0.03 * math.exp(-4.0) * 1.5
+    repeated = SpeedBias()
+    repeated.update(1.0, 0.0, 0.0, 0.0, 0.5)
+    repeated.update(1.0, 5.0, 0.0, 0.0, 0.5)  # the same instant again: not a move
+    assert repeated.elapsed == 0.0 and repeated.along == 0.0
+
+
+def test_the_speed_less_its_bias_keeps_slow_speeds_the_sign_and_the_limit():
+    from agvfmu.core.response import SPEED_BIAS_FLOOR, speed_less_bias
+
+    assert speed_less_bias(0.5, 0.02, 1.0) == pytest.approx(0.48)
+    assert speed_less_bias(-0.5, 0.02, 1.0) == pytest.approx(-0.52)  # the bias is along the heading
+    assert speed_less_bias(0.9 * SPEED_BIAS_FLOOR, 0.04, 1.0) == 0.9 * SPEED_BIAS_FLOOR  # at rest: as asked
+    assert speed_less_bias(0.06, 0.08, 1.0) == 0.0  # never turned round
+    assert speed_less_bias(0.99, -0.05, 1.0) == 1.0 and speed_less_bias(-0.99, 0.05, 1.0) == -1.0

@@ -147,6 +147,12 @@ def gateway(
         "--predict/--no-predict",
         help="Feed the law the pose predicted over the vehicle's delays [default: on with --vehicle].",
     ),
+    speed_bias: bool = typer.Option(
+        True,
+        "--speed-bias/--no-speed-bias",
+        help="With --vehicle: ask the speed less the live bias of the vehicle's reported speed against "
+        "its pose's.",
+    ),
     signing_key: Path | None = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file."),
     allow_unsigned: bool = typer.Option(
         False, "--allow-unsigned", help="With a key, still accept unsigned input."
@@ -228,7 +234,7 @@ def gateway(
                 heartbeat_timeout=heartbeat_timeout, connect_timeout=connect_timeout, arm_timeout=arm_timeout,
                 speed_max=speed_max, yaw_rate_max=yaw_rate_max, max_error=max_error, pinned_time=pinned_time,
                 on_exit=OnExit(on_exit.value), response=response,
-                predict=response is not None if predict is None else predict,
+                predict=response is not None if predict is None else predict, speed_bias=speed_bias,
                 target_system=target_system, system_id=system_id, component_id=component_id,
             )  # fmt: skip
         except ValueError as error:

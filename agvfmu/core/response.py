@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from typing import Any, NamedTuple, Protocol
 
+from .angles import wrap_angle
 from .kinematics import arc_displacement, select_scalar
 from .params import check_finite
 from .plant import PlantOptions, follow_dead_time, wheel_response
@@ -38,6 +39,14 @@ __all__ = [
     "ChannelAlignment",
     "delivered_yaw_rate",
     "speed_trim",
+    "SpeedBias",
+    "speed_bias_step",
+    "speed_bias_estimate",
+    "speed_less_bias",
+    "SPEED_BIAS_FLOOR",
+    "SPEED_BIAS_TIME",
+    "SPEED_BIAS_WINDOW",
+    "SPEED_BIAS_LIMIT",
     "limit_command",
     "limit_factor",
     "clip_setpoint",
@@ -328,6 +337,116 @@ def speed_trim(
     time = response.speed_trim_time
     has = time > 0.0
     return select(has, trim + (response.speed_gain * asked - speed) * dt / select(has, time, 1.0), 0.0 * trim)
+
+
+SPEED_BIAS_TIME = 1.0
+"""s: the memory of :class:`SpeedBias` (its sums forget with this time constant)."""
+SPEED_BIAS_WINDOW = 0.3
+"""s: how much of the sums' time :func:`speed_bias_estimate` needs before it gives a bias."""
+SPEED_BIAS_LIMIT = 0.1
+"""m/s: the largest bias :func:`speed_bias_estimate` gives (a larger one is a fault, not a bias)."""
+
+
+def speed_bias_step(
+    along: Any, reported: Any, elapsed: Any, v_prev: Any, dx: Any, dy: Any, theta_prev: Any, theta: Any,
+    v: Any, dt: Any, memory: Any, exp: Callable[[Any], Any], cos: Callable[[Any], Any],
+    sin: Callable[[Any], Any], wrap: Callable[[Any], Any],
+) -> tuple[Any, Any, Any]:  # fmt: skip
+    """One pose of :class:`SpeedBias`'s sums: (distance along the heading m, reported distance m, time s).
+
+    ``dx, dy`` (m) is the pose's move since the previous one, ``dt`` (s) the time between them,
+    ``theta_prev, theta`` (rad) their headings (the move is taken along their mean), ``v_prev,
+    v`` (m/s) the forward speeds the vehicle reported with them (integrated by the trapezoid);
+    every sum first forgets ``exp(-dt / memory)`` of itself.
+    """
+    keep = exp(-dt / memory)
+    heading = theta_prev + 0.5 * wrap(theta - theta_prev)
+    along = along * keep + dx * cos(heading) + dy * sin(heading)
+    reported = reported * keep + 0.5 * (v_prev + v) * dt
+    return along, reported, elapsed * keep + dt
+
+
+def speed_bias_estimate(along: Any, reported: Any, elapsed: Any, window: Any, limit: Any) -> Any:
+    """The bias (m/s) of :class:`SpeedBias`'s sums: 0 until they hold ``window`` s, within +-``limit``."""
+    if elapsed < window:
+        return 0.0 * along
+    bias = (along - reported) / elapsed
+    if bias > limit:
+        return limit + 0.0 * bias
+    if bias < -limit:
+        return -limit + 0.0 * bias
+    return bias
+
+
+SPEED_BIAS_FLOOR = 0.05
+"""m/s: a speed below this is asked as it is (a vehicle at rest reports a velocity too)."""
+
+
+def speed_less_bias(v: Any, bias: Any, speed_max: Any, floor: float = SPEED_BIAS_FLOOR) -> Any:
+    """The speed to ask (m/s) for the pose to move at ``v``: ``v - bias``, within +-``speed_max``.
+
+    Below ``floor`` (m/s) in magnitude ``v`` is asked as it is; the bias never turns it round
+    (0 then).
+    """
+    if v < floor and v > -floor:
+        return v
+    out = v - bias
+    if out * v <= 0.0:
+        return 0.0 * out
+    if out > speed_max:
+        return speed_max + 0.0 * out
+    if out < -speed_max:
+        return -speed_max + 0.0 * out
+    return out
+
+
+class SpeedBias:
+    """How much faster the pose moves than the speed the vehicle reports: live, m/s.
+
+    ArduPilot Rover's speed loop closes on its estimator's velocity (the forward speed the
+    vehicle reports), not on its position's derivative, and the two differ: on Rover SITL
+    (issue 17) by -1 to +2.5 cm/s at 0.5 m/s, changing over seconds and with each turn, the
+    position kept right by the GPS, the velocity not. A law that tracks the position then asks
+    the speed loop for a speed it delivers by the bias too fast or too slow; asking ``v - bias``
+    gives the position the speed the law asked. The estimate compares, pose by pose, the
+    distance moved along the heading with the reported speed's integral over the same times
+    (sums that forget in :data:`SPEED_BIAS_TIME`), so it needs no model of the vehicle's
+    response: both are measured together.
+    """
+
+    def __init__(
+        self,
+        memory: float = SPEED_BIAS_TIME,
+        window: float = SPEED_BIAS_WINDOW,
+        limit: float = SPEED_BIAS_LIMIT,
+    ) -> None:
+        if not (memory > 0.0 and window >= 0.0 and limit >= 0.0):
+            raise ValueError(
+                f"SpeedBias needs memory > 0, window >= 0, limit >= 0; got {memory}, {window}, {limit}"
+            )
+        self.memory, self.window, self.limit = memory, window, limit
+        self.reset()
+
+    def reset(self) -> None:
+        self._last: tuple[float, float, float, float, float] | None = None
+        self.along = self.reported = self.elapsed = 0.0
+
+    def update(self, t: float, x: float, y: float, theta: float, v: float) -> float:
+        """The bias after a pose at ``t`` s (x, y m, theta rad, the reported forward speed v m/s)."""
+        last = self._last
+        if last is not None and t > last[0]:
+            t0, x0, y0, theta0, v0 = last
+            self.along, self.reported, self.elapsed = speed_bias_step(
+                self.along, self.reported, self.elapsed, v0, x - x0, y - y0, theta0, theta, v, t - t0,
+                self.memory, math.exp, math.cos, math.sin, wrap_angle,
+            )  # fmt: skip
+        if last is None or t > last[0]:
+            self._last = (t, x, y, theta, v)
+        return self.bias
+
+    @property
+    def bias(self) -> float:
+        return float(speed_bias_estimate(self.along, self.reported, self.elapsed, self.window, self.limit))
 
 
 def command_for(

@@ -103,6 +103,10 @@ class GatewayConfig:
         tighter than its turning radius is refused. None: nothing is known of it.
     predict : bool
         Feed the law the pose predicted to the instant the setpoint acts (needs ``response``).
+    speed_bias : bool
+        With ``response``: ask the speed less the live bias of the speed the vehicle reports against
+        its pose's own (:class:`~agvfmu.core.response.SpeedBias`: Rover's speed loop closes on the
+        reported one).
     target_system : int
         The vehicle's system id (0: the first autopilot heard).
     system_id, component_id : int
@@ -126,6 +130,7 @@ class GatewayConfig:
     on_exit: OnExit = OnExit.HOLD
     response: Response | None = None
     predict: bool = False
+    speed_bias: bool = True
     target_system: int = 0
     system_id: int = 1
     component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -247,7 +252,7 @@ class Gateway:
         self.clock = link.clock
         self.log_path = log_path
         self.status = GatewayStatus()
-        self.pipeline = CommandPipeline(plan.scenario.tracker_vehicle(), c.response, c.predict)
+        self.pipeline = CommandPipeline(plan.scenario.tracker_vehicle(), c.response, c.predict, c.speed_bias)
         self.control = ControlClock(c.rate)
         self.reference_clock = ReferenceClock()
         self._stop_reason: str | None = None
@@ -350,6 +355,8 @@ class Gateway:
                 log.info("resuming at reference time %.3f s", self.reference_clock.time)
             # what the law sees: the pose (predicted to when the setpoint acts, with a vehicle
             # file) and the reference at the same instant, ``lead`` s after the measured pose's
+            if math.isfinite(latest.v):
+                self.pipeline.observe(latest.stamp_ms * 1e-3, latest.pose, latest.v)
             law_input = self.pipeline.law_input(latest.pose, latest.arrival, now)
             pose, lead = law_input.pose, law_input.lead
             sample = self._reference_sample(latest.arrival, lead)

@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 from ..core import ReferenceSample, Response, TrackerOutput, Vehicle, body_velocity
+from ..core.response import SpeedBias, speed_less_bias
 from .ardupilot import Setpoint
 from .compensate import Compensator, LawInput
 from .control import Limits, limit_command, non_finite
@@ -91,6 +92,10 @@ class CommandPipeline:
         The vehicle's measured response (a vehicle file); None: nothing known.
     predict : bool
         Feed the law the pose predicted to when the setpoint acts (needs ``response``).
+    speed_bias : bool
+        With ``response``: ask the speed less the live bias of the vehicle's reported speed
+        against its pose's (:class:`~agvfmu.core.response.SpeedBias`, fed by :meth:`observe`), last,
+        after the alignment; the predictor is told the speed the pose is to move at.
 
     Notes
     -----
@@ -99,14 +104,28 @@ class CommandPipeline:
     :meth:`command` is both.
     """
 
-    def __init__(self, vehicle: Vehicle, response: Response | None = None, predict: bool = False) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        response: Response | None = None,
+        predict: bool = False,
+        speed_bias: bool = False,
+    ) -> None:
         self.vehicle = vehicle
         self.compensator = Compensator(response, predict)
+        self.speed_bias = SpeedBias() if speed_bias and response is not None else None
 
     def start(self, now: float, link_delay: float = 0.0) -> None:
         """The run engages at ``now`` (s), the vehicle at rest; ``link_delay`` s the link adds each
         way to the vehicle file's delays (see :meth:`.compensate.Compensator.start`)."""
         self.compensator.start(now, link_delay=link_delay)
+        if self.speed_bias is not None:
+            self.speed_bias.reset()
+
+    def observe(self, t: float, pose: Pose, reported_speed: float) -> None:
+        """A measured pose at ``t`` (s, the vehicle's time) and the forward speed reported with it (m/s)."""
+        if self.speed_bias is not None:
+            self.speed_bias.update(t, pose.x, pose.y, pose.theta, reported_speed)
 
     def law_input(self, measured: Pose, arrival: float, now: float) -> LawInput:
         """The pose the law is given at ``now`` for a pose that arrived at ``arrival`` (s)."""
@@ -138,6 +157,8 @@ class CommandPipeline:
         if not (math.isfinite(mapped_v) and math.isfinite(mapped_omega)):
             raise ValueError(f"the mapped command is not finite: v={mapped_v!r}, omega={mapped_omega!r}")
         sent_v, sent_omega = self.compensator.sent(now, mapped_v, mapped_omega)
+        if self.speed_bias is not None:
+            sent_v = float(speed_less_bias(sent_v, self.speed_bias.bias, limits.speed_max))
         return Command(law, (mapped_v, mapped_omega), Setpoint(sent_v, yaw_rate_from_omega(sent_omega)))
 
     def command(

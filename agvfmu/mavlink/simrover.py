@@ -122,6 +122,10 @@ class SimRoverOptions:
         Gaussian noise on the reported position (m), yaw (rad), velocity (m/s, each of vx, vy)
         and yaw speed (rad/s).
     noise_seed : int
+    velocity_bias : float
+        m/s: the velocity the rover reports is this much slower along its heading than its pose
+        moves, and its speed loop closes on the reported one, so the pose moves this much faster
+        than asked (ArduPilot's EKF on Rover SITL, issue 17: -1 to +2.5 cm/s at 0.5 m/s).
     physics_rate : float
         Hz of the simulation loop (streams are sent on its ticks).
     north, east, yaw : float
@@ -149,6 +153,7 @@ class SimRoverOptions:
     noise_speed_std: float = 0.0
     noise_yaw_rate_std: float = 0.0
     noise_seed: int = 0
+    velocity_bias: float = 0.0
     physics_rate: float = 100.0
     north: float = 0.0
     east: float = 0.0
@@ -169,6 +174,10 @@ class SimRoverOptions:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"SimRoverOptions.{name} must be >= 0, got {value!r}")
+        if not (math.isfinite(self.velocity_bias) and abs(self.velocity_bias) <= 1.0):
+            raise ValueError(
+                f"SimRoverOptions.velocity_bias must be within +-1 m/s, got {self.velocity_bias!r}"
+            )
         for name in ("max_message_rate", "physics_rate", "stream_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -351,6 +360,8 @@ class SimRover:
         # a setpoint that arrived during this tick acts from the next one, as in Rover's loop
         driven = self.mode == GUIDED and self.armed
         v, omega = self._acting if driven else (0.0, 0.0)
+        if v != 0.0:  # the loop closes on the reported velocity: the pose moves the bias faster
+            v += o.velocity_bias
         if not driven:
             self.model.release()  # HOLD / disarmed: throttle 0, the speed integrator reset (no reverse)
         self.model.step(t - self._boot, h, v, omega)
@@ -373,7 +384,7 @@ class SimRover:
                     x + g(0.0, o.noise_position_std) if o.noise_position_std else x,
                     y + g(0.0, o.noise_position_std) if o.noise_position_std else y,
                     theta + g(0.0, o.noise_heading_std) if o.noise_heading_std else theta,
-                    speed, yaw_rate,
+                    speed - o.velocity_bias, yaw_rate,
                 )  # fmt: skip
                 self._outbox.append((now_s + o.response.pose_delay, due, int(now_s * 1000.0), measured))
         while self._outbox and self._outbox[0][0] <= now_s + 1e-9:

@@ -17,6 +17,11 @@ function. Nothing is restated: the kernels are
                         limits again, one factor on both; with a vehicle file)
 ``agv_command``         :func:`agvfmu.core.response.command_equations` (the car-like mapping; with a
                         vehicle file)
+``agv_speed_bias``      :func:`agvfmu.core.response.speed_bias_step` and :func:`~agvfmu.core.response.
+                        speed_bias_estimate` (:class:`~agvfmu.core.response.SpeedBias`; with a
+                        vehicle file)
+``agv_less_bias``       :func:`agvfmu.core.response.speed_less_bias` (with a vehicle file)
+``agv_forward``         :func:`agvfmu.mavlink.frames.speed_from_ned_velocity` (with a vehicle file)
 ``agv_setpoint``        :func:`agvfmu.mavlink.frames.yaw_rate_from_omega` and ``math.degrees``
 ``agv_radians``         ``math.radians`` (ATC_STR_RAT_MAX is in deg/s)
 ``agv_speed_channel``,  ``agvfmu.core.response._channel`` (:func:`~agvfmu.core.plant.wheel_response`)
@@ -50,12 +55,18 @@ from typing import Any
 from ..core import Response, tracking_error
 from ..core.kinematics import body_velocity, select_scalar
 from ..core.response import (
+    SPEED_BIAS_LIMIT,
+    SPEED_BIAS_TIME,
+    SPEED_BIAS_WINDOW,
     RoverModel,
     _channel,
     command_equations,
     compose_pose,
     delivered_yaw_rate,
     relative_pose,
+    speed_bias_estimate,
+    speed_bias_step,
+    speed_less_bias,
 )
 from ..fmi.native.codegen import reference_kernels
 from ..fmi.native.trace import (
@@ -71,7 +82,7 @@ from ..fmi.native.trace import (
     trace_tracker,
 )
 from ..mavlink.control import body_setpoint, limit_command
-from ..mavlink.frames import pose_from_ned, yaw_rate_from_omega
+from ..mavlink.frames import pose_from_ned, speed_from_ned_velocity, yaw_rate_from_omega
 from ..mavlink.plan import place_reference
 
 __all__ = ["OnboardKernels", "onboard_kernels", "DELIVERY_FLOOR"]
@@ -178,6 +189,42 @@ def _command_kernel(response: Response) -> Kernel:
         "agv_command", "agvfmu.core.response.command_equations (command_for's, with this vehicle's response)",
         inputs, ("v_ask", "omega_ask"), run, equality=True,
     )  # fmt: skip
+
+
+def _speed_bias_kernel() -> Kernel:
+    def run(v: dict[str, Traced]) -> Any:
+        along, reported, elapsed = speed_bias_step(
+            v["along"], v["reported"], v["elapsed"], v["v_prev"], v["dx"], v["dy"], v["theta_prev"],
+            v["theta"], v["v"], v["dt"], SPEED_BIAS_TIME, MATH.exp, MATH.cos, MATH.sin, WRAP,
+        )  # fmt: skip
+        return along, reported, elapsed, speed_bias_estimate(along, reported, elapsed, SPEED_BIAS_WINDOW,
+                                                             SPEED_BIAS_LIMIT)  # fmt: skip
+
+    return trace_kernel(
+        "agv_speed_bias", "agvfmu.core.response.speed_bias_step, speed_bias_estimate",
+        ("along", "reported", "elapsed", "v_prev", "dx", "dy", "theta_prev", "theta", "v", "dt"),
+        ("along", "reported", "elapsed", "bias"), run,
+    )  # fmt: skip
+
+
+def _less_bias_kernel() -> Kernel:
+    return trace_kernel(
+        "agv_less_bias",
+        "agvfmu.core.response.speed_less_bias",
+        ("v", "bias", "speed_max"),
+        ("v",),
+        lambda v: (speed_less_bias(v["v"], v["bias"], v["speed_max"]),),
+    )
+
+
+def _forward_kernel() -> Kernel:
+    def run(v: dict[str, Traced]) -> Any:
+        forward = retarget(speed_from_ned_velocity)
+        return (forward(v["vn"], v["ve"], v["theta"]),)
+
+    return trace_kernel(
+        "agv_forward", "agvfmu.mavlink.frames.speed_from_ned_velocity", ("vn", "ve", "theta"), ("v",), run
+    )
 
 
 def _setpoint_kernel() -> Kernel:
@@ -312,7 +359,13 @@ def onboard_kernels(
     ]  # fmt: skip
     kernels += [make() for make in makers]
     if response is not None:
-        kernels += [_command_kernel(response), _scale_kernel()]
+        kernels += [
+            _command_kernel(response),
+            _scale_kernel(),
+            _speed_bias_kernel(),
+            _less_bias_kernel(),
+            _forward_kernel(),
+        ]
     if model is not None:
         kernels += _predictor_kernels(model)
     return OnboardKernels(trace_tracker(), tuple(kernels))

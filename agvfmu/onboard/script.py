@@ -181,6 +181,7 @@ def _parameters(
         Parameter("STALE", UPDATE_STALE, "stop: updates further apart than this, s"),
         Parameter("LOG", 1.0, "1 logs every tick (logger:write AGVT, AGVC, AGVE, AGVM)"),
         Parameter("EXIT", 1.0 if exit_hold else 0.0, "1: HOLD after a run (if still GUIDED), 0: stay"),
+        Parameter("VBIAS", 1.0, "1: ask the speed less the bias of the reported speed (vehicle file)"),
     )
 
 

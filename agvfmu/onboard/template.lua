@@ -302,6 +302,26 @@ local function refuse(code)
   P.ENABLE:set_and_save(0)
 end
 
+--@@BEGIN MAP@@
+-- SpeedBias.update: how much faster the pose moves than the speed the vehicle reports (the one its
+-- speed loop closes on), from the pose's move and the reported velocity's integral between poses
+local B = { have = false, t = 0.0, x = 0.0, y = 0.0, th = 0.0, v = 0.0, along = 0.0, reported = 0.0,
+            elapsed = 0.0, bias = 0.0, on = false }
+local function speed_bias_reset(on)
+  B.have, B.along, B.reported, B.elapsed, B.bias, B.on = false, 0.0, 0.0, 0.0, 0.0, on
+end
+local function speed_bias(now, x, y, theta)
+  local vel = ahrs:get_velocity_NED()
+  if vel == nil then return end
+  local v = agv_forward(vel:x(), vel:y(), theta)
+  if B.have and now > B.t then
+    B.along, B.reported, B.elapsed, B.bias = agv_speed_bias(
+      B.along, B.reported, B.elapsed, B.v, x - B.x, y - B.y, B.th, theta, v, now - B.t)
+  end
+  if (not B.have) or now > B.t then B.have, B.t, B.x, B.y, B.th, B.v = true, now, x, y, theta, v end
+end
+--@@END MAP@@
+
 -- one tick of a run at ms since its start (the gateway's Gateway._tick, onboard)
 local function track(ms)
   R.tick = R.tick + 1
@@ -315,6 +335,9 @@ local function track(ms)
   if x == nil then return finish(@@CAUSE_NO_POSITION@@) end
   cause = pose_fault(ms, x, y, theta)
   if cause ~= nil then return finish(cause, x, y, theta) end
+--@@BEGIN MAP@@
+  if B.on then speed_bias(now, x, y, theta) end
+--@@END MAP@@
   -- the law's input: the pose predicted to when the setpoint acts (Compensator.law_input)
   local lx, ly, ltheta = x, y, theta
 --@@BEGIN PREDICT@@
@@ -352,6 +375,8 @@ local function track(ms)
   v, w = align_send(now, v, w)
   if M.short then return finish(@@CAUSE_HISTORY@@, x, y, theta) end
 --@@END PREDICT@@
+  -- the speed the vehicle's loop is asked for the pose to move at the mapped one (SpeedBias)
+  if B.on then v = agv_less_bias(v, B.bias, speed_max) end
 --@@END MAP@@
   local yaw_rate, turn_deg = agv_setpoint(w)
   vehicle:set_desired_turn_rate_and_speed(turn_deg, v)
@@ -419,6 +444,9 @@ local function start(now_ms)
 --@@BEGIN PREDICT@@
   model_reset()
 --@@END PREDICT@@
+--@@BEGIN MAP@@
+  speed_bias_reset(P.VBIAS:get() > 0.5)
+--@@END MAP@@
   F.have_prev, F.prev_ms, F.prev_x, F.prev_y = false, 0, 0.0, 0.0
   F.smallest, F.converged, F.inside_since, F.pinned_since, F.a, F.b = huge, false, -1.0, -1.0, 0.0, 0.0
   R.run, R.tick, R.t0, R.last, R.state = R.run + 1, 0, now_ms, 0, RUNNING

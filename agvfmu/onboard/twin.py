@@ -27,7 +27,13 @@ from typing import Any
 from ..core import Gains, ReferenceSample, TrackerOutput, track, tracking_error
 from ..mavlink.ardupilot import GUIDED, HOLD, mode_name
 from ..mavlink.control import Limits
-from ..mavlink.frames import Pose, omega_from_yaw_rate, pose_from_ned, yaw_rate_from_omega
+from ..mavlink.frames import (
+    Pose,
+    omega_from_yaw_rate,
+    pose_from_ned,
+    speed_from_ned_velocity,
+    yaw_rate_from_omega,
+)
 from ..mavlink.pipeline import CommandPipeline
 from ..mavlink.plan import place_reference
 from ..mavlink.pose import StampedPose
@@ -48,6 +54,8 @@ class VehicleState:
     armed: bool = True
     healthy: bool = True
     ned: tuple[float, float, float] | None = (0.0, 0.0, 0.0)
+    velocity: tuple[float, float] | None = None
+    """The EKF's velocity (north m/s, east m/s), None when it has none."""
     params: dict[str, float] = field(default_factory=lambda: {"WP_SPEED": 2.0, "ATC_STR_RAT_MAX": 120.0})
     """The vehicle's own parameters the script reads when a run starts."""
 
@@ -174,7 +182,7 @@ class OnboardTwin:
             self.reference = plan.reference
         else:
             self.reference = place_reference(plan.reference, plan.start_pose, pose, 0.0)
-        self.pipeline = CommandPipeline(plan.vehicle, plan.response, plan.predict)
+        self.pipeline = CommandPipeline(plan.vehicle, plan.response, plan.predict, p["AGV_VBIAS"] > 0.5)
         self.pipeline.start(0.0)
         self.run += 1
         self._tick = 0
@@ -215,6 +223,8 @@ class OnboardTwin:
             return self._finish(
                 "pose_jump", (math.hypot(pose.x - previous.pose.x, pose.y - previous.pose.y), dt)
             )
+        if vehicle.velocity is not None:
+            self.pipeline.observe(now, pose, speed_from_ned_velocity(*vehicle.velocity, pose.theta))
         law_input = self.pipeline.law_input(pose, now, now)
         law_pose, lead = law_input.pose, law_input.lead
         t_law = now + lead

@@ -21,12 +21,13 @@ from typing import Any
 from lupa import lua54
 
 from agvfmu.core.response import Response, RoverModel
-from agvfmu.mavlink.frames import ned_from_pose, omega_from_yaw_rate
+from agvfmu.mavlink.frames import ned_from_pose, ned_velocity, omega_from_yaw_rate
 from agvfmu.onboard.twin import OnboardTwin, VehicleState
 
 _BINDINGS = r"""
 sim = {
   ms = 0, mode = 15, armed = true, healthy = true, has_position = true, north = 0.0, east = 0.0, yaw = 0.0,
+  has_velocity = false, vn = 0.0, ve = 0.0,
   params = {}, tables = {}, commands = {}, n_commands = 0, texts = {}, logs = {}, keep_logs = true,
   n_logs = 0, modes = {}, last_turn = 0.0, last_speed = 0.0,
 }
@@ -63,6 +64,10 @@ ahrs = {}
 function ahrs:healthy() return sim.healthy end
 function ahrs:get_relative_position_NED_origin() if sim.has_position then return ned end return nil end
 function ahrs:get_yaw_rad() return sim.yaw end
+local vel = {}
+function vel:x() return sim.vn end
+function vel:y() return sim.ve end
+function ahrs:get_velocity_NED() if sim.has_velocity then return vel end return nil end
 arming = {}
 function arming:is_armed() return sim.armed end
 vehicle = {}
@@ -142,6 +147,9 @@ class LuaAutopilot:
         s.has_position = v.ned is not None
         if v.ned is not None:
             s.north, s.east, s.yaw = v.ned
+        s.has_velocity = v.velocity is not None
+        if v.velocity is not None:
+            s.vn, s.ve = v.velocity
         _, self.delay = self.update()
         v.mode = int(s.mode)
         self._collect()
@@ -156,9 +164,12 @@ class LuaAutopilot:
         return out
 
 
-def vehicle_state(model: RoverModel, **others: Any) -> VehicleState:
+def vehicle_state(model: RoverModel, velocity_bias: float = 0.0, **others: Any) -> VehicleState:
+    """What the script reads of ``model``: its pose and its velocity, reported ``velocity_bias`` m/s
+    slower along its heading than it moves (ArduPilot's EKF on SITL: issue 17)."""
     ned = ned_from_pose(*model.pose)
-    return VehicleState(ned=(ned.north, ned.east, ned.yaw), **others)
+    v = model.velocity[0] - velocity_bias
+    return VehicleState(ned=(ned.north, ned.east, ned.yaw), velocity=ned_velocity(v, model.theta), **others)
 
 
 def command_of(turn_deg: float, speed: float) -> tuple[float, float]:
@@ -166,17 +177,26 @@ def command_of(turn_deg: float, speed: float) -> tuple[float, float]:
     return speed, omega_from_yaw_rate(math.radians(turn_deg))
 
 
+def _delivered(speed: float, velocity_bias: float) -> float:
+    """The speed the pose moves at for ``speed`` asked: the vehicle's loop closes on a velocity it
+    reports ``velocity_bias`` slower than it moves (0 is a stop, no bias)."""
+    return speed + velocity_bias if speed != 0.0 else 0.0
+
+
 def closed_loop(
     autopilot: LuaAutopilot, response: Response, seconds: float, twin: OnboardTwin | None = None,
     x0: float = 0.0, y0: float = 0.0, theta0: float = 0.0, start_ms: int = 1000, params: dict | None = None,
     late: Callable[[int], int] | None = None, event: Callable[[float, VehicleState], None] | None = None,
+    velocity_bias: float = 0.0,
 ) -> tuple[RoverModel, RoverModel | None]:  # fmt: skip
     """Start a run at ``start_ms`` (AGV_ENABLE 1) and drive the script for ``seconds``.
 
     Each vehicle (the script's and, with ``twin``, the twin's own) is a RoverModel of
     ``response``; each command acts from the instant it was sent. ``late(delay)`` gives the ms
     until the next update instead of the delay the script asked for (an autopilot's late ticks);
-    ``event(t, state)`` may change the vehicle's state (mode, health, pose) before an update.
+    ``event(t, state)`` may change the vehicle's state (mode, health, pose) before an update;
+    the velocity each vehicle reports is ``velocity_bias`` m/s slower than it moves, and it moves
+    that much faster than asked (its speed loop closes on the velocity it reports).
     Returns the two models.
     """
     lua_vehicle = RoverModel(x0, y0, theta0, response, t0=start_ms * 1e-3)
@@ -194,18 +214,24 @@ def closed_loop(
     while now <= end:
         t = now * 1e-3
         lua_vehicle.advance(t)
-        state.ned = vehicle_state(lua_vehicle).ned
+        fresh = vehicle_state(lua_vehicle, velocity_bias)
+        state.ned, state.velocity = fresh.ned, fresh.velocity
         if event is not None:
             event(t, state)
         sent, mode = len(autopilot.commands), state.mode
         delay = autopilot.step(now)
         for turn, speed in autopilot.commands[sent:]:
             if mode == 15:
-                lua_vehicle.command(t, *command_of(turn, speed))
+                lua_vehicle.command(t, *command_of(turn, _delivered(speed, velocity_bias)))
         if twin is not None and twin_vehicle is not None:
             twin_vehicle.advance(t)
             twin_state = vehicle_state(
-                twin_vehicle, mode=mode, armed=state.armed, healthy=state.healthy, params=state.params
+                twin_vehicle,
+                velocity_bias,
+                mode=mode,
+                armed=state.armed,
+                healthy=state.healthy,
+                params=state.params,
             )
             if event is not None:
                 event(t, twin_state)
@@ -213,6 +239,6 @@ def closed_loop(
             twin.update(now, twin_state)
             for turn, speed in twin.commands[sent:]:
                 if twin_state.mode == 15:
-                    twin_vehicle.command(t, *command_of(turn, speed))
+                    twin_vehicle.command(t, *command_of(turn, _delivered(speed, velocity_bias)))
         now += late(delay) if late is not None else delay
     return lua_vehicle, twin_vehicle
