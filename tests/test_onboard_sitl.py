@@ -7,9 +7,11 @@ pose's own instant (the log's ``x_e_pose``, ``y_e_pose``). Skipped without AGVFM
 
 The vehicle files are written from what the step tests of issue 17 measured on this SITL (speed:
 0.17 s dead time, 0.157 s lag, 1.03 m/s^2; turn rate: 0.06 s dead time, then a ramp at about
-2.1 rad/s^2 to the asked rate), the speed delivered 2.5 % above the asked in cruise (measured
-here: 0.505 m/s for 0.489 asked), and for the car its 0.9 m turning radius and a yaw rate in
-proportion to the speed below 1 m/s; the gains are the paper circle's (``models/paper-circle.toml``).
+2.1 rad/s^2 to the asked rate), the reported speed delivered as asked (0.4987 m/s for 0.5, 0.4695
+for 0.47, 0.532 for 0.53: the speed loop closes on it; the pose's own speed runs -1 to +2.5 cm/s off
+it, which the script learns live, AGV_VBIAS), and for the car its 0.9 m turning radius and a yaw
+rate in proportion to the speed below 1 m/s; the gains are the paper circle's
+(``models/paper-circle.toml``).
 """
 
 from __future__ import annotations
@@ -39,11 +41,9 @@ SPEEDUP = 5.0
 STALE = 2.0
 """AGV_STALE for these runs: the loaded 2-core machine stalls SITL's scripting thread for up to 1.3 s
 of simulated time (0.33 s of wall time at speed-up 4); the script's default is 0.5 s."""
-SKID = Response(
-    speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, speed_gain=1.025, yaw_dead_time=0.06, yaw_accel_max=2.1
-)  # fmt: skip
+SKID = Response(speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, yaw_dead_time=0.06, yaw_accel_max=2.1)
 CAR = Response(
-    speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, speed_gain=1.025, yaw_dead_time=0.06, yaw_accel_max=2.1,
+    speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, yaw_dead_time=0.06, yaw_accel_max=2.1,
     yaw_full_speed=1.0, turn_radius_min=0.9,
 )  # fmt: skip
 CAR_ROUTE = "route v=0.4: line 4; arc 1.5 90; line 2; arc 1.5 -90; line 2"
@@ -145,9 +145,12 @@ def _track(
 
 @pytest.mark.parametrize(
     ("predict", "bound"),
-    # measured, prediction: 5.9-6.2 cm in the final stop (once 13.8), 2.6-5.1 cm before it, rms 1.95 cm;
-    # the mapping alone: 2.7-3.0 cm, rms 1.2 cm. The issue's target is 2 cm.
-    [(True, 0.15), (False, 0.06)],
+    # measured with the speed bias learnt (AGV_VBIAS): prediction 4.3-4.6 cm in the final stop, 2.3 cm
+    # before it, rms 1.35-1.42 cm; the mapping alone 2.4-2.8 cm, rms 0.92-0.97 cm (before: 5.9-6.2
+    # and 2.7-3.0 cm, rms 1.95 and 1.2). The issue's target, 2 cm, is not met: the vehicle brakes
+    # quicker (0.07-0.10 s, no dead time, fitted on these runs' final stops) than its step test rises
+    # (0.17 s + 0.157 s), which the symmetric speed channel cannot say.
+    [(True, 0.08), (False, 0.04)],
     ids=["prediction", "mapping-only"],
 )
 def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound):
@@ -156,7 +159,7 @@ def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound)
     what = "prediction and mapping" if predict else "mapping, no prediction"
     errors = _report(f"skid steer, warehouse route, onboard, {what}", run, 8.0, end - 6.0)
     assert run.stop == f"stopped: tracked {end:g} s"
-    assert errors["max"] < bound and errors["rms"] < 0.03
+    assert errors["max"] < bound and errors["rms"] < 0.02
 
 
 def test_skid_steer_tracks_the_paper_circle_onboard(tmp_path):
@@ -165,8 +168,9 @@ def test_skid_steer_tracks_the_paper_circle_onboard(tmp_path):
     # 1.01 s): AGV_PIN_TIME 2 s, as a user sets it for an aggressive start
     run = _track(tmp_path, "paper-circle", "rover-skid", SKID, 30.0, pin_time=2.0)
     errors = _report("skid steer, paper circle, onboard", run, 15.0)
-    # measured: 2.2 cm (15-20 s), rms 1.4 cm; the issue's target is 2 cm
-    assert errors["max"] < 0.04 and errors["rms"] < 0.025
+    # the issue's target, 2 cm; measured 1.0-1.3 cm, rms 0.45 cm with the speed bias learnt
+    # (2.1-2.4 cm, rms 1.4-1.6 cm before)
+    assert errors["max"] < 0.02 and errors["rms"] < 0.01
 
 
 def test_the_car_tracks_a_route_it_can_drive_with_no_fault(tmp_path):
@@ -176,7 +180,7 @@ def test_the_car_tracks_a_route_it_can_drive_with_no_fault(tmp_path):
     assert (
         run.stop == f"stopped: tracked {end:g} s"
     )  # no stop but the end: a car at its steering limit is no fault
-    assert errors["max"] < 0.10  # the issue's target; measured 3.4 cm
+    assert errors["max"] < 0.10  # the issue's target; measured 3.4-7.6 cm
 
 
 def test_upload_start_stop_and_log_over_mavlink(tmp_path):

@@ -376,11 +376,12 @@ def test_the_speed_bias_waits_for_its_window_forgets_and_is_bounded():
     assert repeated.elapsed == 0.0 and repeated.along == 0.0
 
 
-def test_the_speed_less_its_bias_keeps_slow_speeds_the_sign_and_the_limit():
-    from agvfmu.core.response import SPEED_BIAS_FLOOR, speed_less_bias
+def test_the_speed_less_its_bias_keeps_a_stop_the_sign_and_the_limit():
+    from agvfmu.core.response import speed_less_bias
 
     assert speed_less_bias(0.5, 0.02, 1.0) == pytest.approx(0.48)
     assert speed_less_bias(-0.5, 0.02, 1.0) == pytest.approx(-0.52)  # the bias is along the heading
-    assert speed_less_bias(0.9 * SPEED_BIAS_FLOOR, 0.04, 1.0) == 0.9 * SPEED_BIAS_FLOOR  # at rest: as asked
+    assert speed_less_bias(0.03, -0.04, 1.0) == pytest.approx(0.07)  # slow speeds too (the final creep)
+    assert speed_less_bias(0.0, 0.04, 1.0) == 0.0 and speed_less_bias(0.0, -0.04, 1.0) == 0.0  # a stop
     assert speed_less_bias(0.06, 0.08, 1.0) == 0.0  # never turned round
     assert speed_less_bias(0.99, -0.05, 1.0) == 1.0 and speed_less_bias(-0.99, 0.05, 1.0) == -1.0

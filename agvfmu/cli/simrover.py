@@ -27,6 +27,7 @@ _FLAGS = {
     "SimRoverOptions.noise_heading_std": "--noise-heading",
     "SimRoverOptions.noise_speed_std": "--noise-speed",
     "SimRoverOptions.noise_yaw_rate_std": "--noise-yaw-rate", "SimRoverOptions.noise_seed": "--seed",
+    "SimRoverOptions.velocity_bias": "--velocity-bias",
     "SimRoverOptions.north": "--north", "SimRoverOptions.east": "--east", "SimRoverOptions.yaw": "--yaw-deg",
     "Response.speed_dead_time": "--speed-dead-time", "Response.yaw_dead_time": "--yaw-dead-time",
     "Response.speed_lag": "--speed-lag", "Response.yaw_lag": "--yaw-lag", "Response.accel_max": "--accel",
@@ -71,6 +72,11 @@ def simrover(
     noise_heading: float = typer.Option(0.0, "--noise-heading", help="Yaw noise (std), rad."),
     noise_speed: float = typer.Option(0.0, "--noise-speed", help="Velocity noise (std), m/s."),
     noise_yaw_rate: float = typer.Option(0.0, "--noise-yaw-rate", help="Yaw-speed noise (std), rad/s."),
+    velocity_bias: float = typer.Option(
+        0.0,
+        "--velocity-bias",
+        help="Reported speed this much below the pose's, m/s; the speed loop closes on it (SITL's EKF).",
+    ),
     seed: int = typer.Option(0, "--seed", help="Seed of the noise."),
     north: float = typer.Option(_ROVER.north, "--north", help="Start position north, m."),
     east: float = typer.Option(_ROVER.east, "--east", help="Start position east, m."),
@@ -111,8 +117,8 @@ def simrover(
                 ready_delay=ready_delay, max_message_rate=max_rate, wp_speed=wp_speed, response=response,
                 turn_rate_max=turn_rate_max, noise_position_std=noise_position,
                 noise_heading_std=noise_heading, noise_speed_std=noise_speed,
-                noise_yaw_rate_std=noise_yaw_rate, noise_seed=seed, north=north, east=east,
-                yaw=math.radians(yaw_deg),
+                noise_yaw_rate_std=noise_yaw_rate, noise_seed=seed, velocity_bias=velocity_bias,
+                north=north, east=east, yaw=math.radians(yaw_deg),
             )  # fmt: skip
         except ValueError as error:
             raise ValueError(flag_names(str(error), _FLAGS)) from None

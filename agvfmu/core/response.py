@@ -43,7 +43,6 @@ __all__ = [
     "speed_bias_step",
     "speed_bias_estimate",
     "speed_less_bias",
-    "SPEED_BIAS_FLOOR",
     "SPEED_BIAS_TIME",
     "SPEED_BIAS_WINDOW",
     "SPEED_BIAS_LIMIT",
@@ -378,18 +377,11 @@ def speed_bias_estimate(along: Any, reported: Any, elapsed: Any, window: Any, li
     return bias
 
 
-SPEED_BIAS_FLOOR = 0.05
-"""m/s: a speed below this is asked as it is (a vehicle at rest reports a velocity too)."""
-
-
-def speed_less_bias(v: Any, bias: Any, speed_max: Any, floor: float = SPEED_BIAS_FLOOR) -> Any:
+def speed_less_bias(v: Any, bias: Any, speed_max: Any) -> Any:
     """The speed to ask (m/s) for the pose to move at ``v``: ``v - bias``, within +-``speed_max``.
 
-    Below ``floor`` (m/s) in magnitude ``v`` is asked as it is; the bias never turns it round
-    (0 then).
+    The bias never turns a speed round (0 then), so a stop (``v`` 0) stays one.
     """
-    if v < floor and v > -floor:
-        return v
     out = v - bias
     if out * v <= 0.0:
         return 0.0 * out
