@@ -32,6 +32,9 @@ def workdir(tmp_path, fmu_dir):
     broken = tmp_path / "broken"
     shutil.copytree(fmu_dir, broken)
     (broken / "AGVPlant.fmu").write_bytes(b"PK\x03\x04 not really")
+    old = tmp_path / "old"  # AGVReference as an agvfmu that numbered from 0 built it
+    shutil.copytree(fmu_dir, old)
+    _renumber(old / "AGVReference.fmu", -1)
     (tmp_path / "afile").write_text("a file, not a folder\n")
     (tmp_path / "unknown-key.toml").write_text('name = "x"\n[tracker]\nk5 = 1.0\n')
     (tmp_path / "escape.toml").write_text('name = "../../escape"\n[experiment]\nstop_time = 0.5\n')
@@ -55,6 +58,21 @@ def workdir(tmp_path, fmu_dir):
     return tmp_path
 
 
+def _renumber(fmu: Path, shift: int) -> None:
+    """Shift every value reference in ``fmu``'s modelDescription.xml by ``shift``."""
+    import re
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as archive:
+        entries = {name: archive.read(name) for name in archive.namelist()}
+    text = entries["modelDescription.xml"].decode()
+    text = re.sub(r'valueReference="(\d+)"', lambda m: f'valueReference="{int(m.group(1)) + shift}"', text)
+    entries["modelDescription.xml"] = text.encode()
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name, data in entries.items():
+            archive.writestr(name, data)
+
+
 def _run(args, cwd, env=None, timeout=600):
     environment = {**os.environ, "COLUMNS": "200", **(env or {})}
     return subprocess.run(
@@ -74,6 +92,9 @@ CASES = [
      r"--fmu-dir broken/AGVPlant\.fmu: not an FMU"),
     ("fmu-dir-empty", ["simulate", "paper-circle", "--fmu-dir", "o", "--out", "o"], {},
      r"--fmu-dir o lacks AGVReference\.fmu"),
+    ("fmu-dir-built-elsewhere", ["simulate", "paper-circle", "--fmu-dir", "old", "--out", "o"], {},
+     r"--fmu-dir old: AGVReference\.fmu was built by another agvfmu \(it numbers 'x_ref0' 0, this agvfmu 1\): "
+     r"rebuild it with agvfmu build --out old"),
     ("ssp-not-a-zip", ["simulate", "paper-circle", "--ssp", "notazip.fmu", "--out", "o"], {},
      r"--ssp notazip\.fmu: not an FMU or SSP"),
     ("out-is-a-file", ["simulate", "paper-circle", "--out", "afile"], {}, r"--out afile: exists and is not a folder"),

@@ -119,6 +119,20 @@ def _ensure_fmus(fmu_dir: Path | None, native: bool = False) -> dict[str, Path]:
         return _native_fmus(folder) if native else {name: folder / f"{name}.fmu" for name in FMU_NAMES}
 
     missing = [path.name for path in wanted().values() if not path.is_file()]
+    if not native and not missing:
+        from ..fmi.build import built_elsewhere
+        from ..fmi.interface import INTERFACES
+
+        for model, path in wanted().items():
+            why = built_elsewhere(path, INTERFACES[model])
+            if why is not None and fmu_dir is not None:
+                raise AgvfmuError(
+                    f"--fmu-dir {folder}: {path.name} was built by another agvfmu ({why}): rebuild it "
+                    f"with agvfmu build --out {folder}"
+                )
+            if why is not None:
+                console.print(f"{path.name} in {folder} was built by another agvfmu ({why}): rebuilding")
+                missing.append(path.name)
     if missing and fmu_dir is None:
         if not installed(_ZIG):
             raise AgvfmuError(

@@ -31,6 +31,7 @@ import sysconfig
 import tempfile
 import time
 import uuid
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -109,6 +110,30 @@ from .variables import Boolean, Integer, Real, String
 
 _GUARDED = {"linux64": ".so", "win64": ".dll"}
 """pythonfmu's platforms and their suffix: each gets the guard in front of pythonfmu's binary."""
+
+
+def built_elsewhere(path: Path, interface: FmuInterface) -> str | None:
+    """Why the pythonfmu FMU at ``path`` is not this agvfmu's ``interface`` (None: it is).
+
+    A pythonfmu FMU runs the agvfmu installed beside it, not the one it was built by: one built by
+    another version numbers its variables as that one did, and its slave, running this one, then
+    refuses the value references it is sent. A variable missing, added or numbered otherwise says so;
+    a file that is no FMU is not this function's to judge (None).
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            root = ET.fromstring(archive.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return None  # not an FMU at all: the caller's own check says so
+    found = {str(v.get("name")): v.get("valueReference") for v in root.iter("ScalarVariable")}
+    for spec in interface.variables:
+        want = str(interface.value_reference(spec.name))
+        if spec.name not in found:
+            return f"it has no variable {spec.name!r}"
+        if found[spec.name] != want:
+            return f"it numbers {spec.name!r} {found[spec.name]}, this agvfmu {want}"
+    extra = sorted(set(found) - {spec.name for spec in interface.variables} - {"time"})
+    return f"it has a variable this agvfmu does not ({extra[0]!r})" if extra else None
 
 
 def load_slave(script: Path) -> tuple[FmuInterface, str]:
