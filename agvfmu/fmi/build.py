@@ -132,7 +132,7 @@ def built_elsewhere(path: Path, interface: FmuInterface) -> str | None:
             return f"it has no variable {spec.name!r}"
         if found[spec.name] != want:
             return f"it numbers {spec.name!r} {found[spec.name]}, this agvfmu {want}"
-    extra = sorted(set(found) - {spec.name for spec in interface.variables} - {"time"})
+    extra = sorted(set(found) - {spec.name for spec in interface.variables})
     return f"it has a variable this agvfmu does not ({extra[0]!r})" if extra else None
 
 

@@ -56,10 +56,10 @@ __all__ = [
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
+log.addHandler(logging.NullHandler())
 
 _LINK_DELAY_FLOOR = 0.01
 """s: a link adding less than this to the vehicle file's pose delay is the file's own link."""
-log.addHandler(logging.NullHandler())
 
 
 @dataclass(frozen=True)
@@ -353,10 +353,10 @@ class Gateway:
                 self._engage(latest.pose, latest.arrival, now)
             elif not self.reference_clock.tracking:
                 log.info("resuming at reference time %.3f s", self.reference_clock.time)
+            if math.isfinite(latest.v):  # the reported speed against the pose's (the speed bias)
+                self.pipeline.observe(latest.stamp_ms * 1e-3, latest.pose, latest.v)
             # what the law sees: the pose (predicted to when the setpoint acts, with a vehicle
             # file) and the reference at the same instant, ``lead`` s after the measured pose's
-            if math.isfinite(latest.v):
-                self.pipeline.observe(latest.stamp_ms * 1e-3, latest.pose, latest.v)
             law_input = self.pipeline.law_input(latest.pose, latest.arrival, now)
             pose, lead = law_input.pose, law_input.lead
             sample = self._reference_sample(latest.arrival, lead)

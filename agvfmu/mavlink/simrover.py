@@ -44,6 +44,7 @@ __all__ = [
     "SimRoverOptions",
     "SimRover",
     "SetpointRecord",
+    "pose_speed",
     "MotionRecord",
     "SKID_STEER",
     "ACKERMANN",
@@ -360,8 +361,7 @@ class SimRover:
         # a setpoint that arrived during this tick acts from the next one, as in Rover's loop
         driven = self.mode == GUIDED and self.armed
         v, omega = self._acting if driven else (0.0, 0.0)
-        if v != 0.0:  # the loop closes on the reported velocity: the pose moves the bias faster
-            v += o.velocity_bias
+        v = pose_speed(v, o.velocity_bias)
         if not driven:
             self.model.release()  # HOLD / disarmed: throttle 0, the speed integrator reset (no reverse)
         self.model.step(t - self._boot, h, v, omega)
@@ -565,6 +565,12 @@ class SimRover:
             self._target = (speed, omega)
             self._last_setpoint = now
             self._timed_out = False
+
+
+def pose_speed(asked: float, velocity_bias: float) -> float:
+    """m/s the pose moves at for ``asked`` of a speed loop closing on a velocity reported
+    ``velocity_bias`` slower than the pose moves (along the heading; 0 is a stop, no bias)."""
+    return asked + velocity_bias if asked != 0.0 else 0.0
 
 
 def _slot(t: float, interval: float) -> int:

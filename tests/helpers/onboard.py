@@ -22,6 +22,7 @@ from lupa import lua54
 
 from agvfmu.core.response import Response, RoverModel
 from agvfmu.mavlink.frames import ned_from_pose, ned_velocity, omega_from_yaw_rate
+from agvfmu.mavlink.simrover import pose_speed
 from agvfmu.onboard.twin import OnboardTwin, VehicleState
 
 _BINDINGS = r"""
@@ -177,12 +178,6 @@ def command_of(turn_deg: float, speed: float) -> tuple[float, float]:
     return speed, omega_from_yaw_rate(math.radians(turn_deg))
 
 
-def _delivered(speed: float, velocity_bias: float) -> float:
-    """The speed the pose moves at for ``speed`` asked: the vehicle's loop closes on a velocity it
-    reports ``velocity_bias`` slower than it moves (0 is a stop, no bias)."""
-    return speed + velocity_bias if speed != 0.0 else 0.0
-
-
 def closed_loop(
     autopilot: LuaAutopilot, response: Response, seconds: float, twin: OnboardTwin | None = None,
     x0: float = 0.0, y0: float = 0.0, theta0: float = 0.0, start_ms: int = 1000, params: dict | None = None,
@@ -222,7 +217,7 @@ def closed_loop(
         delay = autopilot.step(now)
         for turn, speed in autopilot.commands[sent:]:
             if mode == 15:
-                lua_vehicle.command(t, *command_of(turn, _delivered(speed, velocity_bias)))
+                lua_vehicle.command(t, *command_of(turn, pose_speed(speed, velocity_bias)))
         if twin is not None and twin_vehicle is not None:
             twin_vehicle.advance(t)
             twin_state = vehicle_state(
@@ -239,6 +234,6 @@ def closed_loop(
             twin.update(now, twin_state)
             for turn, speed in twin.commands[sent:]:
                 if twin_state.mode == 15:
-                    twin_vehicle.command(t, *command_of(turn, _delivered(speed, velocity_bias)))
+                    twin_vehicle.command(t, *command_of(turn, pose_speed(speed, velocity_bias)))
         now += late(delay) if late is not None else delay
     return lua_vehicle, twin_vehicle
