@@ -5,13 +5,16 @@ MAVLink FTP upload replaces), runs at speed-up 5 (the script runs in simulated t
 run over MAVLink and reads the run's dataflash log. The errors are measured at each measured
 pose's own instant (the log's ``x_e_pose``, ``y_e_pose``). Skipped without AGVFMU_SITL.
 
-The vehicle files are written from what the step tests of issue 17 measured on this SITL (speed:
-0.17 s dead time, 0.157 s lag, 1.03 m/s^2; turn rate: 0.06 s dead time, then a ramp at about
-2.1 rad/s^2 to the asked rate), the reported speed delivered as asked (0.4987 m/s for 0.5, 0.4695
-for 0.47, 0.532 for 0.53: the speed loop closes on it; the pose's own speed runs -1 to +2.5 cm/s off
-it, which the script learns live, AGV_VBIAS), and for the car its 0.9 m turning radius and a yaw
-rate in proportion to the speed below 1 m/s; the gains are the paper circle's
-(``models/paper-circle.toml``).
+The vehicle files are written from what was measured on this SITL: the skid steer's speed as
+identify fits it (its setpoint ramped at ATC_ACCEL_MAX, 1.1 m/s^2 fitted, the speed 0.04 s later
+and 0.17 s behind the ramp), its turn rate as the step tests of issue 17 measured it (0.06 s dead
+time, then a ramp at about 2.1 rad/s^2 to the asked rate), the reported speed delivered as asked
+(0.4987 m/s for 0.5, 0.4695 for 0.47, 0.532 for 0.53: the speed loop closes on it; the pose's own
+speed runs -1 to +2.5 cm/s off it, which the script learns live, AGV_VBIAS); the car's file keeps
+the speed channel its runs were measured with before the setpoint limit (0.17 s, 0.157 s, 1.03
+m/s^2: the car's own fit, 0.18 s and a 0.49 s lag, rings at the final stop, 10.8 cm), with its
+0.9 m turning radius and a yaw rate in proportion to the speed below 1 m/s; the gains are the
+paper circle's (``models/paper-circle.toml``).
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ SPEEDUP = 5.0
 STALE = 2.0
 """AGV_STALE for these runs: the loaded 2-core machine stalls SITL's scripting thread for up to 1.3 s
 of simulated time (0.33 s of wall time at speed-up 4); the script's default is 0.5 s."""
-SKID = Response(speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, yaw_dead_time=0.06, yaw_accel_max=2.1)
+SKID = Response(speed_dead_time=0.04, speed_lag=0.17, accel_max=1.1, yaw_dead_time=0.06, yaw_accel_max=2.1)
 CAR = Response(
     speed_dead_time=0.17, speed_lag=0.157, accel_max=1.03, yaw_dead_time=0.06, yaw_accel_max=2.1,
     yaw_full_speed=1.0, turn_radius_min=0.9,
@@ -145,12 +148,13 @@ def _track(
 
 @pytest.mark.parametrize(
     ("predict", "bound"),
-    # measured with the speed bias learnt (AGV_VBIAS): prediction 4.3-4.6 cm in the final stop, 2.3 cm
-    # before it, rms 1.35-1.42 cm; the mapping alone 2.4-2.8 cm, rms 0.92-0.97 cm (before: 5.9-6.2
-    # and 2.7-3.0 cm, rms 1.95 and 1.2). The issue's target, 2 cm, is not met: the vehicle brakes
-    # quicker (0.07-0.10 s, no dead time, fitted on these runs' final stops) than its step test rises
-    # (0.17 s + 0.157 s), which the symmetric speed channel cannot say.
-    [(True, 0.08), (False, 0.04)],
+    # measured with the speed bias learnt (AGV_VBIAS) and the speed limit on the setpoint: prediction
+    # 2.3-2.6 cm, rms 0.86-0.91 cm, nearly all of it in the final stop (2.1 cm before it); the mapping
+    # alone 2.6-2.9 cm, rms 0.85-0.95 (its peaks at the arcs' entries). Before the setpoint limit, whose
+    # vehicle file delayed every smooth change by 0.33 s where SITL takes 0.2 s: prediction 4.3-4.6
+    # cm, rms 1.4 cm. The issue's target, 2 cm, is not met: at the final stop the pose stays 2 cm
+    # short while the reported speed and the pose's disagree by 1-3 cm/s (SITL's EKF).
+    [(True, 0.035), (False, 0.035)],
     ids=["prediction", "mapping-only"],
 )
 def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound):
@@ -159,7 +163,7 @@ def test_skid_steer_tracks_the_warehouse_route_onboard(tmp_path, predict, bound)
     what = "prediction and mapping" if predict else "mapping, no prediction"
     errors = _report(f"skid steer, warehouse route, onboard, {what}", run, 8.0, end - 6.0)
     assert run.stop == f"stopped: tracked {end:g} s"
-    assert errors["max"] < bound and errors["rms"] < 0.02
+    assert errors["max"] < bound and errors["rms"] < 0.0125
 
 
 def test_skid_steer_tracks_the_paper_circle_onboard(tmp_path):
@@ -180,7 +184,7 @@ def test_the_car_tracks_a_route_it_can_drive_with_no_fault(tmp_path):
     assert (
         run.stop == f"stopped: tracked {end:g} s"
     )  # no stop but the end: a car at its steering limit is no fault
-    assert errors["max"] < 0.10  # the issue's target; measured 3.4-7.6 cm
+    assert errors["max"] < 0.10  # the issue's target; measured 7.6-8.2 cm (its final stop)
 
 
 def test_upload_start_stop_and_log_over_mavlink(tmp_path):
@@ -238,7 +242,7 @@ def test_the_run_goes_on_with_the_telemetry_link_cut(tmp_path):
                 break
     errors = _report("skid steer, warehouse route, onboard, no link", run, 8.0)
     assert run.stop == f"stopped: tracked {end:g} s"
-    assert errors["max"] < 0.09
+    assert errors["max"] < 0.035  # measured 2.3 cm (4.2 cm before the setpoint limit)
     assert _tick_ms(run)[-1] < 300.0  # no gap in the ticks
 
 

@@ -274,6 +274,31 @@ def _speeds(response: Response, asked: float, until: float, h: float = 0.01) -> 
     return out
 
 
+def test_the_limit_acts_on_the_setpoint_and_the_channel_lags_behind_its_ramp() -> None:
+    """ArduPilot's structure (ATC_ACCEL_MAX limits the speed asked of its controller): after a step
+    the setpoint ramps at the limit and the speed follows that ramp through the lag, closed form
+    v = a (t - lag (1 - exp(-t / lag))) until the ramp ends, then the lag's decay. Kills: the limit
+    on the channel's own rate (which ramps at once), either stage missing, the setpoint not kept."""
+    lag, accel, asked = 0.2, 1.0, 0.5
+    model = RoverModel(0.0, 0.0, 0.0, Response(speed_lag=lag, accel_max=accel))
+    model.command(0.0, asked, 0.0)
+    for t in (0.05, 0.3, 0.5):
+        model.advance(t)
+        assert model.velocity[0] == pytest.approx(accel * (t - lag * (1.0 - math.exp(-t / lag))), abs=1e-6)
+    at_end = accel * (0.5 - lag * (1.0 - math.exp(-0.5 / lag)))
+    for t in (0.7, 1.5):
+        model.advance(t)
+        assert model.velocity[0] == pytest.approx(
+            asked - (asked - at_end) * math.exp(-(t - 0.5) / lag), abs=1e-6
+        )
+    # a setpoint below the limit is only lagged: a ramp asked at 0.3 m/s^2 is followed lag * 0.3 behind
+    model = RoverModel(0.0, 0.0, 0.0, Response(speed_lag=lag, accel_max=accel))
+    for k in range(301):
+        model.command(k * 0.01, 0.3 * k * 0.01, 0.0)
+    model.advance(3.0)
+    assert model.velocity[0] == pytest.approx(0.3 * 3.0 - 0.3 * lag, abs=2e-3)
+
+
 def test_the_speed_trim_overshoots_after_a_ramp_and_settles_at_the_steady_gain() -> None:
     # kills: the trim integrating the wrong sign, not at all, or towards the asked speed instead of
     # speed_gain times it; the queue still holding speed_gain * v (the gain applied twice)

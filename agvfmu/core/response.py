@@ -8,8 +8,9 @@ like frame delivers only part of the yaw rate at low speed and cannot turn in pl
 :class:`Response` holds such a response, :class:`RoverModel` simulates it, and
 :class:`DelayPredictor` uses it to predict the pose at the instant a setpoint sent now acts.
 
-Each channel is the plant's own :func:`~.plant.wheel_response` (a first-order lag and a rate
-limit) behind its own dead time, scheduled by :func:`~.plant.follow_dead_time`; the pose
+Each channel is :func:`setpoint_response` (its setpoint's rate limited, then a first-order lag
+behind it, as in ArduPilot Rover's controllers) behind its own dead time, scheduled by
+:func:`~.plant.follow_dead_time`; the pose
 moves along the exact arc of :func:`~.kinematics.arc_displacement` over each internal
 sub-step. :func:`delivered_yaw_rate` is what the car-like frame lets through. The functions
 are written over the operations they are handed, so the batch simulator runs the same
@@ -38,6 +39,7 @@ __all__ = [
     "DelayPredictor",
     "ChannelAlignment",
     "delivered_yaw_rate",
+    "setpoint_response",
     "speed_trim",
     "SpeedBias",
     "speed_bias_step",
@@ -70,9 +72,10 @@ class Response:
     speed_lag, yaw_lag : float
         First-order time constants of the two channels, s (0 = none).
     accel_max : float
-        Limit on the forward acceleration, m/s^2 (0 = none).
+        Limit on the rate of the speed setpoint, m/s^2 (0 = none): the speed channel lags
+        behind the limited setpoint (:func:`setpoint_response`, ArduPilot's ATC_ACCEL_MAX).
     yaw_accel_max : float
-        Limit on the yaw acceleration, rad/s^2 (0 = none).
+        Limit on the rate of the yaw-rate setpoint, rad/s^2 (0 = none; ATC_STR_ACC_MAX).
     speed_gain, yaw_gain : float
         Steady-state delivery: speed (yaw rate) reached per unit asked, > 0.
     speed_trim_time : float
@@ -137,7 +140,8 @@ class Response:
 
         Dead time and lag carry over to both channels exactly (the wheel equations are
         linear in the body velocity); the wheels' own acceleration limit becomes a forward
-        one of ``wheel_accel_max * wheel_radius`` (exact on a straight line only).
+        one of ``wheel_accel_max * wheel_radius`` (exact on a straight line only, and only
+        without a lag: the wheels limit their own rate, a response its setpoint's).
         """
         return cls(
             speed_dead_time=options.dead_time,
@@ -610,6 +614,7 @@ class RoverModel:
         self.w = check_finite("RoverModel", "omega0", omega0)
         self._targets = [self.v / self.response.speed_gain, self.w]  # speed asked, yaw channel
         self._trim = 0.0  # the speed channel's trim (Response.speed_trim_time), m/s
+        self._limited = (self.v, self.w)  # each channel's rate-limited setpoint (setpoint_response)
         self._queues: tuple[deque[tuple[float, float]], deque[tuple[float, float]]] = (deque(), deque())
         self._keep = record
         self._history: deque[_Segment] = deque()
@@ -697,22 +702,22 @@ class RoverModel:
         asked, wt = self._targets
         if not r.has_dynamics:
             vt = r.speed_gain * asked
-            self.v, self.w = vt, wt
+            self.v, self.w, self._limited = vt, wt, (vt, wt)
             self._move(self._segment_start, vt, self._deliver(wt, vt), dt)
             self._segment_start += dt
             return
         n = max(1, math.ceil(dt / r.internal_step - 1e-9))
         sub = dt / n
         v, w, trim = self.v, self.w, self._trim
-        trimmed = r.speed_trim_time > 0.0
+        (lv, lw), trimmed = self._limited, r.speed_trim_time > 0.0
         for i in range(n):
-            v_new, v_mean = _channel(v, r.speed_gain * asked + trim, sub, r.speed_lag, r.accel_max)
-            w_new, w_mean = _channel(w, wt, sub, r.yaw_lag, r.yaw_accel_max)
+            lv, v_new, v_mean = _channel(lv, v, r.speed_gain * asked + trim, sub, r.speed_lag, r.accel_max)
+            lw, w_new, w_mean = _channel(lw, w, wt, sub, r.yaw_lag, r.yaw_accel_max)
             self._move(self._segment_start + i * sub, v_mean, self._deliver(w_mean, v_mean), sub)
             if trimmed:
                 trim = float(speed_trim(trim, asked, v_mean, sub, r, select_scalar))
             v, w = v_new, w_new
-        self.v, self.w, self._trim = v, w, trim
+        self.v, self.w, self._trim, self._limited = v, w, trim, (lv, lw)
         self._segment_start += dt
 
     def _move(self, t: float, v: float, omega: float, dt: float) -> None:
@@ -729,9 +734,52 @@ class RoverModel:
         )
 
 
-def _channel(value: float, target: float, dt: float, lag: float, accel: float) -> tuple[float, float]:
-    return wheel_response(
-        value, target, dt, lag, accel, math.exp, math.copysign, select_scalar, lag > 0.0, accel > 0.0
+def setpoint_response(
+    limited: Any,
+    value: Any,
+    target: Any,
+    dt: Any,
+    lag: Any,
+    accel: Any,
+    exp: Callable[[Any], Any],
+    copysign: Callable[[Any, Any], Any],
+    select: Callable[[Any, Any, Any], Any],
+    some_lag: bool = True,
+    some_accel: bool = True,
+) -> tuple[Any, Any, Any]:
+    """One channel of an autopilot over dt: its setpoint's rate limited, the channel lagging behind it.
+
+    ArduPilot Rover limits the rate of the speed and the turn rate it *asks* its controllers
+    (``ATC_ACCEL_MAX`` in ``AR_AttitudeControl::get_desired_speed_accel_limited``,
+    ``ATC_STR_ACC_MAX`` on the desired turn rate), and the controller with the vehicle then
+    lags behind that ramp. ``limited`` is the rate-limited setpoint (it moves towards
+    ``target`` at ``accel`` at most: :func:`~.plant.wheel_response`'s limit alone, exact),
+    ``value`` the channel, which follows the setpoint's mean over dt with the first-order
+    ``lag`` (exact for a setpoint that holds, within O(dt^2) of a ramp's). With no lag the
+    channel is the limited setpoint itself. A lag and a limit together thus delay a smooth
+    setpoint by the lag alone, as on the vehicle; a limit on the channel's own rate
+    (:func:`~.plant.wheel_response`, the wheels of :class:`~.plant.DiffDrivePlant`) would
+    need a longer dead time to match a step and then delay everything by it.
+
+    Written over the operations it is handed (floats or arrays of runs, as
+    :func:`~.plant.wheel_response`). Returns the setpoint and the channel after dt, and the
+    channel's mean over dt.
+    """
+    limited_new, limited_mean = wheel_response(
+        limited, target, dt, lag, accel, exp, copysign, select, False, some_accel
+    )
+    if not some_lag:
+        return limited_new, limited_new, limited_mean
+    new, mean = wheel_response(value, limited_mean, dt, lag, accel, exp, copysign, select, True, False)
+    has_lag = lag > 0.0
+    return limited_new, select(has_lag, new, limited_new), select(has_lag, mean, limited_mean)
+
+
+def _channel(
+    limited: float, value: float, target: float, dt: float, lag: float, accel: float
+) -> tuple[float, float, float]:
+    return setpoint_response(
+        limited, value, target, dt, lag, accel, math.exp, math.copysign, select_scalar, lag > 0.0, accel > 0.0
     )
 
 

@@ -58,30 +58,35 @@ _STREAMED = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_A
 _NOT_READY = "EKF3 waiting for GPS config data"
 
 SKID_STEER = Response(
-    speed_dead_time=0.16, speed_lag=0.16, accel_max=1.0, speed_trim_time=4.9,
-    yaw_dead_time=0.02, yaw_lag=0.03, yaw_accel_max=2.1,
+    speed_dead_time=0.04, speed_lag=0.17, accel_max=1.1, speed_trim_time=5.2,
+    yaw_dead_time=0.02, yaw_accel_max=2.1,
 )  # fmt: skip
-"""ArduPilot Rover SITL's skid steer (``--model rover-skid``, ArduRover 4.7.0-dev) as step tests and
-identify's fit measured it against the pose (``agvfmu.tools.bench.sitl``): speed 0.16 s dead time,
-ATC_ACCEL_MAX 1 m/s^2 and a 0.16 s lag, ATC_SPEED_I's trim (5-8 % overshoot after a step, settled
-at the speed asked over about 5 s); the yaw rate answers within about 0.02 s and ramps at
-ATC_STR_ACC_MAX (120 deg/s^2, 2.1 rad/s^2) to the rate asked (a first-order lag fitted to it
-found 0.73 s). What the double does not do as SITL does: its reported speed and yaw rate are the
-pose's own (SITL's EKF velocity lags the pose by 0.02 s and carries a bias of 2-3 cm/s in the world
-frame; its gyro yaw rate lags by 0.06 s), and its heading has no estimator error (SITL's EKF yaw
-steps by about 2 degrees when the vehicle starts to move and takes minutes to settle)."""
+"""ArduPilot Rover SITL's skid steer (``--model rover-skid``, ArduRover 4.7.0-dev) as identify's fit
+measured it (``agvfmu.tools.bench.sitl``), its speed against the reported speed: the setpoint
+rate-limited at ATC_ACCEL_MAX (1 m/s^2; 1.1 fitted), the speed 0.04 s later and 0.17 s behind that ramp,
+ATC_SPEED_I's trim (5-8 % overshoot after a step from rest, settled at the speed asked over about 5
+s); the yaw rate answers within about 0.02 s and ramps at ATC_STR_ACC_MAX (120 deg/s^2, 2.1 rad/s^2)
+to the rate asked (no lag behind the ramp fitted). Before the channels limited their setpoint (a limit on
+the channel's own rate), the same steps fitted 0.16 s of dead time and a 0.16 s lag, which delayed
+every smooth change by 0.32 s where SITL takes about 0.2 s. What the double does not do as SITL
+does: its reported speed and yaw rate are the pose's own (SITL's EKF velocity lags the pose by 0.02
+s, and the pose moves 1-3 cm/s faster or slower than it reports, along the heading, with the same
+sign at opposite headings; its gyro yaw rate lags by 0.06 s), and its heading has no estimator error
+(SITL's EKF yaw steps by about 2 degrees when the vehicle starts to move and takes minutes to
+settle)."""
 
 ACKERMANN = Response(
-    speed_dead_time=0.25, speed_lag=0.47, accel_max=1.0, speed_trim_time=0.93,
-    yaw_dead_time=0.02, yaw_lag=0.05, yaw_accel_max=2.1, yaw_full_speed=1.0, turn_radius_min=0.9,
+    speed_dead_time=0.18, speed_lag=0.49, accel_max=1.66, speed_trim_time=1.15,
+    yaw_dead_time=0.03, yaw_accel_max=2.1, yaw_full_speed=1.0, turn_radius_min=0.9,
 )  # fmt: skip
 """ArduPilot Rover SITL's car (``--model rover``, its default frame), measured alike: no turning in
 place; the yaw rate falls in proportion to the speed below 1 m/s (its steering rate controller's
 I term is held at low speed, so FF + P deliver about the speed in m/s times the rate asked) and no
-turn is tighter than 0.9 m (SITL's turning circle of 1.8 m); the speed answers slowly (0.25 s, a
-0.47 s lag) and overshoots by 15-30 % after a step (its cruise throttle feeds 1.2 times the speed
-forward, ATC_SPEED_I trims it back over about 1 s). The double's yaw delivery is linear in the speed
-up to 1 m/s; SITL's is not quite (1.08 times the speed at 0.2 m/s, 0.91 at 1 m/s)."""
+turn is tighter than 0.9 m (SITL's turning circle of 1.8 m); the speed answers slowly (0.18 s, then
+a 0.49 s lag behind the setpoint's ramp) and overshoots by 15-30 % after a step (its cruise
+throttle feeds 1.2 times the speed forward, ATC_SPEED_I trims it back over about 1 s). The
+double's yaw delivery is linear in the speed up to 1 m/s; SITL's is not quite (1.08 times the
+speed at 0.2 m/s, 0.91 at 1 m/s)."""
 
 FRAMES = {"skid": SKID_STEER, "ackermann": ACKERMANN}
 _SETPOINT_FRAMES = (

@@ -24,7 +24,7 @@ function. Nothing is restated: the kernels are
 ``agv_forward``         :func:`agvfmu.mavlink.frames.speed_from_ned_velocity` (with a vehicle file)
 ``agv_setpoint``        :func:`agvfmu.mavlink.frames.yaw_rate_from_omega` and ``math.degrees``
 ``agv_radians``         ``math.radians`` (ATC_STR_RAT_MAX is in deg/s)
-``agv_speed_channel``,  ``agvfmu.core.response._channel`` (:func:`~agvfmu.core.plant.wheel_response`)
+``agv_speed_channel``,  ``agvfmu.core.response._channel`` (:func:`~agvfmu.core.response.setpoint_response`)
 ``agv_yaw_channel``     of each of the predictor's channels, with its lag and limit
 ``agv_deliver``         :func:`agvfmu.core.response.delivered_yaw_rate`
 ``agv_move``            :meth:`agvfmu.core.response.RoverModel._move` (one exact arc)
@@ -250,9 +250,9 @@ def _predictor_kernels(model: Response) -> tuple[Kernel, ...]:
 
     def channel_kernel(name: str, lag: float, accel: float) -> Kernel:
         return trace_kernel(
-            name, f"agvfmu.core.response._channel (wheel_response), lag {lag:g} s, limit {accel:g}",
-            ("w", "target", "dt"), ("w_out", "mean_out"),
-            lambda v: channel(v["w"], v["target"], v["dt"], lag, accel),
+            name, f"agvfmu.core.response._channel (setpoint_response), lag {lag:g} s, limit {accel:g}",
+            ("l", "w", "target", "dt"), ("l_out", "w_out", "mean_out"),
+            lambda v: channel(v["l"], v["w"], v["target"], v["dt"], lag, accel),
         )  # fmt: skip
 
     def deliver(v: dict[str, Traced]) -> Any:

@@ -93,14 +93,14 @@ end
 -- agvfmu.core.response.DelayPredictor over ChannelAlignment's response: a RoverModel of the
 -- lead model (both dead times 0: a command acts from the instant it is given), its sub-steps
 -- recorded in a ring that pose_at searches; ChannelAlignment's delay line. Preallocated.
-local M = {} -- the model's state: time, pose, speed and yaw channels, their targets, the pending commands
+local M = {} -- the model's state: time, pose, speed and yaw channels, their limited setpoints and targets, the pending commands
 local H_T, H_X, H_Y, H_TH, H_V, H_W = {}, {}, {}, {}, {}, {} -- the recorded sub-steps (a ring)
 for i = 1, @@HISTORY@@ do H_T[i], H_X[i], H_Y[i], H_TH[i], H_V[i], H_W[i] = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0 end
 local A_T, A_V, A_W = {}, {}, {} -- the alignment's delay line (a ring)
 for i = 1, @@ALIGN@@ do A_T[i], A_V[i], A_W[i] = 0.0, 0.0, 0.0 end
 
 local function model_reset()
-  M.t, M.x, M.y, M.th, M.v, M.w = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+  M.t, M.x, M.y, M.th, M.v, M.w, M.lv, M.lw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
   M.vt, M.wt, M.seg = 0.0, 0.0, 0.0
   M.v_due, M.v_val, M.w_due, M.w_val = huge, 0.0, huge, 0.0 -- one pending command per channel
   M.h_next, M.h_count, M.h_dropped = 1, 0, false
@@ -121,7 +121,7 @@ end
 -- RoverModel._advance
 local function model_substeps(dt)
   if not @@HAS_DYNAMICS@@ then
-    M.v, M.w = M.vt, M.wt
+    M.v, M.w, M.lv, M.lw = M.vt, M.wt, M.vt, M.wt
     model_move(M.seg, M.vt, agv_deliver(M.wt, M.vt), dt)
     M.seg = M.seg + dt
     return
@@ -129,14 +129,14 @@ local function model_substeps(dt)
   local n = max(1, math.ceil(dt / @@INTERNAL_STEP@@ - 1e-9))
   if n > @@MAX_SUBSTEPS@@ then n = @@MAX_SUBSTEPS@@ end -- a late update: longer sub-steps, bounded work
   local sub = dt / n
-  local v, w, vt, wt, seg = M.v, M.w, M.vt, M.wt, M.seg
+  local v, w, lv, lw, vt, wt, seg = M.v, M.w, M.lv, M.lw, M.vt, M.wt, M.seg
   for i = 0, n - 1 do
-    local v_new, v_mean = agv_speed_channel(v, vt, sub)
-    local w_new, w_mean = agv_yaw_channel(w, wt, sub)
+    local v_mean, w_mean
+    lv, v, v_mean = agv_speed_channel(lv, v, vt, sub)
+    lw, w, w_mean = agv_yaw_channel(lw, w, wt, sub)
     model_move(seg + i * sub, v_mean, agv_deliver(w_mean, v_mean), sub)
-    v, w = v_new, w_new
   end
-  M.v, M.w = v, w
+  M.v, M.w, M.lv, M.lw = v, w, lv, lw
   M.seg = seg + dt
 end
 

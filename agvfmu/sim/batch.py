@@ -23,7 +23,7 @@ step), not the same sample values, and a run's noise depends on the batch it is 
 Vehicle responses and prediction: a run with a :class:`~agvfmu.core.response.Response`
 (``BatchRuns.responses``) drives :class:`BatchRover`, the twin of
 :class:`~agvfmu.core.response.RoverModel` over arrays (the same
-:func:`~agvfmu.core.plant.wheel_response` per channel, the same
+:func:`~agvfmu.core.response.setpoint_response` per channel, the same
 :func:`~agvfmu.core.plant.follow_dead_time` over both channels' queues, the same
 :func:`~agvfmu.core.response.delivered_yaw_rate`), behind the plant's motor limit, its pose
 reported ``pose_delay`` late, as :class:`~agvfmu.sim.rover.RoverPlant` does. A run with
@@ -68,6 +68,7 @@ from ..core.response import (
     delivered_yaw_rate,
     limit_command,
     relative_pose,
+    setpoint_response,
     speed_trim,
 )
 from ..core.trajectory import Reference
@@ -534,7 +535,7 @@ class BatchRover:
     ``speed_gain``) after ``speed_dead_time`` and on the yaw channel after ``yaw_dead_time``
     (:func:`~agvfmu.core.plant.follow_dead_time` over the two channels' queues, the earlier
     channel promoted first, as the model does); each channel follows its target through
-    :func:`~agvfmu.core.plant.wheel_response` on the internal grid; the pose moves along the
+    :func:`~agvfmu.core.response.setpoint_response` on the internal grid; the pose moves along the
     exact arc of each sub-step's mean speed and delivered yaw rate
     (:func:`~agvfmu.core.response.delivered_yaw_rate`). The pose at every grid point of the
     last ``history`` steps is kept for :meth:`pose_back`.
@@ -559,6 +560,7 @@ class BatchRover:
         self.initial = np.stack([self.v / r.speed_gain, self.w])  # the speed asked, the yaw channel
         self.targets = self.initial.copy()
         self.trim = np.zeros(self.n)  # the speed channel's trim (Response.speed_trim_time), m/s
+        self.limited = (self.v.copy(), self.w.copy())  # each channel's rate-limited setpoint
         self.some_trim = bool(np.any(r.speed_trim_time > 0.0))
         self.dead = np.stack([r.speed_dead_time, r.yaw_dead_time])
         self.ring_size = int(np.max(np.ceil(self.dead / h))) + 3
@@ -666,26 +668,30 @@ class BatchRover:
         sub = dt / np.maximum(substeps, 1.0)
         every_run = int(np.min(substeps))
         v, w, trim = self.v, self.w, self.trim
+        lv, lw = self.limited
         asked = self.targets[0]
         (speed_lag, yaw_lag), (speed_accel, yaw_accel) = self.lags, self.accels
         (some_speed_lag, some_yaw_lag), (some_speed_accel, some_yaw_accel) = zip(*self.some, strict=True)
         for i in range(int(np.max(substeps))):
             acting = None if i < every_run else substeps > i
-            v_new, v_mean = wheel_response(
-                v, r.speed_gain * asked + trim, sub, speed_lag, speed_accel, np.exp, np.copysign, np.where,
-                some_speed_lag, some_speed_accel,
+            lv_new, v_new, v_mean = setpoint_response(
+                lv, v, r.speed_gain * asked + trim, sub, speed_lag, speed_accel, np.exp, np.copysign,
+                np.where, some_speed_lag, some_speed_accel,
             )  # fmt: skip
             if self.some_trim:
                 trimmed = speed_trim(trim, asked, v_mean, sub, r, np.where)
                 trim = trimmed if acting is None else np.where(acting, trimmed, trim)
-            w_new, w_mean = wheel_response(
-                w, self.targets[1], sub, yaw_lag, yaw_accel, np.exp, np.copysign, np.where,
+            lw_new, w_new, w_mean = setpoint_response(
+                lw, w, self.targets[1], sub, yaw_lag, yaw_accel, np.exp, np.copysign, np.where,
                 some_yaw_lag, some_yaw_accel,
             )  # fmt: skip
             self._move(v_mean, self._deliver(w_mean, v_mean), sub, acting)
-            v = v_new if acting is None else np.where(acting, v_new, v)
-            w = w_new if acting is None else np.where(acting, w_new, w)
-        self.v, self.w, self.trim = v, w, trim
+            if acting is None:
+                v, w, lv, lw = v_new, w_new, lv_new, lw_new
+            else:
+                v, w = np.where(acting, v_new, v), np.where(acting, w_new, w)
+                lv, lw = np.where(acting, lv_new, lv), np.where(acting, lw_new, lw)
+        self.v, self.w, self.trim, self.limited = v, w, trim, (lv, lw)
 
     def _move(self, v: np.ndarray, omega: np.ndarray, dt: np.ndarray, mask: np.ndarray | None) -> None:
         if self.first is None:

@@ -382,7 +382,7 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
     # the reported speed and yaw rate may lag the pose the tracker uses (an estimator's, a
     # filtered gyro's delay): the speed channel is fitted to the reported speed at its own
     # instant (the speed the vehicle's controller holds; the pose's own displacement carries
-    # the estimator's velocity bias, ArduPilot's EKF: a few cm/s in the world frame), the yaw
+    # the estimator's velocity bias, ArduPilot's EKF: a few cm/s along the heading), the yaw
     # channel to the pose's own heading change over short windows
     windows = _pose_windows(times, poses)
     speed_lag, yaw_lag = _report_lags(times, poses, windows)
@@ -405,7 +405,7 @@ def identify_response(recording: Recording, internal_step: float = _INTERNAL_STE
     yaw = _fit_yaw(base, yaw_residual, recording.car_like, top_speed, notes)
     values = {**speed.values, **yaw.values}
     for name, bound in (("accel_max", _ACCEL_NONE), ("yaw_accel_max", _YAW_ACCEL_NONE)):
-        if values[name] >= 0.9 * bound:
+        if values[name] == 0.0 or values[name] >= 0.9 * bound:
             values[name] = 0.0
             notes.append(f"{name}: not limiting in the excitation (written as none)")
     if values["speed_trim_time"] == 0.0:
@@ -478,11 +478,34 @@ def _fit_speed(base: Response, residual: Callable[[Response], np.ndarray], top_s
     fit = min(fits, key=lambda f: f.rms)
     trim = fit.values["speed_trim_time"]
     if 0.0 < trim < 0.9 * _TRIM_NONE:
-        return fit
+        return _unlimited(fit, base, SPEED_PARAMETERS, "accel_max", _ACCEL_NONE, lower, upper, residual)
     # no trim, or one too slow to show: the channel without it
     free = SPEED_PARAMETERS[:-1]
-    fit = _refine(replace(base, speed_trim_time=0.0), free, fit.values, lower, upper, residual)
-    return _ChannelFit({**fit.values, "speed_trim_time": 0.0}, fit.errors, fit.rms, fit.samples)
+    base = replace(base, speed_trim_time=0.0)
+    fit = _refine(base, free, fit.values, lower, upper, residual)
+    fit = _ChannelFit({**fit.values, "speed_trim_time": 0.0}, fit.errors, fit.rms, fit.samples)
+    return _unlimited(fit, base, free, "accel_max", _ACCEL_NONE, lower, upper, residual)
+
+
+def _unlimited(
+    fit: _ChannelFit,
+    base: Response,
+    names: Sequence[str],
+    name: str,
+    bound: float,
+    lower: dict[str, float],
+    upper: dict[str, float],
+    residual: Callable[[Response], np.ndarray],
+) -> _ChannelFit:
+    """``fit``, or where its limit ``name`` came out at ``bound`` (it does not limit), the channel
+    refitted with no limit at all (0): the limit is written as none, and a finite one still ramps a
+    step's setpoint (50 rad/s^2: 20 ms for 1 rad/s), which the dead time would otherwise lose."""
+    if fit.values[name] < 0.9 * bound:
+        return fit
+    free = tuple(n for n in names if n != name)
+    refit = _refine(replace(base, **{name: 0.0}), free, fit.values, lower, upper, residual)
+    errors = {n: e for n, e in {**fit.errors, **refit.errors}.items() if n != name}  # fixed: not fitted
+    return _ChannelFit({**fit.values, **refit.values, name: 0.0}, errors, refit.rms, refit.samples)
 
 
 def _fit_yaw(
@@ -533,9 +556,15 @@ def _fit_yaw(
     best = min(starts, key=lambda s: _cost(residual, replace(coarse, **s)))
     if not car_like:
         del best["yaw_full_speed"]
-        return _refine(base, YAW_PARAMETERS, best, lower, upper, residual)
-    names = (*YAW_PARAMETERS, "yaw_full_speed")
-    fit = _refine(base, names, best, lower, upper, residual)
+        fit = _refine(base, YAW_PARAMETERS, best, lower, upper, residual)
+        return _unlimited(fit, base, YAW_PARAMETERS, "yaw_accel_max", _YAW_ACCEL_NONE, lower, upper, residual)
+    names: tuple[str, ...] = (*YAW_PARAMETERS, "yaw_full_speed")
+    fit = _unlimited(
+        _refine(base, names, best, lower, upper, residual),
+        base, names, "yaw_accel_max", _YAW_ACCEL_NONE, lower, upper, residual,
+    )  # fmt: skip
+    if fit.values["yaw_accel_max"] == 0.0:  # no limit: it stays out of what follows
+        base, names = replace(base, yaw_accel_max=0.0), tuple(n for n in names if n != "yaw_accel_max")
     if fit.values["yaw_full_speed"] >= _NOT_REACHED * top_speed:
         # below yaw_full_speed only yaw_gain / yaw_full_speed shows: take the full-speed gain as 1
         notes.append(
@@ -550,7 +579,7 @@ def _fit_yaw(
         fixed = replace(base, yaw_gain=1.0)
         free = tuple(n for n in names if n != "yaw_gain")
         fit = _refine(fixed, free, start, lower, upper, residual)
-        fit = _ChannelFit({**fit.values, "yaw_gain": 1.0}, fit.errors, fit.rms, fit.samples)
+        fit = _ChannelFit({**start, **fit.values, "yaw_gain": 1.0}, fit.errors, fit.rms, fit.samples)
     return _fit_turn_radius(replace(base, **fit.values), fit, lower, upper, residual, notes)
 
 

@@ -225,10 +225,11 @@ MISMATCH = (
     ("its heading 1.7 deg off (right)", {"heading_offset": -0.03}),
 )
 """How a measured vehicle may differ from its vehicle file while the tracker's model stays the file's:
-the vehicle's speed by 5 % (ArduPilot's EKF velocity carries a bias of 2-3 cm/s in the world frame,
+the vehicle's speed by 5 % (ArduPilot's EKF velocity carries a bias of 1-3 cm/s along the heading,
 which its speed controller drives out, so the pose moves up to 6 % faster or slower than asked at
-0.5 m/s, by the direction), its reported heading by 0.03 rad (SITL's EKF yaw steps by about 2 degrees
-when the vehicle starts to move and settles over minutes). Speed factors multiply the gain."""
+0.5 m/s, changing from segment to segment), its reported heading by 0.03 rad (SITL's EKF yaw steps
+by about 2 degrees when the vehicle starts to move and settles over minutes). Speed factors multiply
+the gain."""
 
 
 def _mismatched(scenario: Scenario, options: TuningOptions | None) -> bool:
