@@ -145,13 +145,16 @@ def test_identify_tune_and_prediction_track_the_route_and_the_circle(skid: Field
     options = ("--vehicle", str(skid.identified), "--gains", str(skid_tuned))
     route = _drive(skid, ROUTE, 34.0, 8.0, "route-tuned", *options)
     _tracked(route, 34.0)
-    # measured 5.7 cm with this budget and the speed bias learnt (5.1-6.8 cm before; 3.6-4.1 cm tuned
-    # with budget 160; the issue's target, 3 cm, is not met: the peaks are after the right arc and in
-    # the final stop, where SITL brakes quicker than its step test rises)
-    assert route.max_error < 0.10
+    # measured 4.6 cm with this budget, the speed bias learnt and the limit on the setpoint (5.7 cm
+    # before the limit, 5.1-6.8 cm before the bias); the issue's target, 3 cm, is not met: the peaks
+    # are at the arcs' exits, where the turn rate ramps down at ATC_STR_ACC_MAX over 0.3 s and the
+    # tuned gains' heading terms are weak (k3 2.8, k4 1.9); the final stop is 2.8 cm
+    assert route.max_error < 0.08
     circle = _drive(skid, CIRCLE, 26.0, 15.0, "circle-tuned", *options)
     _tracked(circle, 26.0)  # the issue: stopped after 2 s on "commands pinned at their limits"
-    assert circle.max_error < 0.03  # measured 0.84 cm with the speed bias learnt (3.0-3.4 cm before)
+    assert (
+        circle.max_error < 0.03
+    )  # measured 1.17 cm (0.84 before the setpoint limit, 3.0-3.4 before the bias)
 
 
 def test_a_200_ms_telemetry_delay_each_way_is_tracked_without_a_fault(skid: Field, skid_tuned: Path) -> None:
@@ -164,10 +167,10 @@ def test_a_200_ms_telemetry_delay_each_way_is_tracked_without_a_fault(skid: Fiel
         run = run_gateway(through, ROUTE, 34.0, 8.0, skid.folder / "route-delayed.csv", options)  # one client
     print(f"route, 200 ms each way: max {100 * run.max_error:.2f} cm, rms {100 * run.rms_error:.2f} cm")
     _tracked(run, 34.0)
-    # measured 9.3 cm (6.7 cm before the speed bias, its peak in the final stop, as without the delay):
-    # the gateway measures what the link adds (TIMESYNC) and predicts over it each way (31.5 cm when
-    # it predicted over the vehicle file's delays only)
-    assert run.max_error < 0.15
+    # measured 6.5 cm (9.3 cm before the limit on the setpoint, its peak then in the final stop; 6.7
+    # cm before the speed bias): the gateway measures what the link adds (TIMESYNC) and predicts over
+    # it each way (31.5 cm when it predicted over the vehicle file's delays only)
+    assert run.max_error < 0.12
 
 
 # -- the car ----------------------------------------------------------------------------------
@@ -176,7 +179,10 @@ def test_a_200_ms_telemetry_delay_each_way_is_tracked_without_a_fault(skid: Fiel
 def test_the_car_tracks_the_route_it_can_drive_with_identify_and_prediction(car: Field) -> None:
     run = _drive(car, CAR_ROUTE, 30.0, 8.0, "car-route-identified", "--vehicle", str(car.identified))
     _tracked(run, 30.0)  # no stop on "commands pinned" at the car's steering limit
-    assert run.max_error < 0.10  # the issue's bound; measured 3.6 cm (5.0 cm before the speed bias)
+    # the issue's bound; measured 6.5 cm, rms 5.5 (3.6 cm before the limit on the setpoint, 5.0 before
+    # the speed bias): identify now fits the car's speed gain at 0.943 while its ATC_SPEED_I settles the
+    # reported speed at the speed asked, so the law runs 2.3 cm/s short, 5 cm behind
+    assert run.max_error < 0.10
 
 
 def test_the_car_tracks_its_route_with_the_default_gains_without_a_false_fault(car: Field) -> None:
