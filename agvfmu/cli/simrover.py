@@ -61,7 +61,9 @@ def simrover(
     yaw_dead_time: float | None = typer.Option(None, "--yaw-dead-time", help="Yaw-rate dead time, s."),
     speed_lag: float | None = typer.Option(None, "--speed-lag", help="Speed lag time constant, s."),
     yaw_lag: float | None = typer.Option(None, "--yaw-lag", help="Yaw-rate lag time constant, s."),
-    accel: float | None = typer.Option(None, "--accel", help="Acceleration limit, m/s^2 (0 = none)."),
+    accel: float | None = typer.Option(
+        None, "--accel", help="Limit on the speed setpoint's rate (ATC_ACCEL_MAX), m/s^2 (0 = none)."
+    ),
     speed_gain: float | None = typer.Option(None, "--speed-gain", help="Speed delivered per speed asked."),
     yaw_gain: float | None = typer.Option(None, "--yaw-gain", help="Yaw rate delivered per yaw rate asked."),
     pose_delay: float | None = typer.Option(None, "--pose-delay", help="Poses go out this late, s."),
