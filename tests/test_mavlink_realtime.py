@@ -211,9 +211,9 @@ def test_the_readme_workflow_identify_then_gateway_on_the_same_simrover(tmp_path
     assert summary["reason"] == "tracked 3 s" and summary["pose_rate"] == 25.0
     with log_path.open() as stream:
         rows = list(csv.DictReader(stream))
-    # --vehicle alone turns the prediction on (the simrover's skid steer, SITL's: 0.16 s speed dead
-    # time plus the rover's loop, the prediction's lead)
-    assert min(float(r["lead"]) for r in rows if r["state"] == "tracking") > 0.15
+    # --vehicle alone turns the prediction on (the simrover's skid steer, SITL's: 0.04 s speed dead
+    # time plus the rover's loop, the prediction's lead: 0.048 s measured; 0 without a prediction)
+    assert min(float(r["lead"]) for r in rows if r["state"] == "tracking") > 0.03
     connected = float(rows[0]["wall_time"])  # the first tick, as the gateway starts on its link
     engaged = next(float(r["wall_time"]) for r in rows if r["state"] == "tracking")
     print(f"README workflow: the gateway engaged {engaged - connected:.2f} s after connecting")
